@@ -1,0 +1,95 @@
+"""Read force-plate ground reaction forces per foot (``force_plates/grf.csv``).
+
+The file has one row per camera-1 frame and the columns ``frame``, ``time_s`` (optional)
+and, for each foot, ``<foot>_Fx_N``, ``<foot>_Fy_N``, ``<foot>_Fz_N`` in newtons (world
+axes). Missing values (NaN: e.g. a horizontal component that was not recorded) are kept.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from wildmotion.errors import TrialError
+
+_FORCE_COLUMN = re.compile(r"^(?P<foot>.+)_F(?P<axis>[xyz])_N$")
+_SPACE = ("x", "y", "z")
+
+
+def load_force_plates(path: Path) -> xr.DataArray:
+    """Read a force-plate GRF table.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        CSV file with the columns ``frame``, optionally ``time_s``, and
+        ``<foot>_F{x,y,z}_N`` for each foot.
+
+    Returns
+    -------
+    xarray.DataArray
+        Forces in N with dims ``("frame", "foot", "space")``; coords ``frame`` (camera-1
+        frames), ``foot`` (in column order), ``space`` (``x``, ``y``, ``z``) and, where the
+        file has ``time_s``, ``time`` (s) along ``frame``. NaN values are kept.
+
+    Raises
+    ------
+    TrialError
+        If the file cannot be parsed, lacks the ``frame`` column or a force component
+        of a foot, or has non-numeric values or non-integer / duplicated frames.
+
+    """
+    path = Path(path)
+    try:
+        table = pd.read_csv(path)
+    except FileNotFoundError as err:
+        raise TrialError(f"{path}: force-plate file not found") from err
+    except Exception as err:  # pandas raises ParserError, EmptyDataError, UnicodeDecodeError...
+        raise TrialError(f"{path}: cannot parse as CSV: {err}") from err
+    if "frame" not in table.columns:
+        raise TrialError(f"{path}: missing column 'frame'; columns: {list(table.columns)}")
+    feet: dict[str, dict[str, str]] = {}
+    for column in table.columns:
+        match = _FORCE_COLUMN.match(str(column))
+        if match:
+            feet.setdefault(match["foot"], {})[match["axis"]] = str(column)
+    if not feet:
+        raise TrialError(
+            f"{path}: no force columns '<foot>_Fx_N', '<foot>_Fy_N', '<foot>_Fz_N' found; "
+            f"columns: {list(table.columns)}"
+        )
+    incomplete = {f: [a for a in _SPACE if a not in axes] for f, axes in feet.items()}
+    incomplete = {f: a for f, a in incomplete.items() if a}
+    if incomplete:
+        raise TrialError(
+            f"{path}: missing force columns "
+            + ", ".join(f"{f}_F{a}_N" for f, axes in incomplete.items() for a in axes)
+        )
+    frames = pd.to_numeric(table["frame"], errors="coerce").to_numpy(dtype=float)
+    if not np.all(np.isfinite(frames)) or not np.all(frames == np.round(frames)):
+        raise TrialError(f"{path}: column 'frame': expected integer frame numbers")
+    frames = frames.astype(np.int64)
+    if len(np.unique(frames)) != len(frames):
+        raise TrialError(f"{path}: column 'frame': duplicated frame numbers")
+    columns = [feet[f][a] for f in feet for a in _SPACE]
+    try:
+        values = table[columns].astype(float).to_numpy()
+    except (TypeError, ValueError) as err:
+        raise TrialError(f"{path}: non-numeric force values: {err}") from err
+    coords: dict[str, object] = {"frame": frames, "foot": list(feet), "space": list(_SPACE)}
+    if "time_s" in table.columns:
+        try:
+            coords["time"] = ("frame", table["time_s"].astype(float).to_numpy())
+        except (TypeError, ValueError) as err:
+            raise TrialError(f"{path}: column 'time_s': expected numbers: {err}") from err
+    return xr.DataArray(
+        values.reshape(len(frames), len(feet), len(_SPACE)),
+        dims=("frame", "foot", "space"),
+        coords=coords,
+        name="grf",
+        attrs={"units": "N", "source": str(path)},
+    )

@@ -1,0 +1,267 @@
+"""Read 2D keypoints from DeepLabCut pose files.
+
+DeepLabCut writes its predictions with pandas: a DataFrame with MultiIndex columns
+``(scorer, bodyparts, coords)``, ``coords`` being ``x``, ``y`` and ``likelihood``, saved as
+``.h5`` (key ``"df_with_missing"``) and/or as ``.csv`` (three header rows, the frame number as
+first column). The files are read here with pandas rather than with ``movement``'s loader
+because the row index (the frame number in that camera's own video) must be kept: cameras are
+synchronised by frame offsets and a pose file may hold only part of a video, whereas
+``movement`` renumbers the rows from 0 and discards the index.
+
+Body parts are always selected by name, never by column position.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from wildmotion.errors import TrialError
+
+#: Coordinates that every body part of a DeepLabCut file must have.
+DLC_COORDS = ("x", "y", "likelihood")
+
+#: HDF5 key under which DeepLabCut stores its predictions.
+DLC_HDF_KEY = "df_with_missing"
+
+
+def read_deeplabcut(path: Path) -> pd.DataFrame:
+    """Read a single-animal DeepLabCut pose file (``.h5`` or ``.csv``).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        DeepLabCut output file. ``.h5`` files are read with :func:`pandas.read_hdf` (key
+        ``"df_with_missing"``, or the only key of the file); ``.csv`` files must have the
+        three header rows ``scorer`` / ``bodyparts`` / ``coords`` and the frame number as
+        first column.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Float columns with a ``(bodyparts, coords)`` MultiIndex (the scorer level dropped),
+        body parts in file order, and an integer index: the frame numbers of the camera's
+        own video, in file order.
+
+    Raises
+    ------
+    TrialError
+        If the file is missing or cannot be parsed, if it is not a single-animal
+        DeepLabCut table, if a body part lacks one of ``x``, ``y``, ``likelihood``, if a
+        value is not numeric, or if the index is not made of unique integers.
+
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TrialError(f"{path}: pose file not found")
+    suffix = path.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        df = _read_hdf(path)
+    elif suffix == ".csv":
+        df = _read_csv(path)
+    else:
+        raise TrialError(
+            f"{path}: unsupported pose file type {path.suffix!r}; expected a DeepLabCut "
+            "'.h5' or '.csv' file"
+        )
+    return _normalise_deeplabcut(df, path)
+
+
+def deeplabcut_bodyparts(df: pd.DataFrame) -> list[str]:
+    """Body parts of a frame returned by :func:`read_deeplabcut`, in file order.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        DeepLabCut frame with ``(bodyparts, coords)`` columns.
+
+    Returns
+    -------
+    list of str
+        Body-part names, each once, in column order.
+
+    """
+    return [str(b) for b in df.columns.get_level_values("bodyparts").unique()]
+
+
+def keypoints_from_deeplabcut(
+    df: pd.DataFrame, frames: np.ndarray, keypoint_names: list[str], source: Path
+) -> tuple[np.ndarray, np.ndarray]:
+    """Select the given frames and body parts (by name) of a DeepLabCut frame.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Frame returned by :func:`read_deeplabcut`.
+    frames : numpy.ndarray
+        Row labels (frame numbers of this camera's video) to select, in output order.
+    keypoint_names : list of str
+        Body parts to select, in output order. Body parts of the file that are not
+        requested are ignored.
+    source : pathlib.Path
+        File the frame was read from (used in error messages).
+
+    Returns
+    -------
+    xy : numpy.ndarray
+        Pixel coordinates, shape ``(n_frames, n_keypoints, 2)``; NaN where missing.
+    likelihood : numpy.ndarray
+        Detection confidence, shape ``(n_frames, n_keypoints)``. A detection with a
+        non-finite ``x`` or ``y`` is missing (``xy`` NaN, likelihood 0); a NaN likelihood
+        with finite ``x``, ``y`` becomes 0.
+
+    Raises
+    ------
+    TrialError
+        If a requested body part or frame is not in the file (the message lists what
+        the file has).
+
+    """
+    available = deeplabcut_bodyparts(df)
+    missing = [k for k in keypoint_names if k not in available]
+    if missing:
+        raise TrialError(
+            f"{source}: body parts {missing} requested but not in the file; "
+            f"body parts available: {available}"
+        )
+    frames = np.asarray(frames, dtype=np.int64).ravel()
+    index = np.asarray(df.index, dtype=np.int64)
+    absent = np.setdiff1d(frames, index)
+    if absent.size:
+        raise TrialError(
+            f"{source}: frames {_describe_frames(frames)} requested, but the file has rows "
+            f"{_describe_frames(index)}; missing: {_head(absent)}"
+        )
+    rows = df.loc[frames]
+    x = rows.xs("x", axis=1, level="coords")[keypoint_names].to_numpy(dtype=float)
+    y = rows.xs("y", axis=1, level="coords")[keypoint_names].to_numpy(dtype=float)
+    likelihood = rows.xs("likelihood", axis=1, level="coords")[keypoint_names].to_numpy(
+        dtype=float
+    )
+    xy = np.stack([x, y], axis=-1)
+    missing_xy = ~np.isfinite(xy).all(axis=-1)
+    xy[missing_xy] = np.nan
+    likelihood[missing_xy | np.isnan(likelihood)] = 0.0
+    return xy, likelihood
+
+
+def _read_hdf(path: Path) -> pd.DataFrame:
+    try:
+        with pd.HDFStore(path, mode="r") as store:
+            keys = [k.lstrip("/") for k in store.keys()]
+            if DLC_HDF_KEY in keys:
+                key = DLC_HDF_KEY
+            elif len(keys) == 1:
+                key = keys[0]
+            else:
+                raise TrialError(
+                    f"{path}: expected the HDF5 key {DLC_HDF_KEY!r} or a single key, "
+                    f"found keys {keys}"
+                )
+            df = store.get(key)
+    except TrialError:
+        raise
+    except Exception as err:  # pytables / pandas raise many types for unreadable files
+        raise TrialError(f"{path}: cannot read as a DeepLabCut HDF5 file: {err}") from err
+    if not isinstance(df, pd.DataFrame):
+        raise TrialError(f"{path}: key {key!r} holds a {type(df).__name__}, not a DataFrame")
+    return df
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    with path.open(encoding="utf-8", errors="replace") as f:
+        head = [f.readline().split(",", 1)[0].strip().lower() for _ in range(3)]
+    if head[1] == "individuals":
+        raise TrialError(
+            f"{path}: multi-animal DeepLabCut file (an 'individuals' header row); "
+            "only single-animal files are supported"
+        )
+    if head != ["scorer", "bodyparts", "coords"]:
+        raise TrialError(
+            f"{path}: expected the DeepLabCut header rows 'scorer', 'bodyparts', 'coords', "
+            f"found {head}"
+        )
+    try:
+        return pd.read_csv(path, header=[0, 1, 2], index_col=0)
+    except Exception as err:  # pandas raises ParserError, ValueError, UnicodeDecodeError...
+        raise TrialError(f"{path}: cannot parse as a DeepLabCut CSV file: {err}") from err
+
+
+def _normalise_deeplabcut(df: pd.DataFrame, path: Path) -> pd.DataFrame:
+    columns = df.columns
+    names = [str(n).lower() if n is not None else None for n in columns.names]
+    if "individuals" in names:
+        raise TrialError(
+            f"{path}: multi-animal DeepLabCut file (an 'individuals' column level); "
+            "only single-animal files are supported"
+        )
+    if columns.nlevels == 3:
+        scorers = columns.get_level_values(0).unique()
+        if len(scorers) != 1:
+            raise TrialError(f"{path}: expected one scorer, found {list(scorers)}")
+        df = df.droplevel(0, axis=1)
+    elif columns.nlevels != 2:
+        raise TrialError(
+            f"{path}: expected DeepLabCut columns (scorer, bodyparts, coords), "
+            f"found {columns.nlevels} column level(s) {columns.names}"
+        )
+    df.columns = df.columns.set_names(["bodyparts", "coords"])
+    if df.columns.has_duplicates:
+        dup = sorted({str(c) for c in df.columns[df.columns.duplicated()]})
+        raise TrialError(f"{path}: duplicated columns {dup}")
+    bodyparts = deeplabcut_bodyparts(df)
+    if not bodyparts:
+        raise TrialError(f"{path}: no body parts in the file")
+    present = set(df.columns)
+    incomplete = {
+        b: [c for c in DLC_COORDS if (b, c) not in present]
+        for b in bodyparts
+        if any((b, c) not in present for c in DLC_COORDS)
+    }
+    if incomplete:
+        raise TrialError(
+            f"{path}: coords {list(DLC_COORDS)} expected for every body part; missing: "
+            + ", ".join(f"{b} ({', '.join(c)})" for b, c in incomplete.items())
+        )
+    df = df.loc[:, [(b, c) for b in bodyparts for c in DLC_COORDS]]
+    try:
+        df = df.astype(float)
+    except (TypeError, ValueError) as err:
+        raise TrialError(f"{path}: non-numeric values in the coordinates: {err}") from err
+    df.index = _integer_index(df.index, path)
+    return df
+
+
+def _integer_index(index: pd.Index, path: Path) -> pd.Index:
+    values = index.to_numpy()
+    if pd.api.types.is_integer_dtype(values.dtype):
+        frames = values.astype(np.int64)
+    elif pd.api.types.is_float_dtype(values.dtype) and bool(
+        np.all(np.isfinite(values)) and np.all(values == np.round(values))
+    ):
+        frames = values.astype(np.int64)
+    else:
+        raise TrialError(
+            f"{path}: the row index must hold integer frame numbers, found "
+            f"{_head(values)} (dtype {values.dtype})"
+        )
+    if len(np.unique(frames)) != len(frames):
+        uniq, counts = np.unique(frames, return_counts=True)
+        raise TrialError(f"{path}: duplicated frame numbers in the index: {_head(uniq[counts > 1])}")
+    return pd.Index(frames, name="frame")
+
+
+def _describe_frames(frames: np.ndarray) -> str:
+    if frames.size == 0:
+        return "none"
+    lo, hi = int(frames.min()), int(frames.max())
+    contiguous = frames.size == hi - lo + 1 and len(np.unique(frames)) == frames.size
+    return f"{lo}..{hi} ({frames.size} {'frames' if contiguous else 'frames, with gaps'})"
+
+
+def _head(values: np.ndarray, n: int = 5) -> str:
+    items = [str(v) for v in np.asarray(values).ravel()[:n]]
+    more = "" if len(values) <= n else f", ... ({len(values)} in all)"
+    return "[" + ", ".join(items) + more + "]"

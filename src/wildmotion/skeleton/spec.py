@@ -1,0 +1,407 @@
+"""Body-model description: links, joints, markers and feet, loaded from TOML or YAML.
+
+A model file describes the topology once and per-subject segment dimensions, so that a new
+animal needs a file, not code. See ``presets/cheetah.toml`` for the format.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import operator
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+
+from wildmotion.errors import ModelError
+
+JointType = Literal["free", "ball", "universal", "revolute"]
+Anchor = Literal["top", "com", "bottom"]
+AXES = {"x": 0, "y": 1, "z": 2}
+AXIS_ANGLE_NAMES = {"x": "roll", "y": "pitch", "z": "yaw"}
+_N_AXES = {"free": 3, "ball": 3, "universal": 2, "revolute": 1}
+
+
+@dataclass(frozen=True)
+class Joint:
+    """Joint between a link and its parent.
+
+    Attributes
+    ----------
+    name : str
+        Joint name (e.g. ``"l_front_knee"``).
+    type : {"free", "ball", "universal", "revolute"}
+        ``free`` is the floating base: 3 translations then the rotation axes.
+    axes : tuple of str
+        Rotation axes in the child frame, applied in order: ``R = R_a1(q1) R_a2(q2) ...``.
+    lower, upper : tuple of float
+        Limits per degree of freedom (rad; translations of a free joint included).
+    motion_sd : tuple of float
+        Standard deviation of the per-frame change of acceleration of each degree of freedom
+        (constant-acceleration motion prior); 0 disables the prior on that coordinate.
+    """
+
+    name: str
+    type: JointType
+    axes: tuple[str, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    motion_sd: tuple[float, ...]
+
+    @property
+    def dof_names(self) -> list[str]:
+        """Names of the joint's degrees of freedom."""
+        names = [f"{self.name}_{c}" for c in "xyz"] if self.type == "free" else []
+        return names + [f"{self.name}_{AXIS_ANGLE_NAMES[a]}" for a in self.axes]
+
+    @property
+    def n_dof(self) -> int:
+        """Number of degrees of freedom."""
+        return len(self.axes) + (3 if self.type == "free" else 0)
+
+
+@dataclass(frozen=True)
+class Attachment:
+    """Where a link's top attaches on its parent: an anchor plus an offset in the parent frame."""
+
+    anchor: Anchor
+    offset: tuple[str | float, str | float, str | float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Link:
+    """A rigid cylinder link."""
+
+    name: str
+    parent: str | None
+    alignment: tuple[float, float, float]
+    joint: Joint
+    attach: Attachment | None = None
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A keypoint fixed to a link: anchor point plus offset in the link frame."""
+
+    name: str
+    link: str
+    anchor: Anchor
+    offset: tuple[str | float, str | float, str | float] = (0.0, 0.0, 0.0)
+    sigma_px: float = 5.0
+
+
+@dataclass(frozen=True)
+class Foot:
+    """A point contact on a link."""
+
+    name: str
+    link: str
+    anchor: Anchor = "bottom"
+
+
+@dataclass(frozen=True)
+class SegmentParameters:
+    """Per-link dimensions of one subject (arrays in link order)."""
+
+    subject: str
+    length: np.ndarray
+    mass: np.ndarray
+    radius: np.ndarray
+
+    @property
+    def total_mass(self) -> float:
+        """Total body mass (kg)."""
+        return float(np.sum(self.mass))
+
+
+@dataclass
+class Skeleton:
+    """A multibody model: links in topological order (parents first), markers and feet."""
+
+    name: str
+    links: list[Link]
+    markers: list[Marker]
+    feet: list[Foot]
+    subjects: dict[str, dict[str, tuple[float, float, float]]] = field(default_factory=dict)
+    default_subject: str | None = None
+    gravity: float = 9.81
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        names = [lk.name for lk in self.links]
+        if len(set(names)) != len(names):
+            raise ModelError(f"{self.source}: duplicate link names in {names}")
+        seen: set[str] = set()
+        for lk in self.links:
+            if lk.parent is None:
+                if seen:
+                    raise ModelError(f"{self.source}: only the first link may be the root")
+            elif lk.parent not in seen:
+                raise ModelError(
+                    f"{self.source}: link {lk.name!r} has parent {lk.parent!r}, which must be "
+                    "defined before it"
+                )
+            seen.add(lk.name)
+        if self.links[0].joint.type != "free":
+            raise ModelError(f"{self.source}: the root link needs a joint of type 'free'")
+        for item in [*self.markers, *self.feet]:
+            if item.link not in seen:
+                raise ModelError(f"{self.source}: {item.name!r} refers to unknown link {item.link!r}")
+
+    @property
+    def link_names(self) -> list[str]:
+        """Link names in order."""
+        return [lk.name for lk in self.links]
+
+    @property
+    def marker_names(self) -> list[str]:
+        """Marker (keypoint) names in order."""
+        return [m.name for m in self.markers]
+
+    @property
+    def foot_names(self) -> list[str]:
+        """Foot names in order."""
+        return [f.name for f in self.feet]
+
+    @property
+    def dof_names(self) -> list[str]:
+        """Generalised coordinate names: base translation and rotation, then joint angles."""
+        return [n for lk in self.links for n in lk.joint.dof_names]
+
+    @property
+    def joint_angle_names(self) -> list[str]:
+        """Names of the joint angles (all coordinates except those of the floating base)."""
+        return [n for lk in self.links[1:] for n in lk.joint.dof_names]
+
+    @property
+    def n_dof(self) -> int:
+        """Number of generalised coordinates."""
+        return sum(lk.joint.n_dof for lk in self.links)
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bound of each generalised coordinate."""
+        return np.array([v for lk in self.links for v in lk.joint.lower])
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bound of each generalised coordinate."""
+        return np.array([v for lk in self.links for v in lk.joint.upper])
+
+    @property
+    def motion_sd(self) -> np.ndarray:
+        """Motion-prior standard deviation of each generalised coordinate."""
+        return np.array([v for lk in self.links for v in lk.joint.motion_sd])
+
+    @property
+    def marker_sigma(self) -> np.ndarray:
+        """Per-marker detection uncertainty (px)."""
+        return np.array([m.sigma_px for m in self.markers])
+
+    def parameters(self, subject: str | None = None) -> SegmentParameters:
+        """Segment dimensions of a subject.
+
+        Parameters
+        ----------
+        subject : str, optional
+            A subject of the model file, or ``"default"`` / None for the model's default.
+
+        Raises
+        ------
+        ModelError
+            If the subject is unknown or a link has no dimensions.
+        """
+        key = self.default_subject if subject in (None, "default") else subject
+        if key not in self.subjects:
+            known = ", ".join(sorted(self.subjects))
+            raise ModelError(
+                f"{self.source}: unknown subject {subject!r} for model {self.name!r}; known "
+                f"subjects: {known} (or 'default' for the generic {self.default_subject!r})"
+            )
+        table = self.subjects[key]
+        rows = []
+        for name in self.link_names:
+            row = table.get(name) or next(
+                (v for k, v in table.items() if _pattern_matches(k, name)), None
+            )
+            if row is None:
+                raise ModelError(f"{self.source}: subject {key!r} has no dimensions for {name!r}")
+            rows.append(row)
+        arr = np.asarray(rows, dtype=float)
+        return SegmentParameters(str(key), arr[:, 0], arr[:, 1], arr[:, 2])
+
+
+def _pattern_matches(pattern: str, name: str) -> bool:
+    return len(pattern) == len(name) and all(p in ("*", c) for p, c in zip(pattern, name, strict=True))
+
+
+_OPS = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+    ast.USub: operator.neg,
+    ast.UAdd: operator.pos,
+}
+
+
+def evaluate_expression(expr: str | float, names: dict[str, Any]) -> Any:
+    """Evaluate a small arithmetic expression (``+ - * /``, numbers, ``pi``, ``inf``, ``names``).
+
+    Works with numbers and CasADi symbols alike, so offsets such as ``"-length/2"`` can stay
+    symbolic in the link dimensions.
+    """
+    if not isinstance(expr, str):
+        return float(expr)
+    env = {"pi": math.pi, "inf": math.inf, **names}
+
+    def walk(node: ast.AST) -> Any:
+        if isinstance(node, ast.Expression):
+            return walk(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, int | float):
+            return float(node.value)
+        if isinstance(node, ast.Name) and node.id in env:
+            return env[node.id]
+        if isinstance(node, ast.BinOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](walk(node.left), walk(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
+            return _OPS[type(node.op)](walk(node.operand))
+        raise ModelError(f"unsupported expression {expr!r} (allowed: numbers, + - * /, {list(env)})")
+
+    try:
+        return walk(ast.parse(expr, mode="eval"))
+    except SyntaxError as err:
+        raise ModelError(f"cannot parse expression {expr!r}: {err.msg}") from err
+
+
+def _alignment(text: str, where: str) -> tuple[float, float, float]:
+    if len(text) != 2 or text[0] not in "+-" or text[1] not in AXES:
+        raise ModelError(f"{where}: alignment {text!r} must be one of +x, -x, +y, -y, +z, -z")
+    vec = [0.0, 0.0, 0.0]
+    vec[AXES[text[1]]] = 1.0 if text[0] == "+" else -1.0
+    return (vec[0], vec[1], vec[2])
+
+
+def _parse_joint(raw: dict[str, Any], where: str) -> Joint:
+    jtype = raw.get("type")
+    if jtype not in _N_AXES:
+        raise ModelError(f"{where}: joint type {jtype!r} must be one of {list(_N_AXES)}")
+    axes = tuple(raw.get("axes", ["z", "y", "x"] if jtype in ("free", "ball") else []))
+    if len(axes) != _N_AXES[jtype] or any(a not in AXES for a in axes):
+        raise ModelError(f"{where}: a {jtype} joint needs {_N_AXES[jtype]} axes from x, y, z")
+    n = len(axes) + (3 if jtype == "free" else 0)
+    limits = raw.get("limits", [["-inf", "inf"]] * len(axes))
+    if len(limits) != len(axes):
+        raise ModelError(f"{where}: joint limits need one [lower, upper] per axis ({len(axes)})")
+    bounds = [(-math.inf, math.inf)] * (n - len(axes)) + [
+        (evaluate_expression(lo, {}), evaluate_expression(hi, {})) for lo, hi in limits
+    ]
+    sd = [float(v) for v in raw.get("motion_sd", [0.0] * n)]
+    if len(sd) != n:
+        raise ModelError(f"{where}: motion_sd needs {n} values")
+    return Joint(
+        name=str(raw.get("name", where)),
+        type=jtype,
+        axes=axes,
+        lower=tuple(b[0] for b in bounds),
+        upper=tuple(b[1] for b in bounds),
+        motion_sd=tuple(sd),
+    )
+
+
+def _offset(raw: Any, where: str) -> tuple[Any, Any, Any]:
+    off = raw if raw is not None else [0.0, 0.0, 0.0]
+    if len(off) != 3:
+        raise ModelError(f"{where}: offset must have 3 entries")
+    return tuple(o if isinstance(o, str) else float(o) for o in off)  # type: ignore[return-value]
+
+
+def _anchor(raw: Any, where: str) -> Anchor:
+    if raw not in ("top", "com", "bottom"):
+        raise ModelError(f"{where}: anchor {raw!r} must be 'top', 'com' or 'bottom'")
+    return raw
+
+
+def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton:
+    """Build a :class:`Skeleton` from the parsed contents of a model file."""
+    try:
+        model = data.get("model", {})
+        links = []
+        for i, raw in enumerate(data["links"]):
+            where = f"{source}: links[{i}] ({raw.get('name', '?')})"
+            attach = raw.get("attach")
+            links.append(
+                Link(
+                    name=str(raw["name"]),
+                    parent=raw.get("parent"),
+                    alignment=_alignment(raw.get("alignment", "-z"), where),
+                    joint=_parse_joint(raw["joint"], where),
+                    attach=None
+                    if attach is None
+                    else Attachment(
+                        _anchor(attach.get("anchor", "bottom"), where),
+                        _offset(attach.get("offset"), where),
+                    ),
+                )
+            )
+        markers = [
+            Marker(
+                name=str(m["name"]),
+                link=str(m["link"]),
+                anchor=_anchor(m.get("anchor", "com"), f"{source}: marker {m['name']}"),
+                offset=_offset(m.get("offset"), f"{source}: marker {m['name']}"),
+                sigma_px=float(m.get("sigma_px", 5.0)),
+            )
+            for m in data.get("markers", [])
+        ]
+        feet = [
+            Foot(str(f["name"]), str(f["link"]), _anchor(f.get("anchor", "bottom"), source))
+            for f in data.get("feet", [])
+        ]
+        subjects = {
+            str(name): {str(k): tuple(float(x) for x in v) for k, v in table.items()}
+            for name, table in data.get("subjects", {}).items()
+        }
+    except KeyError as err:
+        raise ModelError(f"{source}: missing field {err.args[0]!r}") from err
+    return Skeleton(
+        name=str(model.get("name", Path(source).stem)),
+        links=links,
+        markers=markers,
+        feet=feet,
+        subjects=subjects,  # type: ignore[arg-type]
+        default_subject=model.get("default_subject", next(iter(subjects), None)),
+        gravity=float(model.get("gravity", 9.81)),
+        source=source,
+    )
+
+
+def load_skeleton(model: str | Path = "cheetah") -> Skeleton:
+    """Load a body model: a preset name (``"cheetah"``) or a ``.toml`` / ``.yaml`` file.
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, malformed or inconsistent.
+    """
+    path = Path(model)
+    if path.suffix.lower() in (".toml", ".yaml", ".yml"):
+        if not path.is_file():
+            raise ModelError(f"{path}: model file not found")
+        text, source = path.read_text(), str(path)
+    else:
+        preset = resources.files("wildmotion.presets") / f"{model}.toml"
+        if not preset.is_file():
+            raise ModelError(f"unknown model preset {str(model)!r}; give a .toml or .yaml model file")
+        text, source = preset.read_text(), f"preset {model}"
+        path = Path(f"{model}.toml")
+    try:
+        data = yaml.safe_load(text) if path.suffix.lower() in (".yaml", ".yml") else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
+        raise ModelError(f"{source}: malformed model file: {err}") from err
+    return skeleton_from_dict(data, source)
