@@ -1,0 +1,351 @@
+"""Kinematic full-trajectory estimation (FTE): one sparse NLP over the whole trajectory.
+
+The decision variables are the generalised coordinates of the skeleton at every frame (floating
+base plus relative joint angles, joint limits as bounds). The cost is a robust reprojection term
+per camera and keypoint plus the constant-acceleration motion prior. Solvers are built once per
+problem structure (skeleton, number of frames, camera models) and reused: camera parameters,
+detections, weights, segment dimensions and the frame rate are NLP parameters.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from wildmotion.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
+from wildmotion.errors import SolverError
+from wildmotion.estimation.costs import robust_loss, third_difference
+from wildmotion.estimation.initialise import initial_coordinates, triangulate
+from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
+from wildmotion.skeleton.spec import SegmentParameters, Skeleton
+
+log = logging.getLogger(__name__)
+import os
+EXPAND = os.environ.get("WM_EXPAND", "1") == "1"
+
+
+@dataclass(frozen=True)
+class FteOptions:
+    """Options of the kinematic FTE.
+
+    Attributes
+    ----------
+    likelihood_threshold : float
+        Detections with a likelihood at or below this are ignored (DeepLabCut's usual 0.5).
+    loss_thresholds : tuple of float
+        Robust loss thresholds ``(a, b, c)`` in units of the keypoint sigma.
+    camera_weights : dict of str to float, optional
+        Per-camera multiplier of the reprojection weights (default 1 for every camera).
+    sigma_scale : float
+        Multiplier of every keypoint sigma of the model.
+    motion_prior_weight : float
+        Multiplier of the constant-acceleration prior.
+    inlier_px : float
+        Triangulation: reprojection error under which a camera agrees with a point (px).
+    ik_sigma_m : float
+        Inverse kinematics: 3D point uncertainty (m).
+    max_iter : int
+        IPOPT iteration limit.
+    tol : float
+        IPOPT convergence tolerance.
+    """
+
+    likelihood_threshold: float = 0.5
+    loss_thresholds: tuple[float, float, float] = (3.0, 10.0, 20.0)
+    camera_weights: dict[str, float] | None = None
+    sigma_scale: float = 1.0
+    motion_prior_weight: float = 1.0
+    inlier_px: float = 15.0
+    ik_sigma_m: float = 0.03
+    max_iter: int = 1000
+    tol: float = 1e-6
+
+    def to_dict(self) -> dict[str, Any]:
+        """Options as a plain dict (for provenance)."""
+        return asdict(self)
+
+
+@dataclass
+class SolveStats:
+    """What one IPOPT run reported."""
+
+    status: str
+    success: bool
+    iterations: int
+    objective: float
+    build_time_s: float
+    solve_time_s: float
+
+
+@dataclass
+class FteResult:
+    """Result of :func:`fit_fte`."""
+
+    q: np.ndarray
+    positions: np.ndarray
+    initial_points: np.ndarray
+    stats: SolveStats
+    ik_stats: SolveStats
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
+    return {
+        "expand": EXPAND,
+        "print_time": False,
+        "ipopt": {
+            "print_level": 5 if verbose else 0,
+            "max_iter": max_iter,
+            "tol": tol,
+            "acceptable_tol": 1e-4,
+            "acceptable_iter": 10,
+            "linear_solver": "mumps",
+            "mu_strategy": "adaptive",
+            "sb": "yes",
+        },
+    }
+
+
+class _CachedSolver:
+    """An IPOPT solver of one problem structure, with its parameter layout."""
+
+    def __init__(self, solver: ca.Function, build_time_s: float) -> None:
+        self.solver = solver
+        self.build_time_s = build_time_s
+        self.uses = 0
+
+    def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray):
+        t0 = time.perf_counter()
+        sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx)
+        elapsed = time.perf_counter() - t0
+        st = self.solver.stats()
+        status = str(st.get("return_status", "unknown"))
+        stats = SolveStats(
+            status=status,
+            success=bool(st.get("success", False))
+            or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
+            iterations=int(st.get("iter_count", -1)),
+            objective=float(sol["f"]),
+            build_time_s=self.build_time_s if self.uses == 0 else 0.0,
+            solve_time_s=elapsed,
+        )
+        self.uses += 1
+        return np.asarray(sol["x"]).ravel(), stats
+
+
+_SOLVERS: dict[tuple, tuple[Skeleton, _CachedSolver]] = {}
+
+
+def _cached(key: tuple, skeleton: Skeleton, build) -> _CachedSolver:
+    entry = _SOLVERS.get(key)
+    if entry is None or entry[0] is not skeleton:
+        t0 = time.perf_counter()
+        solver = build()
+        entry = (skeleton, _CachedSolver(solver, time.perf_counter() - t0))
+        _SOLVERS[key] = entry
+    return entry[1]
+
+
+def _prior_cost(qmat: ca.MX, prior_w: ca.MX, fps: ca.MX) -> ca.MX:
+    acc = third_difference(qmat, fps)
+    return ca.sumsqr(acc * ca.repmat(prior_w, 1, acc.shape[1]))
+
+
+def _reprojection_solver(
+    skeleton: Skeleton,
+    n_frames: int,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    ipopt: dict[str, Any],
+) -> ca.Function:
+    n_dof, n_links, n_mk, n_cam = skeleton.n_dof, len(skeleton.links), len(skeleton.markers), len(models)
+    fk = kinematic_functions(skeleton).markers
+    q = ca.SX.sym("q", n_dof)
+    cams = ca.SX.sym("cams", N_CAMERA_PARAMS, n_cam)
+    y = ca.SX.sym("y", 2, n_cam * n_mk)
+    w = ca.SX.sym("w", 1, n_cam * n_mk)
+    length = ca.SX.sym("length", n_links)
+    radius = ca.SX.sym("radius", n_links)
+    pts = fk(q, length, radius)
+    cost = 0
+    for c, model in enumerate(models):
+        u, v = project_xyz(pts[0, :], pts[1, :], pts[2, :], cams[:, c], model)
+        cols = slice(c * n_mk, (c + 1) * n_mk)
+        e2 = ((u - y[0, cols]) ** 2 + (v - y[1, cols]) ** 2) * w[0, cols] ** 2
+        cost += ca.sum2(robust_loss(e2, *thresholds))
+    per_frame = ca.Function("reprojection_cost", [q, cams, y, w, length, radius], [cost])
+
+    qmat = ca.MX.sym("Q", n_dof, n_frames)
+    p_cams = ca.MX.sym("cams", N_CAMERA_PARAMS, n_cam)
+    p_y = ca.MX.sym("Y", 2, n_cam * n_mk * n_frames)
+    p_w = ca.MX.sym("W", 1, n_cam * n_mk * n_frames)
+    p_len = ca.MX.sym("length", n_links)
+    p_rad = ca.MX.sym("radius", n_links)
+    p_prior = ca.MX.sym("prior", n_dof)
+    p_fps = ca.MX.sym("fps")
+    mapped = per_frame.map(n_frames, "serial")
+    data = ca.sum2(mapped(qmat, p_cams, p_y, p_w, p_len, p_rad))
+    f = data + _prior_cost(qmat, p_prior, p_fps)
+    p = ca.vertcat(ca.vec(p_cams), ca.vec(p_y), ca.vec(p_w), p_len, p_rad, p_prior, p_fps)
+    return ca.nlpsol("fte", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
+
+
+def _ik_solver(
+    skeleton: Skeleton, n_frames: int, thresholds: tuple[float, float, float], ipopt: dict[str, Any]
+) -> ca.Function:
+    n_dof, n_links, n_mk = skeleton.n_dof, len(skeleton.links), len(skeleton.markers)
+    fk = kinematic_functions(skeleton).markers
+    q = ca.SX.sym("q", n_dof)
+    target = ca.SX.sym("target", 3, n_mk)
+    w = ca.SX.sym("w", 1, n_mk)
+    length = ca.SX.sym("length", n_links)
+    radius = ca.SX.sym("radius", n_links)
+    d = fk(q, length, radius) - target
+    e2 = ca.sum1(d**2) * w**2
+    per_frame = ca.Function("ik_cost", [q, target, w, length, radius], [ca.sum2(robust_loss(e2, *thresholds))])
+    qmat = ca.MX.sym("Q", n_dof, n_frames)
+    p_t = ca.MX.sym("T", 3, n_mk * n_frames)
+    p_w = ca.MX.sym("W", 1, n_mk * n_frames)
+    p_len = ca.MX.sym("length", n_links)
+    p_rad = ca.MX.sym("radius", n_links)
+    p_prior = ca.MX.sym("prior", n_dof)
+    p_fps = ca.MX.sym("fps")
+    data = ca.sum2(per_frame.map(n_frames, "serial")(qmat, p_t, p_w, p_len, p_rad))
+    f = data + _prior_cost(qmat, p_prior, p_fps)
+    p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_fps)
+    return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
+
+
+def _bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    lb = np.tile(skeleton.lower, n_frames)
+    ub = np.tile(skeleton.upper, n_frames)
+    return np.where(np.isfinite(lb), lb, -1e20), np.where(np.isfinite(ub), ub, 1e20)
+
+
+def _prior_weights(skeleton: Skeleton, scale: float) -> np.ndarray:
+    sd = skeleton.motion_sd
+    return np.where(sd > 0, np.sqrt(scale) / np.where(sd > 0, sd, 1.0), 0.0)
+
+
+def _clip_to_bounds(q: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    margin = 1e-3
+    lo, hi = skeleton.lower + margin, skeleton.upper - margin
+    return np.clip(q, np.minimum(lo, hi), np.maximum(lo, hi))
+
+
+def reprojection_weights(
+    skeleton: Skeleton,
+    rig: CameraRig,
+    likelihood: np.ndarray,
+    detections: np.ndarray,
+    options: FteOptions,
+) -> np.ndarray:
+    """Weight ``(N, C, M)`` of each detection: camera weight / keypoint sigma, 0 if unused."""
+    cam_w = np.array([(options.camera_weights or {}).get(n, 1.0) for n in rig.names])
+    sigma = skeleton.marker_sigma * options.sigma_scale
+    used = (likelihood > options.likelihood_threshold) & np.isfinite(detections).all(axis=-1)
+    return np.where(used, cam_w[None, :, None] / sigma[None, None, :], 0.0)
+
+
+def fit_fte(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    fps: float,
+    options: FteOptions | None = None,
+    verbose: bool = False,
+) -> FteResult:
+    """Kinematic FTE of one trial.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Body model; ``detections`` are in its marker order.
+    params : SegmentParameters
+        The subject's segment dimensions.
+    rig : CameraRig
+        Calibrated cameras.
+    detections : numpy.ndarray
+        ``(N, C, M, 2)`` pixels, NaN where missing.
+    likelihood : numpy.ndarray
+        ``(N, C, M)`` detection confidence.
+    fps : float
+        Frame rate (Hz).
+    options : FteOptions, optional
+        Estimator options.
+    verbose : bool
+        Print IPOPT's per-iteration log.
+
+    Returns
+    -------
+    FteResult
+        Coordinates, marker positions, the triangulated initial points and solver statistics.
+
+    Raises
+    ------
+    SolverError
+        If IPOPT does not converge.
+    """
+    options = options or FteOptions()
+    n_frames, n_cam, n_mk, _ = detections.shape
+    timings: dict[str, float] = {}
+    ipopt = _ipopt_options(options.max_iter, options.tol, verbose)
+
+    t0 = time.perf_counter()
+    points = triangulate(rig, detections, likelihood, options.likelihood_threshold, options.inlier_px)
+    q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
+    timings["triangulation_s"] = time.perf_counter() - t0
+
+    lbx, ubx = _bounds(skeleton, n_frames)
+    prior_w = _prior_weights(skeleton, options.motion_prior_weight)
+
+    ik_key = ("ik", skeleton.name, n_frames, options.loss_thresholds, options.max_iter, options.tol, verbose)
+    ik = _cached(ik_key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt))
+    finite = np.isfinite(points).all(axis=-1)
+    target = np.where(finite[..., None], points, 0.0)
+    w_ik = np.where(finite, 1.0 / options.ik_sigma_m, 0.0)
+    p_ik = np.concatenate(
+        [target.transpose(2, 0, 1).reshape(3, -1).ravel("F"), w_ik.ravel(), params.length,
+         params.radius, prior_w, [fps]]
+    )
+    x_ik, ik_stats = ik.solve(q0.ravel(), p_ik, lbx, ubx)
+    timings["ik_build_s"] = ik_stats.build_time_s
+    timings["ik_solve_s"] = ik_stats.solve_time_s
+    log.info("inverse kinematics: %s in %d iterations", ik_stats.status, ik_stats.iterations)
+
+    key = ("fte", skeleton.name, n_frames, rig.models, options.loss_thresholds, options.max_iter,
+           options.tol, verbose)
+    fte = _cached(
+        key, skeleton,
+        lambda: _reprojection_solver(skeleton, n_frames, rig.models, options.loss_thresholds, ipopt),
+    )
+    weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
+    y = np.where(weights[..., None] > 0, detections, 0.0)
+    p = np.concatenate(
+        [rig.params().T.ravel("F"), y.reshape(-1, 2).T.ravel("F"), weights.ravel(),
+         params.length, params.radius, prior_w, [fps]]
+    )
+    x, stats = fte.solve(x_ik, p, lbx, ubx)
+    timings["build_s"] = stats.build_time_s + ik_stats.build_time_s
+    timings["solve_s"] = stats.solve_time_s + ik_stats.solve_time_s
+    if not stats.success:
+        raise SolverError(
+            f"FTE did not converge: IPOPT returned {stats.status} after {stats.iterations} "
+            f"iterations (max_iter={options.max_iter}); nothing was written"
+        )
+    q = x.reshape(n_frames, skeleton.n_dof)
+    return FteResult(
+        q=q,
+        positions=marker_positions(skeleton, q, params),
+        initial_points=points,
+        stats=stats,
+        ik_stats=ik_stats,
+        timings=timings,
+    )

@@ -1,0 +1,593 @@
+"""Evaluation metrics: each one a small pure function with its definition in the docstring.
+
+The metric functions take numpy arrays and return numbers or tables; :func:`evaluate_estimate`
+applies them to an estimate dataset (layout in :mod:`wildmotion.io.estimate`) and collects the
+results in an :class:`EvaluationReport`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+#: Name of the row of :func:`reprojection_stats` that pools all views.
+ALL_VIEWS = "all"
+
+
+def _nanmean(values: np.ndarray, axis: int | None = None) -> Any:
+    """Mean ignoring NaN; NaN (without a warning) where there is nothing to average."""
+    values = np.asarray(values, dtype=float)
+    finite = np.isfinite(values)
+    count = finite.sum(axis=axis)
+    total = np.where(finite, values, 0.0).sum(axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _norm_stats(norms: np.ndarray) -> dict[str, float]:
+    """``n``, mean, median and 90th percentile of a 1-D array of finite values."""
+    if norms.size == 0:
+        return {"n": 0, "mean": math.nan, "median": math.nan, "p90": math.nan}
+    return {
+        "n": int(norms.size),
+        "mean": float(np.mean(norms)),
+        "median": float(np.median(norms)),
+        "p90": float(np.percentile(norms, 90)),
+    }
+
+
+def reprojection_stats(
+    residual: np.ndarray,
+    likelihood: np.ndarray | None,
+    threshold: float = 0.5,
+    views: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """Summarise reprojection residuals per view and over all views.
+
+    For every detection ``(frame, view, keypoint)`` the error is the Euclidean norm
+    ``e = ||r_uv||_2`` (px) of its residual ``r_uv = projection - detection``. Only detections
+    with ``likelihood > threshold`` and a finite residual are counted. For each view and for all
+    views pooled (row ``"all"``) the table gives ``n`` (number of detections), ``mean``,
+    ``median`` and ``p90`` (90th percentile, linear interpolation) of ``e``; NaN where ``n = 0``.
+
+    Parameters
+    ----------
+    residual : numpy.ndarray
+        Residuals ``(frame, view, keypoint, 2)`` in px, NaN where there is no detection.
+    likelihood : numpy.ndarray or None
+        Detection confidences ``(frame, view, keypoint)``; None counts every finite residual.
+    threshold : float, optional
+        Likelihood threshold (strict), by default 0.5.
+    views : sequence of str, optional
+        View names, by default ``"0"``, ``"1"``, ...
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``view`` (each view, then ``"all"``), columns ``n``, ``mean``, ``median``, ``p90``.
+    """
+    res = np.asarray(residual, dtype=float)
+    if res.ndim != 4 or res.shape[-1] != 2:
+        raise ValueError(f"residual must have shape (frame, view, keypoint, 2), got {res.shape}")
+    norms = np.linalg.norm(res, axis=-1)
+    valid = np.isfinite(norms)
+    if likelihood is not None:
+        lik = np.asarray(likelihood, dtype=float)
+        if lik.shape != norms.shape:
+            raise ValueError(f"likelihood shape {lik.shape} does not match residual {norms.shape}")
+        with np.errstate(invalid="ignore"):
+            valid &= lik > threshold
+    n_views = res.shape[1]
+    names = [str(i) for i in range(n_views)] if views is None else [str(v) for v in views]
+    if len(names) != n_views:
+        raise ValueError(f"{len(names)} view names given for {n_views} views")
+    rows = {name: _norm_stats(norms[:, i][valid[:, i]]) for i, name in enumerate(names)}
+    rows[ALL_VIEWS] = _norm_stats(norms[valid])
+    table = pd.DataFrame.from_dict(rows, orient="index", columns=["n", "mean", "median", "p90"])
+    table["n"] = table["n"].astype(int)
+    table.index.name = "view"
+    return table
+
+
+def _check_positions(estimate: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    est = np.asarray(estimate, dtype=float)
+    ref = np.asarray(reference, dtype=float)
+    if est.shape != ref.shape or est.ndim != 3 or est.shape[-1] != 3:
+        raise ValueError(
+            f"positions must both have shape (frame, keypoint, 3), got {est.shape} and {ref.shape}"
+        )
+    return est, ref
+
+
+def _centre(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Subtract each frame's mean over the markers that are finite in both arrays."""
+    both = np.isfinite(est).all(-1) & np.isfinite(ref).all(-1)  # (frame, keypoint)
+    mask = both[..., None]
+    est_c = _nanmean(np.where(mask, est, np.nan), axis=1)  # (frame, 3)
+    ref_c = _nanmean(np.where(mask, ref, np.nan), axis=1)
+    return est - est_c[:, None, :], ref - ref_c[:, None, :]
+
+
+def keypoint_position_errors(
+    estimate_positions: np.ndarray, reference_positions: np.ndarray, centred: bool = False
+) -> np.ndarray:
+    """Mean position error of each keypoint, in mm.
+
+    ``d_kj = ||X_kj - Y_kj||_2`` for frame ``k`` and keypoint ``j``; the error of keypoint ``j``
+    is ``1000 * mean_k d_kj`` over the frames where both positions are finite (NaN if none).
+    With ``centred=True`` each array first has, per frame, its mean over the keypoints that
+    are finite in both arrays subtracted (the MPJPE convention).
+
+    Parameters
+    ----------
+    estimate_positions, reference_positions : numpy.ndarray
+        Positions ``(frame, keypoint, 3)`` in metres, NaN where unknown.
+    centred : bool, optional
+        Remove each frame's mean position first, by default False.
+
+    Returns
+    -------
+    numpy.ndarray
+        Error per keypoint ``(keypoint,)`` in mm.
+    """
+    est, ref = _check_positions(estimate_positions, reference_positions)
+    if centred:
+        est, ref = _centre(est, ref)
+    dist = np.linalg.norm(est - ref, axis=-1)
+    return 1000.0 * _nanmean(dist, axis=0)
+
+
+def mpe(estimate_positions: np.ndarray, reference_positions: np.ndarray) -> float:
+    """Mean position error (MPE) in mm.
+
+    ``MPE = mean_j (1000 * mean_k ||X_kj - Y_kj||_2)``: the mean over keypoints ``j`` of each
+    keypoint's mean Euclidean distance over frames ``k`` (see :func:`keypoint_position_errors`),
+    ignoring NaN (a pair with a NaN is skipped; a keypoint with no valid frame is left out).
+
+    Parameters
+    ----------
+    estimate_positions, reference_positions : numpy.ndarray
+        Positions ``(frame, keypoint, 3)`` in metres.
+
+    Returns
+    -------
+    float
+        MPE in mm (NaN if no pair is valid).
+    """
+    return float(_nanmean(keypoint_position_errors(estimate_positions, reference_positions)))
+
+
+def mpjpe(estimate_positions: np.ndarray, reference_positions: np.ndarray) -> float:
+    """Mean per-joint position error (MPJPE) in mm: the MPE after centring each frame.
+
+    From both arrays, each frame's mean position over the keypoints finite in both arrays is
+    subtracted; then ``MPJPE = mean_j (1000 * mean_k ||X'_kj - Y'_kj||_2)`` ignoring NaN, as
+    in :func:`mpe`.
+
+    Parameters
+    ----------
+    estimate_positions, reference_positions : numpy.ndarray
+        Positions ``(frame, keypoint, 3)`` in metres.
+
+    Returns
+    -------
+    float
+        MPJPE in mm (NaN if no pair is valid).
+    """
+    errors = keypoint_position_errors(estimate_positions, reference_positions, centred=True)
+    return float(_nanmean(errors))
+
+
+class PCKResult(NamedTuple):
+    """Result of :func:`pck`: fraction of correct keypoints and number evaluated."""
+
+    fraction: float
+    count: int
+
+
+def _pck_masks(
+    pred_uv: np.ndarray, label_uv: np.ndarray, nose: int, eyes: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masks ``(evaluated, correct)`` of shape ``(..., keypoint)`` and ``eligible`` ``(...)``."""
+    pred = np.asarray(pred_uv, dtype=float)
+    lab = np.asarray(label_uv, dtype=float)
+    if pred.shape != lab.shape or pred.ndim < 2 or pred.shape[-1] != 2:
+        raise ValueError(
+            f"pred_uv and label_uv must both have shape (..., keypoint, 2), got {pred.shape} "
+            f"and {lab.shape}"
+        )
+    eyes = list(eyes)
+    if not eyes:
+        raise ValueError("at least one eye keypoint index is needed")
+    labelled = np.isfinite(lab).all(axis=-1)
+    nose_uv = lab[..., nose, :]
+    eye_dist = np.stack([np.linalg.norm(lab[..., e, :] - nose_uv, axis=-1) for e in eyes], -1)
+    ref_length = _nanmean(eye_dist, axis=-1)
+    eligible = labelled[..., nose] & labelled[..., eyes].any(axis=-1)
+    evaluated = labelled & eligible[..., None]
+    err = np.linalg.norm(pred - lab, axis=-1)
+    with np.errstate(invalid="ignore"):
+        correct = evaluated & (err < ref_length[..., None])
+    return evaluated, correct, eligible
+
+
+def pck(pred_uv: np.ndarray, label_uv: np.ndarray, nose: int, eyes: Sequence[int]) -> PCKResult:
+    """Percentage of correct keypoints (PCK) with the nose-eye length as threshold.
+
+    Paper definition: a labelled keypoint is correct if its reprojection error
+    ``||pred_uv - label_uv||_2`` (px) is smaller than the nose-eye segment length ``L`` in px,
+    measured on the labels of the same image. Only images (e.g. ``(frame, view)``) where the nose
+    and at least one eye are labelled are evaluated, and in them every labelled keypoint
+    (the nose and eyes included). The paper does not say how two visible eyes are combined:
+    here ``L`` is the mean of the two nose-eye distances (with one eye visible, that eye's
+    distance). A labelled keypoint without a prediction (NaN) counts as incorrect.
+
+    Parameters
+    ----------
+    pred_uv : numpy.ndarray
+        Predicted (reprojected) pixels ``(..., keypoint, 2)``.
+    label_uv : numpy.ndarray
+        Labelled pixels, same shape, NaN where not labelled.
+    nose : int
+        Index of the nose along the keypoint axis.
+    eyes : sequence of int
+        Indices of the eyes (one or two).
+
+    Returns
+    -------
+    PCKResult
+        ``fraction`` correct (0-1, NaN if nothing is evaluated) and ``count`` of keypoints
+        evaluated.
+    """
+    evaluated, correct, _ = _pck_masks(pred_uv, label_uv, nose, eyes)
+    count = int(evaluated.sum())
+    fraction = float(correct.sum()) / count if count else math.nan
+    return PCKResult(fraction, count)
+
+
+def align_frames(a: xr.Dataset, b: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
+    """Restrict two datasets to the frames (and keypoints) they share, matched by label.
+
+    Frames keep the order of ``a``; keypoints too (only where both datasets have a
+    ``keypoint`` coordinate). Other dimensions are left alone.
+
+    Parameters
+    ----------
+    a, b : xarray.Dataset
+        Datasets with a ``frame`` coordinate.
+
+    Returns
+    -------
+    tuple of xarray.Dataset
+        ``a`` and ``b`` on the common frames and keypoints, in the same order.
+
+    Raises
+    ------
+    ValueError
+        If they have no frame or no keypoint in common.
+    """
+    frames_b = set(b["frame"].values.tolist())
+    frames = [f for f in a["frame"].values.tolist() if f in frames_b]
+    if not frames:
+        raise ValueError("the datasets have no frame in common")
+    sel: dict[str, list[Any]] = {"frame": frames}
+    if "keypoint" in a.coords and "keypoint" in b.coords:
+        kp_b = {str(k) for k in b["keypoint"].values}
+        keypoints = [k for k in a["keypoint"].values if str(k) in kp_b]
+        if not keypoints:
+            raise ValueError("the datasets have no keypoint in common")
+        sel["keypoint"] = keypoints
+    return a.sel(sel), b.sel(sel)
+
+
+@dataclass
+class EvaluationReport:
+    """Metrics of one estimate.
+
+    Attributes
+    ----------
+    trial : str
+        Trial name (estimate attr ``trial``).
+    method : str
+        Estimation method (estimate attr ``method``).
+    likelihood_threshold : float
+        Detections with likelihood above this count in ``reprojection``.
+    n_frames : int
+        Frames in the estimate.
+    reprojection : pandas.DataFrame
+        :func:`reprojection_stats` of the estimate's residuals: index ``view`` (each view, then
+        ``"all"``), columns ``n``, ``mean``, ``median``, ``p90`` (px).
+    reference_method : str or None
+        Method of the reference the positions were compared with.
+    n_frames_compared : int or None
+        Frames shared with the reference.
+    mpe_mm, mpjpe_mm : float or None
+        :func:`mpe` and :func:`mpjpe` against the reference (mm).
+    position_per_keypoint : pandas.DataFrame or None
+        Index ``keypoint``; columns ``mpe_mm``, ``mpjpe_mm`` and ``n_frames`` (frames where both
+        positions are finite).
+    pck : float or None
+        :func:`pck` fraction (0-1) against hand labels.
+    pck_count : int or None
+        Keypoints evaluated by PCK.
+    pck_images : int or None
+        Images ``(frame, view)`` eligible for PCK.
+    pck_per_keypoint : pandas.DataFrame or None
+        Index ``keypoint``; columns ``n`` (evaluated) and ``fraction`` (correct).
+    grf : pandas.DataFrame or None
+        Reserved for ground-reaction-force metrics (not computed yet).
+    """
+
+    trial: str
+    method: str
+    likelihood_threshold: float
+    n_frames: int
+    reprojection: pd.DataFrame
+    reference_method: str | None = None
+    n_frames_compared: int | None = None
+    mpe_mm: float | None = None
+    mpjpe_mm: float | None = None
+    position_per_keypoint: pd.DataFrame | None = None
+    pck: float | None = None
+    pck_count: int | None = None
+    pck_images: int | None = None
+    pck_per_keypoint: pd.DataFrame | None = None
+    grf: pd.DataFrame | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-compatible dict (NaN becomes None).
+
+        Returns
+        -------
+        dict
+            Keys ``trial``, ``method``, ``likelihood_threshold``, ``n_frames``,
+            ``reprojection`` (``{view: {n, mean, median, p90}}``), ``position`` (None or
+            ``{reference_method, n_frames, mpe_mm, mpjpe_mm, per_keypoint: {keypoint: {...}}}``),
+            ``pck`` (None or ``{fraction, count, n_images, per_keypoint: {keypoint: {n,
+            fraction}}}``) and ``grf`` (None or ``{row: {column: value}}``).
+        """
+        out: dict[str, Any] = {
+            "trial": self.trial,
+            "method": self.method,
+            "likelihood_threshold": _json_number(self.likelihood_threshold),
+            "n_frames": int(self.n_frames),
+            "reprojection": _table_to_dict(self.reprojection),
+            "position": None,
+            "pck": None,
+            "grf": None if self.grf is None else _table_to_dict(self.grf),
+        }
+        if self.mpe_mm is not None:
+            out["position"] = {
+                "reference_method": self.reference_method,
+                "n_frames": self.n_frames_compared,
+                "mpe_mm": _json_number(self.mpe_mm),
+                "mpjpe_mm": _json_number(self.mpjpe_mm),
+                "per_keypoint": _table_to_dict(self.position_per_keypoint),
+            }
+        if self.pck is not None:
+            out["pck"] = {
+                "fraction": _json_number(self.pck),
+                "count": self.pck_count,
+                "n_images": self.pck_images,
+                "per_keypoint": _table_to_dict(self.pck_per_keypoint),
+            }
+        return out
+
+    def render(self, console: Console) -> None:
+        """Print the report as ``rich`` tables.
+
+        Parameters
+        ----------
+        console : rich.console.Console
+            Where to print.
+        """
+        from rich.table import Table
+
+        console.print(
+            f"[bold]{self.trial or 'estimate'}[/bold] ({self.method or 'unknown method'}), "
+            f"{self.n_frames} frames"
+        )
+        table = Table(title=f"Reprojection error (px), likelihood > {self.likelihood_threshold:g}")
+        for col in ("view", "n", "mean", "median", "p90"):
+            table.add_column(col, justify="left" if col == "view" else "right")
+        for view, row in self.reprojection.iterrows():
+            table.add_row(
+                str(view),
+                str(int(row["n"])),
+                *(_fmt(row[c]) for c in ("mean", "median", "p90")),
+            )
+        console.print(table)
+        if self.mpe_mm is not None and self.position_per_keypoint is not None:
+            console.print(
+                f"Position error vs {self.reference_method or 'reference'} over "
+                f"{self.n_frames_compared} frames: MPE {_fmt(self.mpe_mm)} mm, "
+                f"MPJPE {_fmt(self.mpjpe_mm)} mm"
+            )
+            table = Table(title="Position error per keypoint (mm)")
+            for col in ("keypoint", "MPE", "MPJPE", "frames"):
+                table.add_column(col, justify="left" if col == "keypoint" else "right")
+            for kp, row in self.position_per_keypoint.iterrows():
+                table.add_row(
+                    str(kp), _fmt(row["mpe_mm"]), _fmt(row["mpjpe_mm"]), str(int(row["n_frames"]))
+                )
+            console.print(table)
+        if self.pck is not None:
+            console.print(
+                f"PCK (nose-eye length): {_fmt(100 * self.pck)} % of {self.pck_count} keypoints "
+                f"in {self.pck_images} images"
+            )
+        if self.grf is not None:
+            table = Table(title="Ground reaction forces")
+            table.add_column("")
+            for col in self.grf.columns:
+                table.add_column(str(col), justify="right")
+            for idx, row in self.grf.iterrows():
+                table.add_row(str(idx), *(_fmt(v) for v in row))
+            console.print(table)
+
+
+def _fmt(value: Any) -> str:
+    """Format a number for the tables."""
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return "-" if not math.isfinite(value) else f"{value:.2f}"
+
+
+def _json_number(value: Any) -> Any:
+    """Python number, with NaN and infinities as None."""
+    if value is None:
+        return None
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _table_to_dict(table: pd.DataFrame | None) -> dict[str, dict[str, Any]] | None:
+    """``{row: {column: value}}`` with JSON-compatible values."""
+    if table is None:
+        return None
+    return {
+        str(idx): {str(col): _json_number(row[col]) for col in table.columns}
+        for idx, row in table.iterrows()
+    }
+
+
+def _project_labels(
+    estimate: xr.Dataset, labels: xr.DataArray
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Reproject the estimate into the labelled images: ``pred, label (frame, view, kp, 2)``."""
+    from wildmotion.io.estimate import rig_from_attr
+
+    if "cameras" not in estimate.attrs:
+        raise ValueError("the estimate has no 'cameras' attribute: cannot reproject for PCK")
+    rig = rig_from_attr(estimate.attrs["cameras"])
+    missing = {"frame", "view", "keypoint", "uv"} - set(labels.dims)
+    if missing:
+        raise ValueError(f"labels need dims (frame, view, keypoint, uv); missing {sorted(missing)}")
+    est_frames = set(estimate["frame"].values.tolist())
+    frames = [f for f in labels["frame"].values.tolist() if f in est_frames]
+    views = [str(v) for v in labels["view"].values if str(v) in rig.names]
+    est_kps = {str(k) for k in estimate["keypoint"].values}
+    keypoints = [str(k) for k in labels["keypoint"].values if str(k) in est_kps]
+    if not frames or not views or not keypoints:
+        raise ValueError(
+            "the labels share no frame, view or keypoint with the estimate "
+            f"({len(frames)} frames, {len(views)} views, {len(keypoints)} keypoints in common)"
+        )
+    lab = labels.sel(frame=frames, view=views, keypoint=keypoints)
+    if "uv" in lab.coords:
+        lab = lab.sel(uv=["u", "v"])
+    lab_uv = lab.transpose("frame", "view", "keypoint", "uv").values.astype(float)
+    pos = estimate["position"].sel(frame=frames, keypoint=keypoints)
+    pos = pos.transpose("frame", "keypoint", "space").sel(space=["x", "y", "z"]).values
+    pred_uv = np.stack([rig[v].project(pos) for v in views], axis=1)
+    return pred_uv, lab_uv, keypoints
+
+
+def evaluate_estimate(
+    estimate: xr.Dataset,
+    reference: xr.Dataset | None = None,
+    labels: xr.DataArray | None = None,
+    threshold: float = 0.5,
+    *,
+    nose: str = "nose",
+    eyes: Sequence[str] = ("r_eye", "l_eye"),
+) -> EvaluationReport:
+    """Evaluate an estimate.
+
+    - Always: :func:`reprojection_stats` of ``reprojection_residual`` (with ``likelihood`` and
+      ``threshold`` where the estimate has likelihoods).
+    - With ``reference``: :func:`mpe`, :func:`mpjpe` and :func:`keypoint_position_errors` of
+      ``position`` on the frames and keypoints both share (:func:`align_frames`).
+    - With ``labels``: :func:`pck` of ``position`` reprojected through the estimate's cameras
+      (attr ``cameras``) against the labels, on the frames, views and keypoints both share.
+
+    Parameters
+    ----------
+    estimate : xarray.Dataset
+        The estimate (layout in :mod:`wildmotion.io.estimate`).
+    reference : xarray.Dataset, optional
+        A dataset with ``position(frame, keypoint, space)`` in m, e.g. from
+        :func:`wildmotion.io.estimate.read_reference_npz`.
+    labels : xarray.DataArray, optional
+        Hand labels ``(frame, view, keypoint, uv)`` in px, NaN where not labelled; ``frame`` is
+        the camera-1 frame (as in the estimate) and ``view`` the camera name.
+    threshold : float, optional
+        Likelihood threshold of the reprojection statistics, by default 0.5.
+    nose : str, optional
+        Nose keypoint name for PCK, by default ``"nose"``.
+    eyes : sequence of str, optional
+        Eye keypoint names for PCK, by default ``("r_eye", "l_eye")``.
+
+    Returns
+    -------
+    EvaluationReport
+        The metrics; fields of the parts not computed are None.
+    """
+    residual = estimate["reprojection_residual"].transpose("frame", "view", "keypoint", "uv")
+    likelihood = None
+    if "likelihood" in estimate.data_vars:
+        likelihood = estimate["likelihood"].transpose("frame", "view", "keypoint").values
+    report = EvaluationReport(
+        trial=str(estimate.attrs.get("trial", "")),
+        method=str(estimate.attrs.get("method", "")),
+        likelihood_threshold=float(threshold),
+        n_frames=int(estimate.sizes["frame"]),
+        reprojection=reprojection_stats(
+            residual.values, likelihood, threshold, views=[str(v) for v in residual["view"].values]
+        ),
+    )
+    if reference is not None:
+        est, ref = align_frames(estimate, reference)
+        est_pos = est["position"].transpose("frame", "keypoint", "space").sel(space=["x", "y", "z"])
+        ref_pos = ref["position"].transpose("frame", "keypoint", "space").sel(space=["x", "y", "z"])
+        x, y = est_pos.values, ref_pos.values
+        both = np.isfinite(x).all(-1) & np.isfinite(y).all(-1)
+        report.reference_method = str(reference.attrs.get("method", "")) or None
+        report.n_frames_compared = int(est.sizes["frame"])
+        report.mpe_mm = mpe(x, y)
+        report.mpjpe_mm = mpjpe(x, y)
+        report.position_per_keypoint = pd.DataFrame(
+            {
+                "mpe_mm": keypoint_position_errors(x, y),
+                "mpjpe_mm": keypoint_position_errors(x, y, centred=True),
+                "n_frames": both.sum(axis=0).astype(int),
+            },
+            index=pd.Index([str(k) for k in est_pos["keypoint"].values], name="keypoint"),
+        )
+    if labels is not None:
+        pred_uv, lab_uv, keypoints = _project_labels(estimate, labels)
+        needed = [nose, *eyes]
+        absent = [k for k in needed if k not in keypoints]
+        if absent:
+            raise ValueError(
+                f"PCK needs the keypoints {needed}; not labelled or estimated: {absent}"
+            )
+        evaluated, correct, eligible = _pck_masks(
+            pred_uv, lab_uv, keypoints.index(nose), [keypoints.index(e) for e in eyes]
+        )
+        count = int(evaluated.sum())
+        report.pck = float(correct.sum()) / count if count else math.nan
+        report.pck_count = count
+        report.pck_images = int(eligible.sum())
+        n_kp = evaluated.sum(axis=(0, 1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            frac = np.where(n_kp > 0, correct.sum(axis=(0, 1)) / np.maximum(n_kp, 1), np.nan)
+        report.pck_per_keypoint = pd.DataFrame(
+            {"n": n_kp.astype(int), "fraction": frac},
+            index=pd.Index(keypoints, name="keypoint"),
+        )
+    return report
