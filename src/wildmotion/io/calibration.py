@@ -168,7 +168,9 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
         fisheye = entry.get("fisheye", False)
         if not isinstance(fisheye, bool):
             raise TrialError(f"{path}: field '{where}.fisheye': expected true or false")
-        matrix = _intrinsics(_field(entry, "matrix", path, f"{where}.matrix"), path, f"{where}.matrix")
+        matrix = _intrinsics(
+            _field(entry, "matrix", path, f"{where}.matrix"), path, f"{where}.matrix"
+        )
         dist_where = f"{where}.distortions"
         dist = np.asarray(
             _array(_field(entry, "distortions", path, dist_where), path, dist_where)
@@ -179,11 +181,16 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
             raise TrialError(
                 f"{path}: field '{dist_where}': expected {expected}, got {dist.size} values"
             )
-        rvec = _array(_field(entry, "rotation", path, f"{where}.rotation"), path,
-                      f"{where}.rotation", (3,))
+        rvec = _array(
+            _field(entry, "rotation", path, f"{where}.rotation"), path, f"{where}.rotation", (3,)
+        )
         rot, _ = cv2.Rodrigues(rvec.reshape(3, 1))
-        trans = _array(_field(entry, "translation", path, f"{where}.translation"), path,
-                       f"{where}.translation", (3,))
+        trans = _array(
+            _field(entry, "translation", path, f"{where}.translation"),
+            path,
+            f"{where}.translation",
+            (3,),
+        )
         model = "fisheye" if fisheye else "pinhole"
         cameras.append(Camera(name, model, matrix, dist, rot, trans, size))
     names = [c.name for c in cameras]
@@ -253,7 +260,9 @@ def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None
     """
     not_fisheye = [c.name for c in rig.cameras if c.model != "fisheye"]
     if not_fisheye:
-        raise ValueError(f"AcinoSet scene files hold fisheye cameras only; not fisheye: {not_fisheye}")
+        raise ValueError(
+            f"AcinoSet scene files hold fisheye cameras only; not fisheye: {not_fisheye}"
+        )
     sizes = {tuple(c.image_size) for c in rig.cameras}
     if len(sizes) > 1:
         raise ValueError(f"AcinoSet scene files hold one image size; the rig has {sorted(sizes)}")
@@ -292,9 +301,7 @@ def _field(mapping: dict[str, Any], key: str, path: Path, where: str) -> Any:
     return mapping[key]
 
 
-def _array(
-    value: Any, path: Path, where: str, shape: tuple[int, ...] | None = None
-) -> np.ndarray:
+def _array(value: Any, path: Path, where: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
     """Convert to a finite float array; with ``shape``, accept any layout of that many values.
 
     A 3x1 column, as AcinoSet writes ``t``, is accepted for shape ``(3,)``; 3x3 matrices
@@ -308,9 +315,7 @@ def _array(
         accepted = {shape, (shape[0], 1), (1, shape[0])} if len(shape) == 1 else {shape}
         if arr.shape not in accepted:
             expected = "x".join(str(s) for s in shape) if len(shape) > 1 else f"{shape[0]} values"
-            raise TrialError(
-                f"{path}: field '{where}': expected {expected}, got shape {arr.shape}"
-            )
+            raise TrialError(f"{path}: field '{where}': expected {expected}, got shape {arr.shape}")
         arr = arr.reshape(shape)
     if not np.all(np.isfinite(arr)):
         raise TrialError(f"{path}: field '{where}': non-finite values {arr.tolist()}")
@@ -325,7 +330,9 @@ def _intrinsics(value: Any, path: Path, where: str) -> np.ndarray:
             f"(zero skew), got {k.tolist()}"
         )
     if k[0, 0] <= 0 or k[1, 1] <= 0:
-        raise TrialError(f"{path}: field '{where}': focal lengths must be positive, got {k.tolist()}")
+        raise TrialError(
+            f"{path}: field '{where}': focal lengths must be positive, got {k.tolist()}"
+        )
     return k
 
 

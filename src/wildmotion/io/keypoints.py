@@ -135,10 +135,9 @@ def keypoints_from_deeplabcut(
             f"{_describe_frames(index)}; missing: {_head(absent)}"
         )
     rows = df.loc[frames]
-    x = rows.xs("x", axis=1, level="coords")[keypoint_names].to_numpy(dtype=float)
-    y = rows.xs("y", axis=1, level="coords")[keypoint_names].to_numpy(dtype=float)
-    likelihood = rows.xs("likelihood", axis=1, level="coords")[keypoint_names].to_numpy(
-        dtype=float
+    x, y, likelihood = (
+        np.array(rows.xs(c, axis=1, level="coords")[keypoint_names], dtype=float)
+        for c in DLC_COORDS
     )
     xy = np.stack([x, y], axis=-1)
     missing_xy = ~np.isfinite(xy).all(axis=-1)
@@ -249,7 +248,9 @@ def _integer_index(index: pd.Index, path: Path) -> pd.Index:
         )
     if len(np.unique(frames)) != len(frames):
         uniq, counts = np.unique(frames, return_counts=True)
-        raise TrialError(f"{path}: duplicated frame numbers in the index: {_head(uniq[counts > 1])}")
+        raise TrialError(
+            f"{path}: duplicated frame numbers in the index: {_head(uniq[counts > 1])}"
+        )
     return pd.Index(frames, name="frame")
 
 

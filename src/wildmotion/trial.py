@@ -1,0 +1,537 @@
+"""Load a multi-camera trial: metadata, 2D keypoints per camera, calibration, force plates.
+
+A trial folder holds::
+
+    metadata.json            fps, start_frame, end_frame, cameras, cam_sync, subject, ...
+    pose_2d/<cam>*.h5|.csv   one DeepLabCut file per camera, named after the camera
+    calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file
+    force_plates/grf.csv     optional ground reaction forces per foot
+
+Frames are camera-1 video frame numbers; ``start_frame`` and ``end_frame`` are both
+inclusive. Camera ``c`` is synchronised by ``frame_offset``: its video frame is the
+camera-1 frame minus ``frame_offset``.
+
+Dimension names follow ``movement`` (``keypoint``, ``space``), with ``view`` for the
+cameras and ``uv`` for the pixel coordinates.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from wildmotion.cameras import CameraRig
+from wildmotion.errors import TrialError
+from wildmotion.io.calibration import read_calibration
+from wildmotion.io.forceplates import load_force_plates
+from wildmotion.io.keypoints import (
+    deeplabcut_bodyparts,
+    keypoints_from_deeplabcut,
+    read_deeplabcut,
+)
+
+#: File suffixes read as pose files in ``pose_2d/``.
+POSE_SUFFIXES = (".h5", ".csv")
+#: File suffixes read as calibration files in ``calibration/``.
+CALIBRATION_SUFFIXES = (".json", ".toml")
+
+
+@dataclass(frozen=True)
+class ContactWindow:
+    """Frames during which one foot is on the ground.
+
+    Attributes
+    ----------
+    foot : str
+        Foot name (e.g. ``"HFL"``).
+    start, end : int
+        First and last contact frame (camera-1 frames, both inclusive).
+    role : str or None
+        E.g. ``"leading"`` / ``"trailing"`` limb, where known.
+    source : str or None
+        How the contact was obtained, e.g. ``"force_plate"`` or ``"auto_detected"``.
+    """
+
+    foot: str
+    start: int
+    end: int
+    role: str | None = None
+    source: str | None = None
+
+    @property
+    def n_frames(self) -> int:
+        """Number of contact frames."""
+        return self.end - self.start + 1
+
+
+@dataclass(eq=False)
+class Trial:
+    """A loaded, validated multi-camera trial.
+
+    Attributes
+    ----------
+    name : str
+        Trial folder name.
+    path : pathlib.Path
+        Trial folder.
+    fps : float
+        Frame rate (Hz).
+    start_frame, end_frame : int
+        First and last camera-1 frame (both inclusive).
+    frames : numpy.ndarray
+        Camera-1 frame numbers ``start_frame .. end_frame``.
+    subject : str
+        Subject (animal) name.
+    rig : CameraRig
+        Calibrated cameras, in metadata camera order.
+    keypoint_names : list of str
+        Keypoints, in the order of the ``keypoint`` dimension.
+    keypoints : xarray.DataArray
+        Detections in pixels, dims ``("frame", "view", "keypoint", "uv")``; NaN where
+        missing.
+    likelihood : xarray.DataArray
+        Detection confidence, dims ``("frame", "view", "keypoint")``; 0 where missing.
+    frame_offsets : dict of str to int
+        ``frame_offset`` of each camera (video frame = camera-1 frame - offset).
+    likelihood_threshold : float
+        Detections with likelihood above this value are usable (see :attr:`valid`).
+    ground_height : float
+        World z of the ground plane (m).
+    contacts : dict of str to list of ContactWindow
+        Contact windows per foot, sorted by start frame.
+    body_weight_N, body_mass_kg : float or None
+        Subject body weight (N) and mass (kg), where given.
+    metadata : dict
+        The raw content of ``metadata.json``.
+    pose_files : dict of str to pathlib.Path
+        Pose file of each camera.
+    calibration_file : pathlib.Path
+        Calibration file.
+    force_plate_file : pathlib.Path or None
+        ``force_plates/grf.csv`` where present.
+    force_plates : xarray.DataArray or None
+        Its content (dims ``("frame", "foot", "space")``, N), where present.
+    """
+
+    name: str
+    path: Path
+    fps: float
+    start_frame: int
+    end_frame: int
+    frames: np.ndarray
+    subject: str
+    rig: CameraRig
+    keypoint_names: list[str]
+    keypoints: xr.DataArray
+    likelihood: xr.DataArray
+    frame_offsets: dict[str, int]
+    likelihood_threshold: float
+    ground_height: float = 0.0
+    contacts: dict[str, list[ContactWindow]] = field(default_factory=dict)
+    body_weight_N: float | None = None
+    body_mass_kg: float | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+    pose_files: dict[str, Path] = field(default_factory=dict)
+    calibration_file: Path | None = None
+    force_plate_file: Path | None = None
+    force_plates: xr.DataArray | None = None
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames."""
+        return int(self.frames.size)
+
+    @property
+    def n_views(self) -> int:
+        """Number of cameras."""
+        return len(self.rig)
+
+    @property
+    def camera_names(self) -> list[str]:
+        """Camera names, in the order of the ``view`` dimension."""
+        return self.rig.names
+
+    @property
+    def valid(self) -> xr.DataArray:
+        """Usable detections: likelihood above the threshold and finite pixels."""
+        finite = np.isfinite(self.keypoints).all("uv")
+        return (self.likelihood > self.likelihood_threshold) & finite
+
+
+def load_trial(
+    path: str | Path,
+    keypoint_names: list[str] | None = None,
+    likelihood_threshold: float = 0.5,
+    feet: list[str] | None = None,
+) -> Trial:
+    """Load and validate a trial folder.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Trial folder (with ``metadata.json``, ``pose_2d/``, ``calibration/``).
+    keypoint_names : list of str, optional
+        Body parts to load, by name, in the order wanted. Default: the body parts of the
+        first camera's pose file, in file order.
+    likelihood_threshold : float, optional
+        Detections with a likelihood above this value are usable; every camera must have
+        at least one usable detection in the trial frames. Default 0.5.
+    feet : list of str, optional
+        Allowed foot names in ``contacts`` (and force plates); default: any.
+
+    Returns
+    -------
+    Trial
+        The trial, cameras in metadata order.
+
+    Raises
+    ------
+    TrialError
+        If a file or field is missing or malformed, or the metadata, pose files and
+        calibration disagree (the message names the file and field).
+    ValueError
+        If an argument is invalid.
+
+    """
+    path = Path(path)
+    if not math.isfinite(likelihood_threshold) or not 0 <= likelihood_threshold < 1:
+        raise ValueError(f"likelihood_threshold must be in [0, 1), got {likelihood_threshold}")
+    if keypoint_names is not None:
+        keypoint_names = _check_names(keypoint_names, "keypoint_names")
+    if feet is not None:
+        feet = _check_names(feet, "feet")
+    if not path.is_dir():
+        raise TrialError(f"{path}: trial folder not found")
+
+    meta_path = path / "metadata.json"
+    meta = _read_metadata(meta_path)
+    fps = _number(_required(meta, "fps", meta_path), meta_path, "fps")
+    if fps <= 0:
+        raise TrialError(f"{meta_path}: field 'fps': expected a positive frame rate, got {fps}")
+    start = _integer(_required(meta, "start_frame", meta_path), meta_path, "start_frame")
+    end = _integer(_required(meta, "end_frame", meta_path), meta_path, "end_frame")
+    if end < start:
+        raise TrialError(
+            f"{meta_path}: field 'end_frame' ({end}) is before 'start_frame' ({start}); "
+            "expected end_frame >= start_frame (both inclusive)"
+        )
+    if meta.get("n_frames") is not None:
+        n = _integer(meta["n_frames"], meta_path, "n_frames")
+        if n != end - start + 1:
+            raise TrialError(
+                f"{meta_path}: field 'n_frames' is {n}, but start_frame..end_frame "
+                f"({start}..{end}, inclusive) spans {end - start + 1} frames"
+            )
+    cameras = _camera_names(_required(meta, "cameras", meta_path), meta_path)
+    offsets = _frame_offsets(meta.get("cam_sync"), cameras, meta_path)
+    subject = _required(meta, "subject", meta_path)
+    if not isinstance(subject, str) or not subject:
+        raise TrialError(f"{meta_path}: field 'subject': expected a non-empty string")
+    ground = meta.get("ground_plane_height_m")
+    ground = 0.0 if ground is None else _number(ground, meta_path, "ground_plane_height_m")
+    body_weight = _optional_positive(meta, "body_weight_N", meta_path)
+    body_mass = _optional_positive(meta, "body_mass_kg", meta_path)
+    contacts = _contacts(meta.get("contacts"), start, end, feet, meta_path)
+
+    pose_files = _pose_files(path / "pose_2d", cameras)
+    calibration_file = _calibration_file(path / "calibration")
+    rig = read_calibration(calibration_file, camera_names=cameras)
+
+    frames = np.arange(start, end + 1, dtype=np.int64)
+    tables = {cam: read_deeplabcut(pose_files[cam]) for cam in cameras}
+    if keypoint_names is None:
+        keypoint_names = deeplabcut_bodyparts(tables[cameras[0]])
+    xy = np.full((frames.size, len(cameras), len(keypoint_names), 2), np.nan)
+    likelihood = np.zeros((frames.size, len(cameras), len(keypoint_names)))
+    for i, cam in enumerate(cameras):
+        source = pose_files[cam]
+        rows = frames - offsets[cam]
+        index = np.asarray(tables[cam].index, dtype=np.int64)
+        absent = np.setdiff1d(rows, index)
+        if absent.size:
+            raise TrialError(
+                f"{source}: camera {cam} (frame_offset {offsets[cam]} in "
+                f"{meta_path.name} 'cam_sync') needs rows {rows[0]}..{rows[-1]} for camera-1 "
+                f"frames {start}..{end}, but the file has rows {_span(index)}; "
+                f"{absent.size} rows missing"
+            )
+        xy[:, i], likelihood[:, i] = keypoints_from_deeplabcut(
+            tables[cam], rows, keypoint_names, source
+        )
+        if not np.any(likelihood[:, i] > likelihood_threshold):
+            raise TrialError(
+                f"{source}: camera {cam} has no usable detection (likelihood > "
+                f"{likelihood_threshold}) of {keypoint_names} in rows {rows[0]}..{rows[-1]} "
+                f"(camera-1 frames {start}..{end})"
+            )
+
+    force_plate_file = path / "force_plates" / "grf.csv"
+    force_plates = None
+    if force_plate_file.is_file():
+        force_plates = load_force_plates(force_plate_file)
+        if feet is not None:
+            unknown = [f for f in force_plates.coords["foot"].values.tolist() if f not in feet]
+            if unknown:
+                raise TrialError(
+                    f"{force_plate_file}: unknown feet {unknown}; expected feet among {feet}"
+                )
+    else:
+        force_plate_file = None
+
+    coords = {"frame": frames, "view": cameras, "keypoint": list(keypoint_names)}
+    return Trial(
+        name=path.resolve().name,
+        path=path,
+        fps=fps,
+        start_frame=start,
+        end_frame=end,
+        frames=frames,
+        subject=subject,
+        rig=rig,
+        keypoint_names=list(keypoint_names),
+        keypoints=xr.DataArray(
+            xy,
+            dims=("frame", "view", "keypoint", "uv"),
+            coords={**coords, "uv": ["u", "v"]},
+            name="keypoints",
+            attrs={"units": "px"},
+        ),
+        likelihood=xr.DataArray(
+            likelihood, dims=("frame", "view", "keypoint"), coords=coords, name="likelihood"
+        ),
+        frame_offsets=offsets,
+        likelihood_threshold=float(likelihood_threshold),
+        ground_height=ground,
+        contacts=contacts,
+        body_weight_N=body_weight,
+        body_mass_kg=body_mass,
+        metadata=meta,
+        pose_files=pose_files,
+        calibration_file=calibration_file,
+        force_plate_file=force_plate_file,
+        force_plates=force_plates,
+    )
+
+
+def _check_names(names: list[str], argument: str) -> list[str]:
+    names = list(names)
+    if not names or not all(isinstance(n, str) and n for n in names):
+        raise ValueError(f"{argument} must be a non-empty list of non-empty strings, got {names}")
+    duplicated = sorted({n for n in names if names.count(n) > 1})
+    if duplicated:
+        raise ValueError(f"{argument} has duplicates: {duplicated}")
+    return names
+
+
+def _read_metadata(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise TrialError(f"{path}: metadata.json not found in the trial folder")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise TrialError(f"{path}: malformed JSON: {err}") from err
+    if not isinstance(meta, dict):
+        raise TrialError(f"{path}: expected a JSON object at the top level")
+    return meta
+
+
+def _required(meta: dict[str, Any], key: str, path: Path) -> Any:
+    if meta.get(key) is None:
+        raise TrialError(f"{path}: missing field '{key}'")
+    return meta[key]
+
+
+def _number(value: Any, path: Path, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise TrialError(f"{path}: field '{where}': expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(value: Any, path: Path, where: str) -> int:
+    if isinstance(value, bool) or not (
+        isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+    ):
+        raise TrialError(f"{path}: field '{where}': expected an integer, got {value!r}")
+    return int(value)
+
+
+def _optional_positive(meta: dict[str, Any], key: str, path: Path) -> float | None:
+    if meta.get(key) is None:
+        return None
+    value = _number(meta[key], path, key)
+    if value <= 0:
+        raise TrialError(f"{path}: field '{key}': expected a positive number, got {value}")
+    return value
+
+
+def _camera_names(value: Any, path: Path) -> list[str]:
+    if not isinstance(value, list) or not value or not all(isinstance(c, str) and c for c in value):
+        raise TrialError(
+            f"{path}: field 'cameras': expected a non-empty list of camera names, got {value!r}"
+        )
+    duplicated = sorted({c for c in value if value.count(c) > 1})
+    if duplicated:
+        raise TrialError(f"{path}: field 'cameras': duplicated camera names {duplicated}")
+    return list(value)
+
+
+def _frame_offsets(value: Any, cameras: list[str], path: Path) -> dict[str, int]:
+    offsets = dict.fromkeys(cameras, 0)
+    if value is None:
+        return offsets
+    if not isinstance(value, list):
+        raise TrialError(
+            f"{path}: field 'cam_sync': expected a list of {{cam, frame_offset}}, got {value!r}"
+        )
+    seen: set[str] = set()
+    for i, entry in enumerate(value):
+        where = f"cam_sync[{i}]"
+        if not isinstance(entry, dict) or "cam" not in entry or "frame_offset" not in entry:
+            raise TrialError(
+                f'{path}: field \'{where}\': expected {{"cam": name, "frame_offset": int}}, '
+                f"got {entry!r}"
+            )
+        cam = entry["cam"]
+        if cam not in offsets:
+            raise TrialError(
+                f"{path}: field '{where}.cam': unknown camera {cam!r}; cameras: {cameras}"
+            )
+        if cam in seen:
+            raise TrialError(f"{path}: field '{where}.cam': camera {cam!r} listed twice")
+        seen.add(cam)
+        offsets[cam] = _integer(entry["frame_offset"], path, f"{where}.frame_offset")
+    return offsets
+
+
+def _contacts(
+    value: Any, start: int, end: int, feet: list[str] | None, path: Path
+) -> dict[str, list[ContactWindow]]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise TrialError(
+            f"{path}: field 'contacts': expected an object of foot -> list of windows, "
+            f"got {value!r}"
+        )
+    contacts: dict[str, list[ContactWindow]] = {}
+    for foot, windows in value.items():
+        if feet is not None and foot not in feet:
+            raise TrialError(
+                f"{path}: field 'contacts': unknown foot {foot!r}; expected feet among {feet}"
+            )
+        if windows is None:
+            windows = []
+        if not isinstance(windows, list):
+            raise TrialError(f"{path}: field 'contacts.{foot}': expected a list of windows")
+        parsed = []
+        for i, w in enumerate(windows):
+            where = f"contacts.{foot}[{i}]"
+            if not isinstance(w, dict):
+                raise TrialError(
+                    f"{path}: field '{where}': expected {{start, end, role, source}}, got {w!r}"
+                )
+            w_start = _integer(_required(w, "start", path), path, f"{where}.start")
+            w_end = _integer(_required(w, "end", path), path, f"{where}.end")
+            if w_start > w_end:
+                raise TrialError(
+                    f"{path}: field '{where}': start {w_start} is after end {w_end}; "
+                    "expected start <= end (both inclusive)"
+                )
+            if w_start < start or w_end > end:
+                raise TrialError(
+                    f"{path}: field '{where}': window {w_start}..{w_end} is outside the trial "
+                    f"frames start_frame..end_frame = {start}..{end}"
+                )
+            labels = {}
+            for key in ("role", "source"):
+                label = w.get(key)
+                if label is not None and not isinstance(label, str):
+                    raise TrialError(
+                        f"{path}: field '{where}.{key}': expected a string or null, got {label!r}"
+                    )
+                labels[key] = label
+            parsed.append(ContactWindow(str(foot), w_start, w_end, **labels))
+        parsed.sort(key=lambda c: c.start)
+        for a, b in zip(parsed, parsed[1:], strict=False):
+            if b.start <= a.end:
+                raise TrialError(
+                    f"{path}: field 'contacts.{foot}': windows {a.start}..{a.end} and "
+                    f"{b.start}..{b.end} overlap"
+                )
+        contacts[str(foot)] = parsed
+    return contacts
+
+
+def _camera_of(file_name: str, cameras: list[str]) -> str | None:
+    """Camera whose name starts ``file_name`` and is not followed by a digit (longest)."""
+    candidates = [
+        c
+        for c in cameras
+        if file_name.startswith(c) and not file_name[len(c) : len(c) + 1].isdigit()
+    ]
+    return max(candidates, key=len) if candidates else None
+
+
+def _pose_files(pose_dir: Path, cameras: list[str]) -> dict[str, Path]:
+    if not pose_dir.is_dir():
+        raise TrialError(f"{pose_dir}: pose_2d folder not found in the trial folder")
+    files = sorted(
+        p
+        for p in pose_dir.iterdir()
+        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in POSE_SUFFIXES
+    )
+    found: dict[str, list[Path]] = {c: [] for c in cameras}
+    unknown = []
+    for f in files:
+        cam = _camera_of(f.name, cameras)
+        if cam is None:
+            unknown.append(f.name)
+        else:
+            found[cam].append(f)
+    problems = []
+    missing = [c for c, fs in found.items() if not fs]
+    if missing:
+        problems.append(f"no pose file for cameras {missing}")
+    if unknown:
+        problems.append(f"pose files for unknown cameras: {unknown}")
+    several = {c: [f.name for f in fs] for c, fs in found.items() if len(fs) > 1}
+    if several:
+        problems.append(f"several pose files for one camera: {several}")
+    if problems:
+        raise TrialError(
+            f"{pose_dir}: " + "; ".join(problems) + f". Expected one file "
+            f"({', '.join(POSE_SUFFIXES)}) per camera of metadata.json 'cameras' {cameras}, "
+            "named after its camera (the name followed by a non-digit, e.g. 'cam1DLC_...h5'); "
+            f"files found: {[f.name for f in files]}"
+        )
+    return {c: fs[0] for c, fs in found.items()}
+
+
+def _calibration_file(calib_dir: Path) -> Path:
+    if not calib_dir.is_dir():
+        raise TrialError(f"{calib_dir}: calibration folder not found in the trial folder")
+    files = sorted(
+        p
+        for p in calib_dir.iterdir()
+        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in CALIBRATION_SUFFIXES
+    )
+    if len(files) != 1:
+        raise TrialError(
+            f"{calib_dir}: expected exactly one calibration file (*.json or *.toml), "
+            f"found {len(files)}: {[f.name for f in files]}"
+        )
+    return files[0]
+
+
+def _span(index: np.ndarray) -> str:
+    if index.size == 0:
+        return "none"
+    lo, hi = int(index.min()), int(index.max())
+    gaps = "" if index.size == hi - lo + 1 else ", with gaps"
+    return f"{lo}..{hi} ({index.size} rows{gaps})"

@@ -1,0 +1,91 @@
+from __future__ import annotations
+
+import casadi as ca
+import cv2
+import numpy as np
+import pytest
+
+from wildmotion.cameras import Camera, CameraRig, project_xyz
+
+
+def random_camera(rng: np.random.Generator, model: str) -> Camera:
+    rvec = rng.normal(size=3)
+    rotation, _ = cv2.Rodrigues(rvec)
+    f = rng.uniform(500, 3000)
+    matrix = [
+        [f, 0, rng.uniform(300, 1000)],
+        [0, f * rng.uniform(0.95, 1.05), rng.uniform(200, 600)],
+        [0, 0, 1],
+    ]
+    if model == "pinhole":
+        distortion = rng.normal(scale=[0.1, 0.05, 1e-3, 1e-3, 0.01])
+    else:
+        distortion = rng.normal(scale=[0.1, 0.05, 0.01, 1e-3])
+    return Camera(
+        name="cam",
+        model=model,
+        matrix=np.array(matrix),
+        distortion=distortion,
+        rotation=rotation,
+        translation=rng.normal(size=3),
+        image_size=(1920, 1080),
+    )
+
+
+def points_in_front(rng: np.random.Generator, camera: Camera, n: int) -> np.ndarray:
+    """World points within about 35 degrees of the optical axis, 2-20 m away."""
+    depth = rng.uniform(2, 20, size=n)
+    xy = rng.uniform(-0.7, 0.7, size=(n, 2)) * depth[:, None]
+    cam = np.column_stack([xy, depth])
+    return (cam - camera.translation) @ camera.rotation  # R^T (x_cam - t)
+
+
+def opencv_project(camera: Camera, points: np.ndarray) -> np.ndarray:
+    rvec, _ = cv2.Rodrigues(camera.rotation)
+    tvec = camera.translation.reshape(3, 1)
+    if camera.model == "fisheye":
+        out, _ = cv2.fisheye.projectPoints(
+            points.reshape(-1, 1, 3), rvec, tvec, camera.matrix, camera.distortion
+        )
+    else:
+        out, _ = cv2.projectPoints(points, rvec, tvec, camera.matrix, camera.distortion)
+    return out.reshape(-1, 2)
+
+
+@pytest.mark.parametrize("model", ["pinhole", "fisheye"])
+def test_project_matches_opencv(model: str) -> None:
+    rng = np.random.default_rng(0 if model == "pinhole" else 1)
+    for _ in range(20):
+        camera = random_camera(rng, model)
+        points = points_in_front(rng, camera, 50)
+        np.testing.assert_allclose(
+            camera.project(points), opencv_project(camera, points), rtol=0, atol=1e-6
+        )
+
+
+@pytest.mark.parametrize("model", ["pinhole", "fisheye"])
+def test_casadi_projection_matches_numpy(model: str) -> None:
+    rng = np.random.default_rng(2)
+    x, y, z = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("z")
+    params = ca.SX.sym("p", 21)
+    u, v = project_xyz(x, y, z, params, model)
+    project = ca.Function("project", [x, y, z, params], [u, v])
+    for _ in range(5):
+        camera = random_camera(rng, model)
+        points = points_in_front(rng, camera, 20)
+        expected = camera.project(points)
+        got = np.array([[float(c) for c in project(*p, camera.params())] for p in points])
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(got, opencv_project(camera, points), rtol=0, atol=1e-6)
+
+
+def test_rig_project_shape_and_lookup() -> None:
+    rng = np.random.default_rng(3)
+    cameras = [random_camera(rng, "pinhole") for _ in range(3)]
+    for i, c in enumerate(cameras):
+        c.name = f"cam{i + 1}"
+    rig = CameraRig(cameras)
+    points = rng.normal(size=(4, 5, 3))
+    out = rig.project(points)
+    assert out.shape == (3, 4, 5, 2)
+    np.testing.assert_array_equal(out[1], rig["cam2"].project(points))

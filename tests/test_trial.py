@@ -1,0 +1,582 @@
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from wildmotion.cameras import Camera, CameraRig
+from wildmotion.errors import TrialError
+from wildmotion.io.calibration import write_acinoset_json, write_anipose_toml
+from wildmotion.io.forceplates import load_force_plates
+from wildmotion.io.keypoints import read_deeplabcut
+from wildmotion.trial import ContactWindow, load_trial
+
+SCORER = "DLC_resnet50_synthOct1shuffle1_1000"
+BODYPARTS = ["nose", "spine", "tail_base", "l_paw", "r_paw"]
+FEET = ["HFL", "HFR", "HBL", "HBR"]
+DELETE = object()
+
+
+# --------------------------------------------------------------------------------------------
+# Synthetic trials
+# --------------------------------------------------------------------------------------------
+
+
+def look_at_camera(name: str, center: np.ndarray, model: str) -> Camera:
+    """A camera at ``center`` looking at the world origin, image x along the horizon."""
+    forward = -center / np.linalg.norm(center)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    rotation = np.stack([right, down, forward])
+    dist = [0.01, -0.002, 0.0, 0.0, 0.0] if model == "pinhole" else [0.02, -0.01, 0.0, 0.0]
+    return Camera(
+        name=name,
+        model=model,
+        matrix=[[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]],
+        distortion=dist,
+        rotation=rotation,
+        translation=-rotation @ center,
+        image_size=(640, 480),
+    )
+
+
+def write_trial(
+    root: Path,
+    *,
+    cameras: list[str] | None = None,
+    pose_format: str = "csv",
+    calibration: str = "toml",
+    offsets: list[int] | None = None,
+    start_frame: int = 20,
+    n_frames: int = 8,
+    pad: int = 2,
+    likelihoods: dict[str, float] | None = None,
+    force_plates: bool = True,
+) -> tuple[Path, CameraRig, np.ndarray]:
+    """Write a small valid trial folder; return it, its rig and the 3D keypoints.
+
+    Detections are the exact projections of random 3D keypoints; each pose file holds the
+    trial rows (after the camera's offset) plus ``pad`` rows of noise before and after, and
+    an extra body part ``extra`` (first in file order is ``nose``).
+    """
+    cameras = cameras or ["cam1", "cam2", "cam3"]
+    offsets = offsets if offsets is not None else [0, 3, -2, 1][: len(cameras)]
+    model = "fisheye" if calibration == "json" else "pinhole"
+    angles = np.linspace(0, 2 * np.pi, len(cameras), endpoint=False)
+    rig = CameraRig(
+        [
+            look_at_camera(name, np.array([6 * np.cos(a), 6 * np.sin(a), 1.5]), model)
+            for name, a in zip(cameras, angles, strict=True)
+        ]
+    )
+    rng = np.random.default_rng(len(cameras))
+    points = rng.uniform(-0.5, 0.5, size=(n_frames, len(BODYPARTS), 3))
+    projected = rig.project(points)  # (C, N, K, 2)
+    end_frame = start_frame + n_frames - 1
+
+    path = root / "synthetic_trial"
+    (path / "pose_2d").mkdir(parents=True)
+    (path / "calibration").mkdir()
+    if calibration == "json":
+        write_acinoset_json(rig, path / "calibration" / f"{len(cameras)}_cam_scene_sba.json")
+    else:
+        write_anipose_toml(rig, path / "calibration" / "calibration.toml")
+
+    parts = [*BODYPARTS, "extra"]
+    columns = pd.MultiIndex.from_product(
+        [[SCORER], parts, ["x", "y", "likelihood"]], names=["scorer", "bodyparts", "coords"]
+    )
+    for c, (cam, offset) in enumerate(zip(cameras, offsets, strict=True)):
+        rows = np.arange(start_frame - offset - pad, end_frame - offset + pad + 1)
+        values = rng.uniform(0, 600, size=(rows.size, len(parts), 3))
+        values[..., 2] = 0.01  # padding rows: low confidence
+        trial_rows = slice(pad, pad + n_frames)
+        values[trial_rows, : len(BODYPARTS), :2] = projected[c]
+        values[trial_rows, :, 2] = (likelihoods or {}).get(cam, 0.9)
+        values[pad + 1, 1] = np.nan  # one missing detection (spine, second trial frame)
+        df = pd.DataFrame(values.reshape(rows.size, -1), index=rows, columns=columns)
+        # body parts in a different order in each file: selection must be by name
+        order = parts[c % len(parts) :] + parts[: c % len(parts)]
+        df = df[[(SCORER, p, coord) for p in order for coord in ("x", "y", "likelihood")]]
+        name = f"{cam}DLC_resnet50_synthOct1shuffle1_1000"
+        if pose_format == "h5":
+            df.to_hdf(path / "pose_2d" / f"{name}.h5", key="df_with_missing", mode="w")
+        else:
+            df.to_csv(path / "pose_2d" / f"{name}.csv")
+
+    metadata = {
+        "subject": "synthcat",
+        "fps": 100.0,
+        "start_frame": start_frame,
+        "end_frame": end_frame,
+        "n_frames": n_frames,
+        "cameras": cameras,
+        "cam_sync": [{"cam": c, "frame_offset": o} for c, o in zip(cameras, offsets, strict=True)],
+        "ground_plane_height_m": 0.05,
+        "contacts": {
+            "HFL": [
+                {
+                    "start": start_frame + 1,
+                    "end": start_frame + 3,
+                    "role": "leading",
+                    "source": "auto_detected",
+                }
+            ],
+            "HBR": [{"start": start_frame + 4, "end": end_frame, "role": None, "source": None}],
+            "HFR": None,
+        },
+        "body_weight_N": 98.1,
+        "body_mass_kg": 10.0,
+    }
+    (path / "metadata.json").write_text(json.dumps(metadata, indent=1))
+    if force_plates:
+        (path / "force_plates").mkdir()
+        frames = np.arange(start_frame, end_frame + 1)
+        grf = {"frame": frames, "time_s": frames / 100.0}
+        for foot in FEET:
+            for axis in "xyz":
+                grf[f"{foot}_F{axis}_N"] = rng.normal(size=n_frames)
+        grf["HFL_Fy_N"][0] = np.nan
+        pd.DataFrame(grf).to_csv(path / "force_plates" / "grf.csv", index=False)
+    return path, rig, points
+
+
+def edit_metadata(path: Path, **changes: Any) -> None:
+    meta_path = path / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    for key, value in changes.items():
+        if value is DELETE:
+            del meta[key]
+        else:
+            meta[key] = value
+    meta_path.write_text(json.dumps(meta))
+
+
+def pose_file(path: Path, cam: str) -> Path:
+    (found,) = (path / "pose_2d").glob(f"{cam}DLC*")
+    return found
+
+
+@pytest.fixture
+def synthetic(tmp_path: Path) -> Path:
+    return write_trial(tmp_path)[0]
+
+
+# --------------------------------------------------------------------------------------------
+# Synthetic trials: loading
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("pose_format", "calibration"), [("csv", "toml"), ("h5", "json")])
+def test_synthetic_trial(tmp_path: Path, pose_format: str, calibration: str) -> None:
+    path, rig, points = write_trial(tmp_path, pose_format=pose_format, calibration=calibration)
+    trial = load_trial(path, keypoint_names=BODYPARTS)
+    assert trial.name == "synthetic_trial"
+    assert (trial.n_frames, trial.n_views) == (8, 3)
+    assert trial.keypoints.dims == ("frame", "view", "keypoint", "uv")
+    assert trial.likelihood.dims == ("frame", "view", "keypoint")
+    assert trial.keypoints.coords["view"].values.tolist() == ["cam1", "cam2", "cam3"]
+    assert trial.keypoints.coords["uv"].values.tolist() == ["u", "v"]
+    np.testing.assert_array_equal(trial.frames, np.arange(20, 28))
+    np.testing.assert_array_equal(trial.keypoints.coords["frame"], trial.frames)
+    assert trial.frame_offsets == {"cam1": 0, "cam2": 3, "cam3": -2}
+    assert trial.rig.models == ((rig.models[0],) * 3)
+    # detections are the exact projections, offsets and name-based selection applied
+    expected = np.moveaxis(rig.project(points), 0, 1)
+    got = trial.keypoints.to_numpy()
+    finite = np.isfinite(got).all(-1)
+    assert finite.sum() == finite.size - 3  # spine at the second frame, in every camera
+    assert not finite[1, :, 1].any()
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(trial.rig.project(points)[:, 0], rig.project(points)[:, 0])
+    assert (trial.likelihood.to_numpy()[~finite] == 0).all()
+    assert (trial.likelihood.to_numpy()[finite] == 0.9).all()
+    assert int(trial.valid.sum()) == finite.sum()
+    assert trial.subject == "synthcat"
+    assert trial.fps == 100.0
+    assert trial.ground_height == 0.05
+    assert trial.body_weight_N == 98.1 and trial.body_mass_kg == 10.0
+    assert trial.contacts["HFL"] == [ContactWindow("HFL", 21, 23, "leading", "auto_detected")]
+    assert trial.contacts["HBR"][0].role is None and trial.contacts["HBR"][0].n_frames == 4
+    assert trial.contacts["HFR"] == []
+    assert set(trial.pose_files) == {"cam1", "cam2", "cam3"}
+    assert trial.calibration_file.suffix == f".{calibration}"
+    assert trial.force_plate_file is not None
+    assert trial.force_plates.dims == ("frame", "foot", "space")
+
+
+def test_default_keypoints_first_file_order(synthetic: Path) -> None:
+    trial = load_trial(synthetic)
+    assert trial.keypoint_names == [*BODYPARTS, "extra"]
+    assert trial.keypoints.coords["keypoint"].values.tolist() == trial.keypoint_names
+
+
+def test_keypoint_subset_and_order(synthetic: Path) -> None:
+    full = load_trial(synthetic, keypoint_names=BODYPARTS)
+    sub = load_trial(synthetic, keypoint_names=["r_paw", "nose"])
+    np.testing.assert_array_equal(
+        sub.keypoints.to_numpy(), full.keypoints.sel(keypoint=["r_paw", "nose"]).to_numpy()
+    )
+
+
+def test_missing_cam_sync_means_zero_offsets(tmp_path: Path) -> None:
+    path, _, _ = write_trial(tmp_path, offsets=[0, 0, 0])
+    edit_metadata(path, cam_sync=DELETE, contacts=None, ground_plane_height_m=DELETE)
+    trial = load_trial(path)
+    assert trial.frame_offsets == {"cam1": 0, "cam2": 0, "cam3": 0}
+    assert trial.contacts == {}
+    assert trial.ground_height == 0.0
+
+
+def test_cam1_does_not_match_cam10(tmp_path: Path) -> None:
+    path, _, _ = write_trial(tmp_path, cameras=["cam1", "cam10"], offsets=[0, 2])
+    trial = load_trial(path)
+    assert trial.pose_files["cam1"].name.startswith("cam1DLC")
+    assert trial.pose_files["cam10"].name.startswith("cam10DLC")
+    assert trial.frame_offsets == {"cam1": 0, "cam10": 2}
+
+
+def test_four_cameras_h5_json(tmp_path: Path) -> None:
+    path, _, _ = write_trial(
+        tmp_path,
+        cameras=["a", "b", "c", "d"],
+        pose_format="h5",
+        calibration="json",
+        force_plates=False,
+    )
+    trial = load_trial(path)
+    assert trial.n_views == 4
+    assert trial.force_plate_file is None and trial.force_plates is None
+
+
+def test_calibration_reordered_to_metadata(synthetic: Path) -> None:
+    reference = load_trial(synthetic, keypoint_names=BODYPARTS)
+    edit_metadata(synthetic, cameras=["cam3", "cam1", "cam2"])
+    trial = load_trial(synthetic, keypoint_names=BODYPARTS)
+    assert trial.rig.names == ["cam3", "cam1", "cam2"]
+    assert trial.keypoints.coords["view"].values.tolist() == trial.rig.names
+    for cam in trial.rig.names:
+        np.testing.assert_array_equal(trial.rig[cam].params(), reference.rig[cam].params())
+        np.testing.assert_array_equal(
+            trial.keypoints.sel(view=cam), reference.keypoints.sel(view=cam)
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Synthetic trials: one test per error
+# --------------------------------------------------------------------------------------------
+
+
+def test_error_missing_trial_folder(tmp_path: Path) -> None:
+    with pytest.raises(TrialError, match=r"nope: trial folder not found"):
+        load_trial(tmp_path / "nope")
+
+
+def test_error_missing_metadata(synthetic: Path) -> None:
+    (synthetic / "metadata.json").unlink()
+    with pytest.raises(TrialError, match=r"metadata\.json: metadata\.json not found"):
+        load_trial(synthetic)
+
+
+def test_error_malformed_metadata(synthetic: Path) -> None:
+    (synthetic / "metadata.json").write_text('{"fps": 100,')
+    with pytest.raises(TrialError, match=r"metadata\.json: malformed JSON"):
+        load_trial(synthetic)
+
+
+def test_error_missing_pose_folder(synthetic: Path) -> None:
+    shutil.rmtree(synthetic / "pose_2d")
+    with pytest.raises(TrialError, match=r"pose_2d: pose_2d folder not found"):
+        load_trial(synthetic)
+
+
+def test_error_missing_calibration_folder(synthetic: Path) -> None:
+    shutil.rmtree(synthetic / "calibration")
+    with pytest.raises(TrialError, match=r"calibration: calibration folder not found"):
+        load_trial(synthetic)
+
+
+def test_error_no_calibration_file(synthetic: Path) -> None:
+    (synthetic / "calibration" / "calibration.toml").unlink()
+    with pytest.raises(TrialError, match=r"calibration: expected exactly one .*found 0"):
+        load_trial(synthetic)
+
+
+def test_error_two_calibration_files(synthetic: Path) -> None:
+    shutil.copy(
+        synthetic / "calibration" / "calibration.toml", synthetic / "calibration" / "b.toml"
+    )
+    with pytest.raises(TrialError, match=r"expected exactly one .*found 2: \['b\.toml', 'cal"):
+        load_trial(synthetic)
+
+
+@pytest.mark.parametrize("field", ["fps", "start_frame", "end_frame", "cameras", "subject"])
+def test_error_missing_metadata_field(synthetic: Path, field: str) -> None:
+    edit_metadata(synthetic, **{field: DELETE})
+    with pytest.raises(TrialError, match=rf"metadata\.json: missing field '{field}'"):
+        load_trial(synthetic)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"fps": "fast"}, r"'fps': expected a finite number, got 'fast'"),
+        ({"fps": 0}, r"'fps': expected a positive frame rate, got 0"),
+        ({"fps": -100.0}, r"'fps': expected a positive frame rate"),
+        ({"start_frame": 20.5}, r"'start_frame': expected an integer, got 20\.5"),
+        ({"end_frame": True}, r"'end_frame': expected an integer, got True"),
+        ({"end_frame": 19}, r"'end_frame' \(19\) is before 'start_frame' \(20\)"),
+        ({"n_frames": 9}, r"'n_frames' is 9, but .* spans 8 frames"),
+        ({"cameras": "cam1"}, r"'cameras': expected a non-empty list"),
+        ({"cameras": ["cam1", "cam1", "cam2"]}, r"'cameras': duplicated camera names \['cam1'\]"),
+        ({"subject": 3}, r"'subject': expected a non-empty string"),
+        ({"cam_sync": [{"cam": "cam9", "frame_offset": 0}]}, r"'cam_sync\[0\]\.cam': unknown"),
+        ({"cam_sync": [{"cam": "cam2", "frame_offset": "1"}]}, r"'cam_sync\[0\]\.frame_offset'"),
+        ({"cam_sync": [{"cam": "cam2"}]}, r"'cam_sync\[0\]': expected"),
+        ({"ground_plane_height_m": "low"}, r"'ground_plane_height_m': expected a finite number"),
+        ({"body_weight_N": -1.0}, r"'body_weight_N': expected a positive number"),
+        ({"contacts": [1, 2]}, r"'contacts': expected an object"),
+    ],
+)
+def test_error_metadata_field_types(synthetic: Path, changes: dict, message: str) -> None:
+    edit_metadata(synthetic, **changes)
+    with pytest.raises(TrialError, match=rf"metadata\.json: field {message}"):
+        load_trial(synthetic)
+
+
+def test_error_pose_file_missing_for_camera(synthetic: Path) -> None:
+    pose_file(synthetic, "cam2").unlink()
+    with pytest.raises(TrialError, match=r"pose_2d: no pose file for cameras \['cam2'\]"):
+        load_trial(synthetic)
+
+
+def test_error_pose_file_for_unknown_camera(synthetic: Path) -> None:
+    shutil.copy(pose_file(synthetic, "cam2"), synthetic / "pose_2d" / "cam7DLC_x.csv")
+    with pytest.raises(TrialError, match=r"pose_2d: pose files for unknown cameras: \['cam7DLC_x"):
+        load_trial(synthetic)
+
+
+def test_error_cam10_file_is_not_cam1(synthetic: Path) -> None:
+    pose_file(synthetic, "cam1").rename(synthetic / "pose_2d" / "cam10DLC_x.csv")
+    with pytest.raises(TrialError, match=r"no pose file for cameras \['cam1'\].*unknown.*cam10DLC"):
+        load_trial(synthetic)
+
+
+def test_error_two_pose_files_for_camera(synthetic: Path) -> None:
+    shutil.copy(pose_file(synthetic, "cam2"), synthetic / "pose_2d" / "cam2_filtered.csv")
+    with pytest.raises(TrialError, match=r"several pose files for one camera: \{'cam2'"):
+        load_trial(synthetic)
+
+
+def test_error_calibration_camera_count(tmp_path: Path) -> None:
+    path, _, _ = write_trial(tmp_path, calibration="json")
+    pose_file(path, "cam3").unlink()
+    edit_metadata(path, cameras=["cam1", "cam2"], cam_sync=DELETE)
+    with pytest.raises(TrialError, match=r"3_cam_scene_sba\.json: field 'cameras' has 3 cameras"):
+        load_trial(path)
+
+
+def test_error_calibration_camera_names(synthetic: Path) -> None:
+    toml = synthetic / "calibration" / "calibration.toml"
+    toml.write_text(toml.read_text().replace('name = "cam2"', 'name = "camB"'))
+    with pytest.raises(
+        TrialError,
+        match=r"calibration\.toml: the 'name' fields .*missing: \['cam2'\], unexpected: \['camB'\]",
+    ):
+        load_trial(synthetic)
+
+
+def test_error_missing_bodyparts(synthetic: Path) -> None:
+    with pytest.raises(
+        TrialError, match=r"cam1DLC\S*\.csv: body parts \['wing'\] requested .*available: \['nose'"
+    ):
+        load_trial(synthetic, keypoint_names=["nose", "wing"])
+
+
+def test_error_frames_outside_pose_file(synthetic: Path) -> None:
+    edit_metadata(
+        synthetic,
+        cam_sync=[{"cam": "cam1", "frame_offset": 0}, {"cam": "cam2", "frame_offset": -5}],
+    )
+    with pytest.raises(
+        TrialError,
+        match=r"cam2DLC\S*\.csv: camera cam2 \(frame_offset -5 .*\) needs rows 25\.\.32 .*"
+        r"the file has rows 15\.\.26",
+    ):
+        load_trial(synthetic)
+
+
+def test_error_frames_outside_pose_file_end(synthetic: Path) -> None:
+    edit_metadata(synthetic, end_frame=40, n_frames=DELETE, contacts=None)
+    with pytest.raises(TrialError, match=r"cam1DLC\S*: camera cam1 .* needs rows 20\.\.40"):
+        load_trial(synthetic)
+
+
+def test_error_camera_without_usable_detection(tmp_path: Path) -> None:
+    path, _, _ = write_trial(tmp_path, likelihoods={"cam3": 0.3})
+    with pytest.raises(
+        TrialError, match=r"cam3DLC\S*: camera cam3 has no usable detection \(likelihood > 0\.5\)"
+    ):
+        load_trial(path)
+    assert load_trial(path, likelihood_threshold=0.2).n_views == 3
+
+
+@pytest.mark.parametrize(
+    ("window", "message"),
+    [
+        ({"start": 18, "end": 22}, r"'contacts\.HFL\[0\]': window 18\.\.22 is outside .* 20\.\.27"),
+        ({"start": 25, "end": 28}, r"'contacts\.HFL\[0\]': window 25\.\.28 is outside"),
+        ({"start": 24, "end": 22}, r"'contacts\.HFL\[0\]': start 24 is after end 22"),
+        ({"start": 22}, r"missing field 'end'"),
+        ({"start": 22, "end": 23, "role": 1}, r"'contacts\.HFL\[0\]\.role': expected a string"),
+    ],
+)
+def test_error_contact_windows(synthetic: Path, window: dict, message: str) -> None:
+    edit_metadata(synthetic, contacts={"HFL": [window]})
+    with pytest.raises(TrialError, match=rf"metadata\.json: .*{message}"):
+        load_trial(synthetic)
+
+
+def test_error_contact_windows_overlap(synthetic: Path) -> None:
+    edit_metadata(synthetic, contacts={"HBL": [{"start": 24, "end": 26}, {"start": 21, "end": 24}]})
+    with pytest.raises(TrialError, match=r"'contacts\.HBL': windows 21\.\.24 and 24\.\.26 overlap"):
+        load_trial(synthetic)
+
+
+def test_error_unknown_foot(synthetic: Path) -> None:
+    edit_metadata(synthetic, contacts={"HFX": [{"start": 21, "end": 22}]})
+    assert "HFX" in load_trial(synthetic).contacts  # any foot accepted without `feet`
+    with pytest.raises(TrialError, match=r"metadata\.json: field 'contacts': unknown foot 'HFX'"):
+        load_trial(synthetic, feet=FEET)
+
+
+def test_error_bad_arguments(synthetic: Path) -> None:
+    with pytest.raises(ValueError, match="likelihood_threshold"):
+        load_trial(synthetic, likelihood_threshold=1.5)
+    with pytest.raises(ValueError, match="duplicates"):
+        load_trial(synthetic, keypoint_names=["nose", "nose"])
+
+
+def test_error_force_plate_file(synthetic: Path) -> None:
+    grf = synthetic / "force_plates" / "grf.csv"
+    table = pd.read_csv(grf).drop(columns=["HBR_Fz_N"])
+    table.to_csv(grf, index=False)
+    with pytest.raises(TrialError, match=r"grf\.csv: missing force columns HBR_Fz_N"):
+        load_trial(synthetic)
+
+
+def test_force_plates_synthetic(synthetic: Path) -> None:
+    grf = load_force_plates(synthetic / "force_plates" / "grf.csv")
+    assert grf.dims == ("frame", "foot", "space")
+    assert grf.coords["foot"].values.tolist() == FEET
+    assert grf.coords["space"].values.tolist() == ["x", "y", "z"]
+    assert np.isnan(grf.sel(foot="HFL", space="y").values[0])
+    np.testing.assert_allclose(grf.coords["time"], grf.coords["frame"] / 100.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Shared cheetah trials
+# --------------------------------------------------------------------------------------------
+
+
+def test_shared_trial(trial_dir: Path) -> None:
+    meta = json.loads((trial_dir / "metadata.json").read_text())
+    trial = load_trial(trial_dir, feet=FEET)
+    n = meta["end_frame"] - meta["start_frame"] + 1
+    assert trial.n_frames == n == meta["n_frames"]
+    assert trial.n_views == len(meta["cameras"])
+    assert trial.keypoints.shape == (n, len(meta["cameras"]), 24, 2)
+    assert trial.likelihood.shape == (n, len(meta["cameras"]), 24)
+    assert trial.rig.names == meta["cameras"]
+    assert trial.keypoint_names[0] == "r_eye"  # DeepLabCut output order
+    assert trial.subject == meta["subject"]
+    assert trial.ground_height == meta["ground_plane_height_m"]
+    # NaN detections: xy NaN together, likelihood 0; likelihoods are 0 or 1 in this data set
+    xy = trial.keypoints.to_numpy()
+    lik = trial.likelihood.to_numpy()
+    assert (np.isnan(xy[..., 0]) == np.isnan(xy[..., 1])).all()
+    assert (lik[np.isnan(xy[..., 0])] == 0).all()
+    assert set(np.unique(lik)) <= {0.0, 1.0}
+    assert 0.5 < np.isfinite(xy[..., 0]).mean() <= 1
+    assert set(trial.contacts) == set(FEET)
+    for foot, windows in trial.contacts.items():
+        for w in windows:
+            assert w.foot == foot and trial.start_frame <= w.start <= w.end <= trial.end_frame
+    kinetic = trial_dir.parent.name == "kinetic"
+    assert trial.calibration_file.suffix == (".toml" if kinetic else ".json")
+    assert set(trial.rig.models) == {"pinhole" if kinetic else "fisheye"}
+    assert (trial.force_plates is not None) == kinetic
+    assert trial.body_weight_N == pytest.approx(9.81 * trial.body_mass_kg)
+
+
+def test_shared_sync_offset(shared_data: Path) -> None:
+    path = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    trial = load_trial(path)
+    assert trial.frame_offsets["cam4"] == -48
+    df = read_deeplabcut(trial.pose_files["cam4"])
+    start = trial.start_frame
+    assert df.index[0] == start + 48
+    for frame in (start, start + 17, trial.end_frame):
+        row = df.loc[frame + 48]
+        for kp in ("nose", "r_back_paw", "tail1"):
+            expected = row[(kp, "x")], row[(kp, "y")]
+            got = trial.keypoints.sel(frame=frame, view="cam4", keypoint=kp).to_numpy()
+            np.testing.assert_array_equal(got, expected)
+    # cam3: offset -5, rows start_frame + 5 ...
+    df3 = read_deeplabcut(trial.pose_files["cam3"])
+    got = trial.keypoints.sel(view="cam3", keypoint="spine", uv="u").to_numpy()
+    np.testing.assert_array_equal(got, df3.loc[trial.frames + 5, ("spine", "x")].to_numpy())
+
+
+def test_shared_force_plates(shared_data: Path) -> None:
+    path = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    trial = load_trial(path)
+    grf = trial.force_plates
+    np.testing.assert_array_equal(grf.coords["frame"], trial.frames)
+    assert grf.coords["foot"].values.tolist() == FEET
+    hfl = trial.contacts["HFL"][0]
+    stance = grf.sel(foot="HFL", frame=slice(hfl.start, hfl.end))
+    # within contact exactly one horizontal component is known, the other NaN
+    assert (np.isnan(stance.sel(space="x")) ^ np.isnan(stance.sel(space="y"))).all()
+    assert np.isfinite(stance.sel(space="z")).all()
+    assert float(stance.sel(space="z").max()) > 0.5 * trial.body_weight_N
+    assert np.isnan(grf.sel(foot="HBR", frame=trial.end_frame)).all()  # never assigned
+
+
+#: Cameras whose detections differ from the fte.npz reprojection minus residual by more than
+#: 1e-3 px (README: kinetic 2009_09_08 cameras 1-2, independent solutions disagree to 0.14 px).
+PROJECTION_TOLERANCE_PX = {
+    ("2009_09_08_shiraz_trial04", "cam1"): 0.15,
+    ("2009_09_08_shiraz_trial04", "cam2"): 0.15,
+}
+
+
+def test_shared_reference_projection(trial_dir: Path) -> None:
+    reference = np.load(trial_dir / "reference" / "fte.npz")
+    names = [str(m) for m in reference["marker_names"]]
+    trial = load_trial(trial_dir, keypoint_names=names)
+    projected = trial.rig.project(reference["positions"])  # (C, N, 24, 2)
+    cams = [f"cam{int(c)}" for c in reference["residual_cams"]]
+    assert cams == trial.rig.names
+    checked = 0
+    for j, cam in enumerate(cams):
+        detection = trial.keypoints.sel(view=cam).to_numpy()
+        expected = detection + reference["residual_px"][:, j]
+        finite = np.isfinite(detection).all(-1)
+        assert np.isfinite(expected[finite]).all()
+        tol = PROJECTION_TOLERANCE_PX.get((trial.name, cam), 1e-3)
+        np.testing.assert_allclose(
+            projected[trial.rig.names.index(cam)][finite],
+            expected[finite],
+            rtol=0,
+            atol=tol,
+            err_msg=f"{trial.name} {cam}",
+        )
+        checked += finite.sum()
+    assert checked > 0.5 * trial.n_frames * trial.n_views * 24
