@@ -25,8 +25,6 @@ from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
 log = logging.getLogger(__name__)
-import os
-EXPAND = os.environ.get("WM_EXPAND", "1") == "1"
 
 
 @dataclass(frozen=True)
@@ -43,8 +41,12 @@ class FteOptions:
         Per-camera multiplier of the reprojection weights (default 1 for every camera).
     sigma_scale : float
         Multiplier of every keypoint sigma of the model.
+    sigma_px : float, optional
+        One detection sigma (px) for every keypoint, replacing the model's per-keypoint values.
     motion_prior_weight : float
         Multiplier of the constant-acceleration prior.
+    pose_prior_weight : float
+        Multiplier of the model's zero-mean pose prior (``pose_sd``; 0 disables it).
     inlier_px : float
         Triangulation: reprojection error under which a camera agrees with a point (px).
     ik_sigma_m : float
@@ -59,7 +61,9 @@ class FteOptions:
     loss_thresholds: tuple[float, float, float] = (3.0, 10.0, 20.0)
     camera_weights: dict[str, float] | None = None
     sigma_scale: float = 1.0
+    sigma_px: float | None = None
     motion_prior_weight: float = 1.0
+    pose_prior_weight: float = 1.0
     inlier_px: float = 15.0
     ik_sigma_m: float = 0.03
     max_iter: int = 1000
@@ -96,7 +100,7 @@ class FteResult:
 
 def _ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
     return {
-        "expand": EXPAND,
+        "expand": False,
         "print_time": False,
         "ipopt": {
             "print_level": 5 if verbose else 0,
@@ -151,9 +155,11 @@ def _cached(key: tuple, skeleton: Skeleton, build) -> _CachedSolver:
     return entry[1]
 
 
-def _prior_cost(qmat: ca.MX, prior_w: ca.MX, fps: ca.MX) -> ca.MX:
+def _prior_cost(qmat: ca.MX, prior_w: ca.MX, pose_w: ca.MX, fps: ca.MX) -> ca.MX:
+    """Constant-acceleration motion prior plus the zero-mean pose prior."""
     acc = third_difference(qmat, fps)
-    return ca.sumsqr(acc * ca.repmat(prior_w, 1, acc.shape[1]))
+    motion = ca.sumsqr(acc * ca.repmat(prior_w, 1, acc.shape[1]))
+    return motion + ca.sumsqr(qmat * ca.repmat(pose_w, 1, qmat.shape[1]))
 
 
 def _reprojection_solver(
@@ -163,7 +169,12 @@ def _reprojection_solver(
     thresholds: tuple[float, float, float],
     ipopt: dict[str, Any],
 ) -> ca.Function:
-    n_dof, n_links, n_mk, n_cam = skeleton.n_dof, len(skeleton.links), len(skeleton.markers), len(models)
+    n_dof, n_links, n_mk, n_cam = (
+        skeleton.n_dof,
+        len(skeleton.links),
+        len(skeleton.markers),
+        len(models),
+    )
     fk = kinematic_functions(skeleton).markers
     q = ca.SX.sym("q", n_dof)
     cams = ca.SX.sym("cams", N_CAMERA_PARAMS, n_cam)
@@ -187,11 +198,12 @@ def _reprojection_solver(
     p_len = ca.MX.sym("length", n_links)
     p_rad = ca.MX.sym("radius", n_links)
     p_prior = ca.MX.sym("prior", n_dof)
+    p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
     mapped = per_frame.map(n_frames, "serial")
     data = ca.sum2(mapped(qmat, p_cams, p_y, p_w, p_len, p_rad))
-    f = data + _prior_cost(qmat, p_prior, p_fps)
-    p = ca.vertcat(ca.vec(p_cams), ca.vec(p_y), ca.vec(p_w), p_len, p_rad, p_prior, p_fps)
+    f = data + _prior_cost(qmat, p_prior, p_pose, p_fps)
+    p = ca.vertcat(ca.vec(p_cams), ca.vec(p_y), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
     return ca.nlpsol("fte", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
 
@@ -207,17 +219,20 @@ def _ik_solver(
     radius = ca.SX.sym("radius", n_links)
     d = fk(q, length, radius) - target
     e2 = ca.sum1(d**2) * w**2
-    per_frame = ca.Function("ik_cost", [q, target, w, length, radius], [ca.sum2(robust_loss(e2, *thresholds))])
+    per_frame = ca.Function(
+        "ik_cost", [q, target, w, length, radius], [ca.sum2(robust_loss(e2, *thresholds))]
+    )
     qmat = ca.MX.sym("Q", n_dof, n_frames)
     p_t = ca.MX.sym("T", 3, n_mk * n_frames)
     p_w = ca.MX.sym("W", 1, n_mk * n_frames)
     p_len = ca.MX.sym("length", n_links)
     p_rad = ca.MX.sym("radius", n_links)
     p_prior = ca.MX.sym("prior", n_dof)
+    p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
     data = ca.sum2(per_frame.map(n_frames, "serial")(qmat, p_t, p_w, p_len, p_rad))
-    f = data + _prior_cost(qmat, p_prior, p_fps)
-    p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_fps)
+    f = data + _prior_cost(qmat, p_prior, p_pose, p_fps)
+    p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
     return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
 
@@ -227,8 +242,7 @@ def _bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
     return np.where(np.isfinite(lb), lb, -1e20), np.where(np.isfinite(ub), ub, 1e20)
 
 
-def _prior_weights(skeleton: Skeleton, scale: float) -> np.ndarray:
-    sd = skeleton.motion_sd
+def _inverse_sd(sd: np.ndarray, scale: float) -> np.ndarray:
     return np.where(sd > 0, np.sqrt(scale) / np.where(sd > 0, sd, 1.0), 0.0)
 
 
@@ -247,7 +261,12 @@ def reprojection_weights(
 ) -> np.ndarray:
     """Weight ``(N, C, M)`` of each detection: camera weight / keypoint sigma, 0 if unused."""
     cam_w = np.array([(options.camera_weights or {}).get(n, 1.0) for n in rig.names])
-    sigma = skeleton.marker_sigma * options.sigma_scale
+    sigma = (
+        skeleton.marker_sigma
+        if options.sigma_px is None
+        else np.full(len(skeleton.markers), options.sigma_px)
+    )
+    sigma = sigma * options.sigma_scale
     used = (likelihood > options.likelihood_threshold) & np.isfinite(detections).all(axis=-1)
     return np.where(used, cam_w[None, :, None] / sigma[None, None, :], 0.0)
 
@@ -299,38 +318,79 @@ def fit_fte(
     ipopt = _ipopt_options(options.max_iter, options.tol, verbose)
 
     t0 = time.perf_counter()
-    points = triangulate(rig, detections, likelihood, options.likelihood_threshold, options.inlier_px)
+    points = triangulate(
+        rig, detections, likelihood, options.likelihood_threshold, options.inlier_px
+    )
     q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
     timings["triangulation_s"] = time.perf_counter() - t0
 
     lbx, ubx = _bounds(skeleton, n_frames)
-    prior_w = _prior_weights(skeleton, options.motion_prior_weight)
+    prior_w = np.concatenate(
+        [
+            _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),
+            _inverse_sd(skeleton.pose_sd, options.pose_prior_weight),
+        ]
+    )
 
-    ik_key = ("ik", skeleton.name, n_frames, options.loss_thresholds, options.max_iter, options.tol, verbose)
-    ik = _cached(ik_key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt))
+    ik_key = (
+        "ik",
+        skeleton.name,
+        n_frames,
+        options.loss_thresholds,
+        options.max_iter,
+        options.tol,
+        verbose,
+    )
+    ik = _cached(
+        ik_key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt)
+    )
     finite = np.isfinite(points).all(axis=-1)
     target = np.where(finite[..., None], points, 0.0)
     w_ik = np.where(finite, 1.0 / options.ik_sigma_m, 0.0)
     p_ik = np.concatenate(
-        [target.transpose(2, 0, 1).reshape(3, -1).ravel("F"), w_ik.ravel(), params.length,
-         params.radius, prior_w, [fps]]
+        [
+            target.transpose(2, 0, 1).reshape(3, -1).ravel("F"),
+            w_ik.ravel(),
+            params.length,
+            params.radius,
+            prior_w,
+            [fps],
+        ]
     )
     x_ik, ik_stats = ik.solve(q0.ravel(), p_ik, lbx, ubx)
     timings["ik_build_s"] = ik_stats.build_time_s
     timings["ik_solve_s"] = ik_stats.solve_time_s
     log.info("inverse kinematics: %s in %d iterations", ik_stats.status, ik_stats.iterations)
 
-    key = ("fte", skeleton.name, n_frames, rig.models, options.loss_thresholds, options.max_iter,
-           options.tol, verbose)
+    key = (
+        "fte",
+        skeleton.name,
+        n_frames,
+        rig.models,
+        options.loss_thresholds,
+        options.max_iter,
+        options.tol,
+        verbose,
+    )
     fte = _cached(
-        key, skeleton,
-        lambda: _reprojection_solver(skeleton, n_frames, rig.models, options.loss_thresholds, ipopt),
+        key,
+        skeleton,
+        lambda: _reprojection_solver(
+            skeleton, n_frames, rig.models, options.loss_thresholds, ipopt
+        ),
     )
     weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
     y = np.where(weights[..., None] > 0, detections, 0.0)
     p = np.concatenate(
-        [rig.params().T.ravel("F"), y.reshape(-1, 2).T.ravel("F"), weights.ravel(),
-         params.length, params.radius, prior_w, [fps]]
+        [
+            rig.params().T.ravel("F"),
+            y.reshape(-1, 2).T.ravel("F"),
+            weights.ravel(),
+            params.length,
+            params.radius,
+            prior_w,
+            [fps],
+        ]
     )
     x, stats = fte.solve(x_ik, p, lbx, ubx)
     timings["build_s"] = stats.build_time_s + ik_stats.build_time_s

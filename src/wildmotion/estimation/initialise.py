@@ -30,6 +30,7 @@ def triangulate(
     likelihood: np.ndarray,
     threshold: float = 0.5,
     inlier_px: float = 15.0,
+    min_angle_deg: float = 5.0,
 ) -> np.ndarray:
     """Robust multi-view triangulation of every keypoint in every frame.
 
@@ -37,7 +38,9 @@ def triangulate(
     three or more views, every pair is triangulated and the pair whose point agrees with the
     most views (reprojection error below ``inlier_px``) seeds a final likelihood-weighted
     triangulation from those agreeing views; gross outliers and disagreeing cameras are dropped.
-    A point seen by only two views is kept if both reproject within ``inlier_px``.
+    A point seen by only two views is kept if both reproject within ``inlier_px``. Points whose
+    agreeing rays meet at less than ``min_angle_deg`` (e.g. two distant cameras side by side) are
+    dropped: their depth is unknown.
 
     Parameters
     ----------
@@ -51,6 +54,8 @@ def triangulate(
         Minimum likelihood of a usable detection.
     inlier_px : float
         Reprojection error (px) below which a view agrees with a point.
+    min_angle_deg : float
+        Smallest acceptable largest angle between the agreeing cameras' rays (degrees).
 
     Returns
     -------
@@ -65,6 +70,8 @@ def triangulate(
         if mask.any():
             normalised[:, c][mask] = undistort_pixels(cam, detections[:, c][mask])
     proj = np.stack([np.hstack([c.rotation, c.translation[:, None]]) for c in rig.cameras])
+    centres = np.stack([c.center for c in rig.cameras])
+    min_cos = np.cos(np.radians(min_angle_deg))
     out = np.full((n_frames, n_kp, 3), np.nan)
     for k in range(n_frames):
         for m in range(n_kp):
@@ -78,7 +85,10 @@ def triangulate(
                 if not np.isfinite(point).all():
                     return np.zeros(views.size, bool), np.inf
                 errs = np.array(
-                    [np.linalg.norm(rig.cameras[v].project(point) - uv[i]) for i, v in enumerate(views)]
+                    [
+                        np.linalg.norm(rig.cameras[v].project(point) - uv[i])
+                        for i, v in enumerate(views)
+                    ]
                 )
                 depth = np.array([(proj[v, 2, :3] @ point + proj[v, 2, 3]) for v in views])
                 ok = (errs < inlier_px) & (depth > 0)
@@ -95,9 +105,17 @@ def triangulate(
             if best is None or best.sum() < 2:
                 continue
             pt = _dlt(proj[views[best]], normalised[k, views[best], m], conf[best])
-            if inliers(pt)[0].sum() >= 2:
+            agree = views[inliers(pt)[0]]
+            if agree.size >= 2 and _widest_ray_cosine(centres[agree], pt) <= min_cos:
                 out[k, m] = pt
     return out
+
+
+def _widest_ray_cosine(centres: np.ndarray, point: np.ndarray) -> float:
+    """Cosine of the largest angle between the rays from ``centres`` to ``point``."""
+    rays = point - centres
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    return float(np.min(rays @ rays.T))
 
 
 def _fill_gaps(values: np.ndarray) -> np.ndarray:
@@ -157,7 +175,9 @@ def initial_coordinates(skeleton: Skeleton, points: np.ndarray, params) -> np.nd
     q[:] = np.where(inside, 0.0, mid)
     offset = rest.mean(axis=0)
     cos, sin = np.cos(yaw), np.sin(yaw)
-    world_offset = np.stack([cos * offset[0] - sin * offset[1], sin * offset[0] + cos * offset[1]], 1)
+    world_offset = np.stack(
+        [cos * offset[0] - sin * offset[1], sin * offset[0] + cos * offset[1]], 1
+    )
     q[:, 0:2] = centre[:, :2] - world_offset
     q[:, 2] = centre[:, 2] - offset[2]
     q[:, 3] = yaw

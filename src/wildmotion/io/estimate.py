@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import os
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -127,13 +127,29 @@ def write_estimate(ds: xr.Dataset, path: Path) -> None:
     out.attrs[FORMAT_VERSION_KEY] = FORMAT_VERSION
     for name in out.variables:
         out.variables[name].attrs = _encode_attrs(ds.variables[name].attrs)
+    atomic_write(path, lambda tmp: out.to_netcdf(tmp, engine="h5netcdf"))
+
+
+def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then move it into place.
+
+    On any failure the temporary file is removed and an existing ``path`` is left untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
-        out.to_netcdf(tmp, engine="h5netcdf")
+        write(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_json(obj: Any, path: Path) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    text = json.dumps(obj, indent=2, allow_nan=False)
+    atomic_write(Path(path), lambda tmp: tmp.write_text(text + "\n"))
 
 
 def read_estimate(path: Path | str) -> xr.Dataset:

@@ -44,6 +44,9 @@ class Joint:
     motion_sd : tuple of float
         Standard deviation of the per-frame change of acceleration of each degree of freedom
         (constant-acceleration motion prior); 0 disables the prior on that coordinate.
+    pose_sd : tuple of float
+        Standard deviation of each degree of freedom about zero (a weak pose prior, e.g. against
+        implausible twist of the trunk); 0 disables it.
     """
 
     name: str
@@ -52,6 +55,7 @@ class Joint:
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     motion_sd: tuple[float, ...]
+    pose_sd: tuple[float, ...] = ()
 
     @property
     def dof_names(self) -> list[str]:
@@ -151,7 +155,9 @@ class Skeleton:
             raise ModelError(f"{self.source}: the root link needs a joint of type 'free'")
         for item in [*self.markers, *self.feet]:
             if item.link not in seen:
-                raise ModelError(f"{self.source}: {item.name!r} refers to unknown link {item.link!r}")
+                raise ModelError(
+                    f"{self.source}: {item.name!r} refers to unknown link {item.link!r}"
+                )
 
     @property
     def link_names(self) -> list[str]:
@@ -199,6 +205,13 @@ class Skeleton:
         return np.array([v for lk in self.links for v in lk.joint.motion_sd])
 
     @property
+    def pose_sd(self) -> np.ndarray:
+        """Pose-prior standard deviation of each generalised coordinate (0: none)."""
+        return np.array(
+            [v for lk in self.links for v in (lk.joint.pose_sd or (0.0,) * lk.joint.n_dof)]
+        )
+
+    @property
     def marker_sigma(self) -> np.ndarray:
         """Per-marker detection uncertainty (px)."""
         return np.array([m.sigma_px for m in self.markers])
@@ -237,7 +250,9 @@ class Skeleton:
 
 
 def _pattern_matches(pattern: str, name: str) -> bool:
-    return len(pattern) == len(name) and all(p in ("*", c) for p, c in zip(pattern, name, strict=True))
+    return len(pattern) == len(name) and all(
+        p in ("*", c) for p, c in zip(pattern, name, strict=True)
+    )
 
 
 _OPS = {
@@ -271,7 +286,9 @@ def evaluate_expression(expr: str | float, names: dict[str, Any]) -> Any:
             return _OPS[type(node.op)](walk(node.left), walk(node.right))
         if isinstance(node, ast.UnaryOp) and type(node.op) in _OPS:
             return _OPS[type(node.op)](walk(node.operand))
-        raise ModelError(f"unsupported expression {expr!r} (allowed: numbers, + - * /, {list(env)})")
+        raise ModelError(
+            f"unsupported expression {expr!r} (allowed: numbers, + - * /, {list(env)})"
+        )
 
     try:
         return walk(ast.parse(expr, mode="eval"))
@@ -302,8 +319,9 @@ def _parse_joint(raw: dict[str, Any], where: str) -> Joint:
         (evaluate_expression(lo, {}), evaluate_expression(hi, {})) for lo, hi in limits
     ]
     sd = [float(v) for v in raw.get("motion_sd", [0.0] * n)]
-    if len(sd) != n:
-        raise ModelError(f"{where}: motion_sd needs {n} values")
+    pose_sd = [float(v) for v in raw.get("pose_sd", [0.0] * n)]
+    if len(sd) != n or len(pose_sd) != n:
+        raise ModelError(f"{where}: motion_sd and pose_sd need {n} values each")
     return Joint(
         name=str(raw.get("name", where)),
         type=jtype,
@@ -311,6 +329,7 @@ def _parse_joint(raw: dict[str, Any], where: str) -> Joint:
         lower=tuple(b[0] for b in bounds),
         upper=tuple(b[1] for b in bounds),
         motion_sd=tuple(sd),
+        pose_sd=tuple(pose_sd),
     )
 
 
@@ -397,11 +416,17 @@ def load_skeleton(model: str | Path = "cheetah") -> Skeleton:
     else:
         preset = resources.files("wildmotion.presets") / f"{model}.toml"
         if not preset.is_file():
-            raise ModelError(f"unknown model preset {str(model)!r}; give a .toml or .yaml model file")
+            raise ModelError(
+                f"unknown model preset {str(model)!r}; give a .toml or .yaml model file"
+            )
         text, source = preset.read_text(), f"preset {model}"
         path = Path(f"{model}.toml")
     try:
-        data = yaml.safe_load(text) if path.suffix.lower() in (".yaml", ".yml") else tomllib.loads(text)
+        data = (
+            yaml.safe_load(text)
+            if path.suffix.lower() in (".yaml", ".yml")
+            else tomllib.loads(text)
+        )
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as err:
         raise ModelError(f"{source}: malformed model file: {err}") from err
     return skeleton_from_dict(data, source)

@@ -1,0 +1,238 @@
+"""The ``wildmotion`` command line."""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS/OpenMP thread per solve is fastest for these sparse problems; parallelise across
+# trials instead. Must be set before numpy/CasADi load their libraries.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import contextlib  # noqa: E402
+import logging  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Annotated  # noqa: E402
+
+import typer  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.logging import RichHandler  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from wildmotion.errors import WildmotionError  # noqa: E402
+
+app = typer.Typer(
+    help="wildmotion: 3D kinematics of animals from multi-camera 2D keypoints.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(message)s",
+        handlers=[RichHandler(console=console, show_path=False)],
+        force=True,
+    )
+
+
+def _fail(err: Exception) -> None:
+    console.print(f"[bold red]error:[/] {err}")
+    raise typer.Exit(code=1)
+
+
+def _parse_camera_weights(items: list[str] | None) -> dict[str, float] | None:
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise typer.BadParameter(f"expected CAMERA=WEIGHT, got {item!r}")
+    return out
+
+
+def _summary_table(ds) -> Table:
+    from wildmotion.evaluation import reprojection_stats
+
+    table = Table(title=f"{ds.attrs['trial']}: {ds.attrs['method']}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    stats = reprojection_stats(
+        ds["reprojection_residual"].to_numpy(),
+        ds["likelihood"].to_numpy(),
+        ds.attrs["likelihood_threshold"],
+        list(ds["view"].values),
+    )
+    rows = [
+        ("frames x cameras", f"{ds.sizes['frame']} x {ds.sizes['view']}"),
+        ("solver status", f"{ds.attrs['solver_status']} ({ds.attrs['iterations']} iterations)"),
+        (
+            "build / solve / total (s)",
+            f"{ds.attrs['build_time_s']:.1f} / {ds.attrs['solve_time_s']:.1f} / "
+            f"{ds.attrs['total_time_s']:.1f}",
+        ),
+        ("median reprojection (px)", f"{stats.loc['all', 'median']:.2f}"),
+        ("mean reprojection (px)", f"{stats.loc['all', 'mean']:.2f}"),
+    ]
+    for k, v in rows:
+        table.add_row(k, v)
+    return table
+
+
+@app.command()
+def fit(
+    trial: Annotated[
+        Path, typer.Argument(help="Trial folder (metadata.json, pose_2d/, calibration/).")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Output folder; estimate.nc is written there.")
+    ],
+    method: Annotated[
+        str, typer.Option(help="Estimator: 'fte' (kinematic full-trajectory estimation).")
+    ] = "fte",
+    model: Annotated[
+        str, typer.Option(help="Body model: preset name or .toml/.yaml file.")
+    ] = "cheetah",
+    subject: Annotated[
+        str | None,
+        typer.Option(
+            help="Subject parameters (default: from metadata; 'default' for the generic animal)."
+        ),
+    ] = None,
+    likelihood_threshold: Annotated[
+        float, typer.Option(help="Ignore detections with likelihood at or below this.")
+    ] = 0.5,
+    camera_weight: Annotated[
+        list[str] | None, typer.Option(help="Per-camera weight, CAMERA=WEIGHT (repeatable).")
+    ] = None,
+    max_iter: Annotated[int, typer.Option(help="IPOPT iteration limit.")] = 1000,
+    verbose: Annotated[
+        bool,
+        typer.Option(
+            "--verbose", "-v", help="Show progress and the solver log, one line per iteration."
+        ),
+    ] = False,
+) -> None:
+    """Fit one trial and write OUT/estimate.nc."""
+    _setup_logging(verbose)
+    from wildmotion.estimation.fte import FteOptions
+    from wildmotion.io.estimate import write_estimate
+    from wildmotion.pipeline import fit_trial
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.trial import load_trial
+
+    try:
+        skeleton = load_skeleton(model)
+        loaded = load_trial(trial, skeleton.marker_names, likelihood_threshold, skeleton.foot_names)
+        options = FteOptions(
+            likelihood_threshold=likelihood_threshold,
+            camera_weights=_parse_camera_weights(camera_weight),
+            max_iter=max_iter,
+        )
+        with (
+            console.status(f"fitting {loaded.name} ({method})", spinner="dots")
+            if not verbose
+            else contextlib.nullcontext()
+        ):
+            ds = fit_trial(loaded, skeleton, method, options, subject, verbose=verbose)
+        path = out / "estimate.nc"
+        write_estimate(ds, path)
+    except (WildmotionError, ValueError) as err:
+        _fail(err)
+    console.print(_summary_table(ds))
+    console.print(f"wrote [bold]{path}[/]")
+
+
+@app.command()
+def evaluate(
+    estimate: Annotated[Path, typer.Argument(help="An estimate.nc written by 'wildmotion fit'.")],
+    reference: Annotated[
+        Path | None,
+        typer.Option(help="Reference estimate (.nc) or reference solution (.npz) for MPE/MPJPE."),
+    ] = None,
+    labels: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder of hand-labelled 2D keypoints for PCK (DeepLabCut files named "
+            "after the cameras, rows = camera-1 frames)."
+        ),
+    ] = None,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Also write the metrics as JSON.")
+    ] = None,
+) -> None:
+    """Reprojection statistics, PCK against 2D labels and MPE/MPJPE against a reference."""
+    from wildmotion.evaluation import evaluate_estimate
+    from wildmotion.io.estimate import read_estimate, read_reference_npz
+
+    try:
+        ds = read_estimate(estimate)
+        ref = None
+        if reference is not None:
+            ref = (
+                read_reference_npz(reference)
+                if reference.suffix == ".npz"
+                else read_estimate(reference)
+            )
+        label_da = _read_labels(labels, ds) if labels is not None else None
+        report = evaluate_estimate(ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5))
+    except (WildmotionError, ValueError, FileNotFoundError) as err:
+        _fail(err)
+    report.render(console)
+    if json_out is not None:
+        from wildmotion.io.estimate import write_json
+
+        write_json(report.to_dict(), json_out)
+        console.print(f"wrote [bold]{json_out}[/]")
+
+
+def _read_labels(folder: Path, ds):
+    """Hand labels: one DeepLabCut file per camera, rows = camera-1 frames."""
+    import numpy as np
+    import xarray as xr
+
+    from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_deeplabcut
+    from wildmotion.trial import _camera_of
+
+    views = list(ds["view"].values)
+    keypoints = list(ds["keypoint"].values)
+    frames = ds["frame"].to_numpy()
+    out = np.full((frames.size, len(views), len(keypoints), 2), np.nan)
+    files = sorted(p for p in Path(folder).iterdir() if p.suffix in (".h5", ".csv"))
+    for path in files:
+        cam = _camera_of(path.name, views)
+        if cam is None:
+            continue
+        df = read_deeplabcut(path)
+        present = [f for f in frames if f in set(df.index)]
+        if not present:
+            continue
+        names = [k for k in keypoints if k in set(df.columns.get_level_values(0))]
+        xy, _ = keypoints_from_deeplabcut(df, np.asarray(present), names, path)
+        fi = np.searchsorted(frames, present)
+        ki = [keypoints.index(k) for k in names]
+        out[np.ix_(fi, [views.index(cam)], ki)] = xy[:, None]
+    if not np.isfinite(out).any():
+        raise ValueError(f"{folder}: no labels for the estimate's cameras {views} and frames")
+    return xr.DataArray(
+        out,
+        dims=("frame", "view", "keypoint", "uv"),
+        coords={"frame": frames, "view": views, "keypoint": keypoints, "uv": ["u", "v"]},
+    )
+
+
+def main() -> None:  # pragma: no cover
+    """Entry point."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

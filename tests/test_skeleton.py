@@ -1,0 +1,163 @@
+"""Body model loading and forward kinematics against the reference implementation."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from wildmotion.errors import ModelError
+from wildmotion.skeleton.kinematics import (
+    coordinates_from_link_rotations,
+    euler_zyx_matrix,
+    foot_positions,
+    marker_positions,
+    marker_positions_from_rotations,
+)
+from wildmotion.skeleton.spec import evaluate_expression, load_skeleton
+
+# Total masses (kg) of the reference parameter sets (kfte-reference.md section 1.3).
+TOTAL_MASS = {
+    "jules": 37.5016,
+    "phantom": 33.5016,
+    "arabia": 29.308,
+    "shiraz": 34.308,
+    "acinoset": 44.5016,
+}
+
+
+@pytest.fixture(scope="module")
+def cheetah():
+    return load_skeleton("cheetah")
+
+
+def test_cheetah_preset_structure(cheetah):
+    assert len(cheetah.links) == 17
+    assert cheetah.n_dof == 28  # 54 absolute angles minus 26 joint constraints
+    assert len(cheetah.markers) == 24
+    assert cheetah.foot_names == ["HFL", "HFR", "HBL", "HBR"]
+    assert len(cheetah.joint_angle_names) == 22
+    assert np.all(cheetah.lower <= cheetah.upper)
+
+
+@pytest.mark.parametrize("subject", sorted(TOTAL_MASS))
+def test_subject_masses(cheetah, subject):
+    assert cheetah.parameters(subject).total_mass == pytest.approx(TOTAL_MASS[subject], abs=1e-9)
+
+
+def test_default_subject_is_generic(cheetah):
+    assert cheetah.parameters("default").subject == "acinoset"
+    assert cheetah.parameters(None).subject == "acinoset"
+
+
+def test_unknown_subject_names_the_known_ones(cheetah):
+    with pytest.raises(
+        ModelError, match=r"unknown subject 'zorro'.*arabia, jules, phantom, shiraz"
+    ):
+        cheetah.parameters("zorro")
+
+
+def test_yaml_model_equals_toml(tmp_path, cheetah):
+    data = tomllib.loads((resources.files("wildmotion.presets") / "cheetah.toml").read_text())
+    path = tmp_path / "cheetah.yaml"
+    path.write_text(yaml.safe_dump(data))
+    from_yaml = load_skeleton(path)
+    q = np.random.default_rng(0).normal(scale=0.3, size=(3, cheetah.n_dof))
+    params = cheetah.parameters("jules")
+    np.testing.assert_allclose(
+        marker_positions(from_yaml, q, from_yaml.parameters("jules")),
+        marker_positions(cheetah, q, params),
+        atol=1e-12,
+    )
+
+
+def test_rest_pose_geometry(cheetah):
+    """At zero angles the animal faces -x, right side at +y, legs straight down."""
+    params = cheetah.parameters("jules")
+    pos = marker_positions(cheetah, np.zeros((1, cheetah.n_dof)), params)[0]
+    names = cheetah.marker_names
+    p = {n: pos[names.index(n)] for n in names}
+    assert p["nose"][0] < p["spine"][0] < p["tail_base"][0] < p["tail2"][0]
+    assert p["r_eye"][1] > 0 > p["l_eye"][1]
+    hock, calf, thigh = params.length[cheetah.link_names.index("HFL")], 0.28, 0.24
+    assert p["l_front_paw"][2] == pytest.approx(-(thigh + calf + hock), abs=1e-12)
+    feet = foot_positions(cheetah, np.zeros((1, cheetah.n_dof)), params)[0]
+    np.testing.assert_allclose(feet[0], p["l_front_paw"], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [
+        ("-length/2", -0.25),
+        ("pi/6", np.pi / 6),
+        ("-0.75*pi", -0.75 * np.pi),
+        (3, 3.0),
+        ("radius", 0.1),
+    ],
+)
+def test_expressions(text, value):
+    assert evaluate_expression(text, {"length": 0.5, "radius": 0.1}) == pytest.approx(value)
+
+
+def test_expression_rejects_code():
+    with pytest.raises(ModelError, match="unsupported expression"):
+        evaluate_expression("__import__('os')", {})
+
+
+def test_malformed_model_files(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[links]\nname = ")
+    with pytest.raises(ModelError, match="bad.toml: malformed model file"):
+        load_skeleton(bad)
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(ModelError, match="model file not found"):
+        load_skeleton(missing)
+    with pytest.raises(ModelError, match="unknown model preset 'horse'"):
+        load_skeleton("horse")
+    orphan = tmp_path / "orphan.toml"
+    orphan.write_text(
+        '[[links]]\nname = "a"\njoint = {type = "free"}\n'
+        '[[links]]\nname = "b"\nparent = "c"\njoint = {type = "revolute", axes = ["y"]}\n'
+    )
+    with pytest.raises(ModelError, match="link 'b' has parent 'c'"):
+        load_skeleton(orphan)
+    badjoint = tmp_path / "badjoint.toml"
+    badjoint.write_text('[[links]]\nname = "a"\njoint = {type = "hinge"}\n')
+    with pytest.raises(ModelError, match="joint type 'hinge'"):
+        load_skeleton(badjoint)
+
+
+def _reference_rotations(skeleton, ref):
+    q, names = ref["q"], list(ref["q_names"])
+    return {
+        link: euler_zyx_matrix(
+            q[:, names.index(f"{link}_psi")],
+            q[:, names.index(f"{link}_theta")],
+            q[:, names.index(f"{link}_phi")],
+        )
+        for link in skeleton.link_names
+    }
+
+
+def test_forward_kinematics_matches_reference(cheetah, trial_dir: Path):
+    """From the reference's 54 absolute angles the model reproduces its markers to 1e-6 m.
+
+    Converted to the model's 28 relative coordinates the markers agree to 1e-5 m: the
+    reference satisfies its joint constraints only to IPOPT's tolerance (<= 3e-5 rad).
+    """
+    ref = np.load(trial_dir / "reference" / "fte.npz")
+    meta = json.loads((trial_dir / "metadata.json").read_text())
+    params = cheetah.parameters(meta["subject"])
+    assert list(ref["marker_names"]) == cheetah.marker_names
+    rotations = _reference_rotations(cheetah, ref)
+    absolute = marker_positions_from_rotations(cheetah, ref["q"][:, :3], rotations, params)
+    np.testing.assert_allclose(absolute, ref["positions"], rtol=0, atol=1e-6)
+    q = coordinates_from_link_rotations(cheetah, ref["q"][:, :3], rotations)
+    np.testing.assert_allclose(
+        marker_positions(cheetah, q, params), ref["positions"], rtol=0, atol=1e-5
+    )
