@@ -194,6 +194,46 @@ def evaluate(
         console.print(f"wrote [bold]{json_out}[/]")
 
 
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path(
+        "wildmotion-demo"
+    ),
+    seed: Annotated[int, typer.Option(help="Random seed of the synthetic trial.")] = 0,
+) -> None:
+    """Run the embedded example: synthetic gallop -> fit -> accuracy against the known truth."""
+    _setup_logging(False)
+    from wildmotion.demo import run_demo
+
+    with console.status("starting", spinner="dots") as status:
+        result = run_demo(out, seed=seed, step=lambda text: status.update(text))
+    report, t = result.report, result.timings
+    table = Table(title="wildmotion demo: synthetic cheetah gallop, 4 cameras, 50 frames at 200 Hz")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    rows = [
+        ("detections", "3 px noise, 5% gross outliers (likelihood 1), 10% missing"),
+        ("MPE against the truth (mm)", f"{report.mpe_mm:.1f}"),
+        ("MPJPE against the truth (mm)", f"{report.mpjpe_mm:.1f}"),
+        ("median reprojection (px)", f"{report.reprojection.loc['all', 'median']:.2f}"),
+        (
+            "solver",
+            f"{result.estimate.attrs['solver_status']} "
+            f"({result.estimate.attrs['iterations']} iterations)",
+        ),
+        (
+            "build / solve / fit total (s)",
+            f"{t['build_s']:.1f} / {t['solve_s']:.1f} / {t['fit_s']:.1f}",
+        ),
+    ]
+    for k, v in rows:
+        table.add_row(k, v)
+    console.print(table)
+    console.print(
+        f"trial folder: [bold]{result.trial_folder}[/], estimate: [bold]{result.estimate_path}[/]"
+    )
+
+
 def _read_labels(folder: Path, ds):
     """Hand labels: one DeepLabCut file per camera, rows = camera-1 frames."""
     import numpy as np

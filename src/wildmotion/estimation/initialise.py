@@ -170,7 +170,8 @@ def initial_coordinates(skeleton: Skeleton, points: np.ndarray, params) -> np.nd
     # shift the base so that the rest-pose marker centroid matches the observed one
     q = np.zeros((n_frames, skeleton.n_dof))
     lower, upper = skeleton.lower, skeleton.upper
-    mid = np.where(np.isfinite(lower) & np.isfinite(upper), 0.5 * (lower + upper), 0.0)
+    bounded = np.isfinite(lower) & np.isfinite(upper)
+    mid = 0.5 * (np.where(bounded, lower, 0.0) + np.where(bounded, upper, 0.0))
     inside = (lower <= 0) & (upper >= 0)
     q[:] = np.where(inside, 0.0, mid)
     offset = rest.mean(axis=0)
