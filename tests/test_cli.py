@@ -1,0 +1,109 @@
+"""The command line, run the way a user runs it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from wildmotion.cli import app
+from wildmotion.io.estimate import read_estimate
+from wildmotion.io.trial_writer import write_synthetic_trial
+from wildmotion.synthetic import make_synthetic_trial
+
+runner = CliRunner()
+
+
+def test_help_lists_the_commands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for command in ("demo", "fit", "evaluate"):
+        assert command in result.output
+
+
+def test_fit_reports_a_missing_trial(tmp_path):
+    result = runner.invoke(app, ["fit", str(tmp_path / "nope"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1
+    assert "error:" in result.output and "trial folder not found" in " ".join(result.output.split())
+    assert not (tmp_path / "out").exists()
+
+
+def test_fit_unknown_subject(tmp_path):
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(folder), "--out", str(out), "--subject", "zorro"])
+    assert result.exit_code == 1
+    assert "unknown subject 'zorro'" in result.output
+    assert not (out / "estimate.nc").exists()
+
+
+def test_non_convergence_writes_nothing(tmp_path):
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(folder), "--out", str(out), "--max-iter", "2"])
+    assert result.exit_code == 1
+    assert "did not converge" in result.output
+    assert not out.exists() or not any(out.iterdir())
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "MPE against the truth" in result.output
+    from wildmotion.evaluation import mpe
+
+    ds = read_estimate(tmp_path / "estimate.nc")
+    truth = np.load(tmp_path / "trial" / "truth" / "truth.npz")
+    assert mpe(ds["position"].to_numpy(), truth["positions"]) <= 10.0
+    assert ds.attrs["success"] and ds.attrs["method"] == "fte"
+
+
+@pytest.mark.slow
+def test_fit_and_evaluate_a_shared_trial(tmp_path, shared_data: Path):
+    folder = shared_data / "acinoset" / "2017_08_29_top_phantom_run1_1"
+    out = tmp_path / "phantom"
+    result = runner.invoke(app, ["fit", str(folder), "--method", "fte", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    ds = read_estimate(out / "estimate.nc")
+    assert ds.sizes == {
+        "frame": 44,
+        "keypoint": 24,
+        "space": 3,
+        "view": 6,
+        "uv": 2,
+        "dof": 28,
+        "joint": 22,
+    }
+    for attr in (
+        "method",
+        "options",
+        "solver_status",
+        "iterations",
+        "objective",
+        "build_time_s",
+        "solve_time_s",
+        "total_time_s",
+        "versions",
+    ):
+        assert attr in ds.attrs
+    np.testing.assert_array_equal(ds["frame"], np.arange(59, 103))
+    report = tmp_path / "eval.json"
+    result = runner.invoke(
+        app,
+        [
+            "evaluate",
+            str(out / "estimate.nc"),
+            "--reference",
+            str(folder / "reference" / "fte.npz"),
+            "--json",
+            str(report),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    metrics = json.loads(report.read_text())
+    assert metrics["position"]["mpe_mm"] <= 30.0
+    assert set(metrics["reprojection"]) == {"cam1", "cam2", "cam3", "cam4", "cam5", "cam6", "all"}

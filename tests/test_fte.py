@@ -1,0 +1,122 @@
+"""Triangulation, initialisation and the kinematic FTE, end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wildmotion.cameras import CameraRig
+from wildmotion.errors import SolverError
+from wildmotion.estimation import fte
+from wildmotion.estimation.fte import FteOptions, fit_fte
+from wildmotion.estimation.initialise import initial_coordinates, triangulate
+from wildmotion.evaluation import mpe
+from wildmotion.skeleton.kinematics import marker_positions
+from wildmotion.skeleton.spec import load_skeleton
+from wildmotion.synthetic import make_synthetic_trial, virtual_rig
+
+
+@pytest.fixture(scope="module")
+def cheetah():
+    return load_skeleton("cheetah")
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    return make_synthetic_trial(n_frames=40, seed=3)
+
+
+def test_triangulation_rejects_outliers_and_keeps_exact_points():
+    rig: CameraRig = virtual_rig(np.zeros(3), n_cameras=4, seed=1)
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-0.5, 0.5, size=(5, 3, 3)) + [0, 0, 0.5]
+    det = rig.project(points).transpose(1, 0, 2, 3).copy()  # (N, C, M, 2)
+    lik = np.ones(det.shape[:3])
+    det[2, 1, 0] += [150.0, -80.0]  # a gross outlier that still has likelihood 1
+    lik[4, :, 2] = 0.0  # unusable everywhere
+    lik[3, 1:, 1] = 0.0  # only one usable camera
+    out = triangulate(rig, det, lik)
+    ok = np.isfinite(out[..., 0])
+    assert not ok[4, 2] and not ok[3, 1]
+    assert ok.sum() == 13
+    np.testing.assert_allclose(out[ok], points[ok], atol=1e-6)
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_initial_heading_follows_the_data(cheetah, direction):
+    trial = make_synthetic_trial(n_frames=20, seed=0, direction=direction)
+    params = cheetah.parameters(trial.subject)
+    q0 = initial_coordinates(cheetah, trial.positions_true, params)
+    yaw_true = trial.q_true[:, cheetah.dof_names.index("base_yaw")]
+    yaw0 = q0[:, cheetah.dof_names.index("base_yaw")]
+    assert np.abs(np.angle(np.exp(1j * (yaw0 - yaw_true)))).max() < 0.2
+    assert np.linalg.norm(q0[:, :2] - trial.q_true[:, :2], axis=1).max() < 0.15
+
+
+def test_fte_recovers_synthetic_truth_and_reuses_its_solver(cheetah, synthetic):
+    params = cheetah.parameters(synthetic.subject)
+    args = (cheetah, params, synthetic.rig, synthetic.detections, synthetic.likelihood)
+    first = fit_fte(*args, synthetic.fps)
+    assert first.stats.success
+    assert mpe(first.positions, synthetic.positions_true) < 12.0
+    second = fit_fte(*args, synthetic.fps, FteOptions(likelihood_threshold=0.6))
+    assert second.stats.build_time_s == 0.0  # same structure: solver reused
+    assert second.ik_stats.build_time_s == 0.0
+
+
+def test_non_convergence_raises(cheetah, synthetic):
+    params = cheetah.parameters(synthetic.subject)
+    with pytest.raises(SolverError, match=r"did not converge.*max_iter=2"):
+        fit_fte(
+            cheetah,
+            params,
+            synthetic.rig,
+            synthetic.detections,
+            synthetic.likelihood,
+            synthetic.fps,
+            FteOptions(max_iter=2),
+        )
+
+
+def test_reprojection_weights(cheetah, synthetic):
+    weights = fte.reprojection_weights(
+        cheetah,
+        synthetic.rig,
+        synthetic.likelihood,
+        synthetic.detections,
+        FteOptions(camera_weights={"cam2": 0.5}),
+    )
+    used = synthetic.likelihood > 0.5
+    assert np.all(weights[~used] == 0)
+    sigma = cheetah.marker_sigma
+    np.testing.assert_allclose(
+        weights[:, 0][used[:, 0]], np.broadcast_to(1 / sigma, used[:, 0].shape)[used[:, 0]]
+    )
+    np.testing.assert_allclose(
+        weights[:, 1][used[:, 1]], np.broadcast_to(0.5 / sigma, used[:, 1].shape)[used[:, 1]]
+    )
+
+
+@pytest.mark.slow
+def test_fte_on_a_shared_trial_matches_the_reference(cheetah, shared_data: Path):
+    from wildmotion.pipeline import fit_trial
+    from wildmotion.trial import load_trial
+
+    folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    ds = fit_trial(trial, cheetah)
+    ref = np.load(folder / "reference" / "fte.npz")
+    assert ds.attrs["success"]
+    assert mpe(ds["position"].to_numpy(), ref["positions"]) <= 30.0
+    used = ds["likelihood"].to_numpy() > 0.5
+    median = np.median(np.linalg.norm(ds["reprojection_residual"].to_numpy(), axis=-1)[used])
+    assert median <= np.median(np.linalg.norm(ref["residual_px"], axis=-1)[used])
+    # the heading was not assumed: this trial runs along -x
+    assert np.diff(ds["position"].sel(keypoint="spine", space="x").to_numpy()).mean() < 0
+    meta = json.loads((folder / "metadata.json").read_text())
+    assert ds.sizes["frame"] == meta["n_frames"]
+    positions = marker_positions(cheetah, ds["q"].to_numpy(), cheetah.parameters("arabia"))
+    np.testing.assert_allclose(positions, ds["position"].to_numpy(), atol=1e-12)
