@@ -162,13 +162,14 @@ def _prior_cost(qmat: ca.MX, prior_w: ca.MX, pose_w: ca.MX, fps: ca.MX) -> ca.MX
     return motion + ca.sumsqr(qmat * ca.repmat(pose_w, 1, qmat.shape[1]))
 
 
-def _reprojection_solver(
-    skeleton: Skeleton,
-    n_frames: int,
-    models: tuple[str, ...],
-    thresholds: tuple[float, float, float],
-    ipopt: dict[str, Any],
+def reprojection_cost_function(
+    skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
 ) -> ca.Function:
+    """Per-frame robust reprojection cost ``(q, cams, y, w, length, radius) -> cost``.
+
+    ``cams`` is ``(N_CAMERA_PARAMS, C)``, ``y`` the ``(2, C*M)`` detections (camera-major) and
+    ``w`` their ``(1, C*M)`` weights (camera weight / keypoint sigma; 0 ignores a detection).
+    """
     n_dof, n_links, n_mk, n_cam = (
         skeleton.n_dof,
         len(skeleton.links),
@@ -189,21 +190,77 @@ def _reprojection_solver(
         cols = slice(c * n_mk, (c + 1) * n_mk)
         e2 = ((u - y[0, cols]) ** 2 + (v - y[1, cols]) ** 2) * w[0, cols] ** 2
         cost += ca.sum2(robust_loss(e2, *thresholds))
-    per_frame = ca.Function("reprojection_cost", [q, cams, y, w, length, radius], [cost])
+    return ca.Function("reprojection_cost", [q, cams, y, w, length, radius], [cost])
 
-    qmat = ca.MX.sym("Q", n_dof, n_frames)
-    p_cams = ca.MX.sym("cams", N_CAMERA_PARAMS, n_cam)
-    p_y = ca.MX.sym("Y", 2, n_cam * n_mk * n_frames)
-    p_w = ca.MX.sym("W", 1, n_cam * n_mk * n_frames)
+
+@dataclass
+class ReprojectionSymbols:
+    """MX symbols of the reprojection part of a trajectory NLP and its cost."""
+
+    params: list[ca.MX]
+    cost: ca.MX
+
+
+def reprojection_term(
+    skeleton: Skeleton,
+    qmat: ca.MX,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+) -> ReprojectionSymbols:
+    """Sum of the per-frame reprojection costs over the frames (columns) of ``qmat``.
+
+    Its parameters, in order: camera parameters, detections, weights, lengths, radii (see
+    :func:`reprojection_parameters` for their numeric values).
+    """
+    n_frames, n_links = qmat.shape[1], len(skeleton.links)
+    n_cols = len(models) * len(skeleton.markers) * n_frames
+    p_cams = ca.MX.sym("cams", N_CAMERA_PARAMS, len(models))
+    p_y = ca.MX.sym("Y", 2, n_cols)
+    p_w = ca.MX.sym("W", 1, n_cols)
     p_len = ca.MX.sym("length", n_links)
     p_rad = ca.MX.sym("radius", n_links)
+    per_frame = reprojection_cost_function(skeleton, models, thresholds).map(n_frames, "serial")
+    cost = ca.sum2(per_frame(qmat, p_cams, p_y, p_w, p_len, p_rad))
+    return ReprojectionSymbols([p_cams, p_y, p_w, p_len, p_rad], cost)
+
+
+def reprojection_parameters(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    options: FteOptions,
+) -> np.ndarray:
+    """Numeric values of the parameters of :func:`reprojection_term`, flattened."""
+    weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
+    y = np.where(weights[..., None] > 0, detections, 0.0)
+    return np.concatenate(
+        [
+            rig.params().ravel(),
+            y.reshape(-1, 2).T.ravel("F"),
+            weights.ravel(),
+            params.length,
+            params.radius,
+        ]
+    )
+
+
+def _reprojection_solver(
+    skeleton: Skeleton,
+    n_frames: int,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    ipopt: dict[str, Any],
+) -> ca.Function:
+    n_dof = skeleton.n_dof
+    qmat = ca.MX.sym("Q", n_dof, n_frames)
+    reproj = reprojection_term(skeleton, qmat, models, thresholds)
     p_prior = ca.MX.sym("prior", n_dof)
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
-    mapped = per_frame.map(n_frames, "serial")
-    data = ca.sum2(mapped(qmat, p_cams, p_y, p_w, p_len, p_rad))
-    f = data + _prior_cost(qmat, p_prior, p_pose, p_fps)
-    p = ca.vertcat(ca.vec(p_cams), ca.vec(p_y), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
+    f = reproj.cost + _prior_cost(qmat, p_prior, p_pose, p_fps)
+    p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
     return ca.nlpsol("fte", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
 
@@ -379,19 +436,8 @@ def fit_fte(
             skeleton, n_frames, rig.models, options.loss_thresholds, ipopt
         ),
     )
-    weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
-    y = np.where(weights[..., None] > 0, detections, 0.0)
-    p = np.concatenate(
-        [
-            rig.params().T.ravel("F"),
-            y.reshape(-1, 2).T.ravel("F"),
-            weights.ravel(),
-            params.length,
-            params.radius,
-            prior_w,
-            [fps],
-        ]
-    )
+    reproj = reprojection_parameters(skeleton, params, rig, detections, likelihood, options)
+    p = np.concatenate([reproj, prior_w, [fps]])
     x, stats = fte.solve(x_ik, p, lbx, ubx)
     timings["build_s"] = stats.build_time_s + ik_stats.build_time_s
     timings["solve_s"] = stats.solve_time_s + ik_stats.solve_time_s

@@ -1,0 +1,127 @@
+"""Contact schedule and ground reaction force (GRF) priors.
+
+The sinusoidal prior follows the reference implementation of da Silva et al. (``kfte-reference.md``
+section 3.7): peak vertical force from running speed by limb role (after Hudson et al. 2012), a
+half-sine vertical profile and a 5-knot quadratic spline for the fore-aft force.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import InterpolatedUnivariateSpline
+
+#: Peak vertical GRF (body weights) as a line through two (speed m/s, peak BW) points, per limb role.
+PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
+    "leading_fore": ((9.0, 2.0), (15.0, 1.8)),
+    "trailing_fore": ((9.5, 2.1), (15.0, 2.0)),
+    "leading_hind": ((9.0, 2.1), (15.0, 2.6)),
+    "trailing_hind": ((9.0, 1.7), (15.0, 2.5)),
+}
+
+
+@dataclass(frozen=True)
+class Stance:
+    """One contact window of one foot, in trial frame indices (0-based, inclusive)."""
+
+    foot: str
+    start: int
+    end: int
+    role: str | None = None
+
+
+def contact_mask(stances: Sequence[Stance], feet: Sequence[str], n_frames: int) -> np.ndarray:
+    """Boolean ``(n_frames, n_feet)``: foot in contact at frame."""
+    mask = np.zeros((n_frames, len(feet)), dtype=bool)
+    for s in stances:
+        mask[max(s.start, 0) : min(s.end, n_frames - 1) + 1, feet.index(s.foot)] = True
+    return mask
+
+
+def infer_limb_roles(
+    stances: Sequence[Stance], pairs: Mapping[str, tuple[str, str]]
+) -> list[Stance]:
+    """Fill in missing limb roles: of a fore or hind pair, the foot that lands first trails.
+
+    Parameters
+    ----------
+    stances : sequence of Stance
+        Contact windows; those with a role keep it.
+    pairs : mapping of str to (str, str)
+        ``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}``.
+
+    Returns
+    -------
+    list of Stance
+        The same windows with ``role`` set to ``"leading"`` or ``"trailing"`` where possible.
+    """
+    first = {}
+    for s in stances:
+        first[s.foot] = min(first.get(s.foot, s.start), s.start)
+    out = []
+    for s in stances:
+        role = s.role
+        if role is None:
+            for a, b in pairs.values():
+                if s.foot in (a, b):
+                    other = b if s.foot == a else a
+                    if other in first and first[other] != first[s.foot]:
+                        role = "trailing" if first[s.foot] < first[other] else "leading"
+        out.append(Stance(s.foot, s.start, s.end, role))
+    return out
+
+
+def peak_vertical_force(speed: float, role: str, limb: str) -> float:
+    """Peak vertical GRF in body weights for a limb role at a running speed (m/s).
+
+    Linear in speed through the two points of :data:`PEAK_FZ_MODELS` for ``role_limb``
+    (``limb`` is ``"fore"`` or ``"hind"``, ``role`` ``"leading"`` or ``"trailing"``).
+    """
+    key = f"{role}_{limb}"
+    if key not in PEAK_FZ_MODELS:
+        raise ValueError(f"unknown limb role {role!r} for a {limb} limb (leading or trailing)")
+    (v0, f0), (v1, f1) = PEAK_FZ_MODELS[key]
+    return f0 + (f1 - f0) * (speed - v0) / (v1 - v0)
+
+
+def sinusoidal_profile(
+    start: int, end: int, n_frames: int, peak: float, braking_sign: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Half-sine vertical and spline fore-aft GRF of one stance (body weights).
+
+    The window is ``start - 1 .. end + 1`` clipped to the trial; with ``S`` its number of samples
+    and ``t = linspace(0, S, S)``: ``Fz = peak sin(pi t / S)``, and ``Fx`` a quadratic spline
+    through ``(0, 0), (p//2, d), (p, 0), (p + (S-p)//2, -d/2), (S, 0)`` with ``p = S // 2`` and
+    ``d = braking_sign * peak / 2`` (braking first, then propulsion).
+
+    Parameters
+    ----------
+    start, end : int
+        First and last contact frame index (inclusive).
+    n_frames : int
+        Number of frames of the trial.
+    peak : float
+        Peak vertical force (BW).
+    braking_sign : float
+        +1 if braking is along +x (animal running along -x), else -1.
+
+    Returns
+    -------
+    fz, fx : numpy.ndarray
+        ``(n_frames,)`` profiles, zero outside the window.
+    """
+    lo, hi = max(start - 1, 0), min(end + 1, n_frames - 1)
+    samples = hi - lo
+    t = np.linspace(0.0, samples, samples)
+    fz_w = peak * np.sin(np.pi * t / samples)
+    p = samples // 2
+    dec = braking_sign * 0.5 * peak
+    knots_t = [0, p // 2, p, p + (samples - p) // 2, samples]
+    knots_f = [0.0, dec, 0.0, -0.5 * dec, 0.0]
+    fx_w = InterpolatedUnivariateSpline(knots_t, knots_f, k=2)(t)
+    fz, fx = np.zeros(n_frames), np.zeros(n_frames)
+    fz[lo : lo + samples] = fz_w
+    fx[lo : lo + samples] = fx_w
+    return fz, fx

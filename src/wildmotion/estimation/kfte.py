@@ -1,0 +1,495 @@
+"""Kinetic full-trajectory estimation (K-FTE): kinematics, joint torques and GRF in one NLP.
+
+Decision variables are the generalised coordinates at every frame and the ground reaction force
+of every foot at every interior frame (in body weights). Velocities and accelerations are
+central differences of the coordinates; the equations of motion are evaluated by inverse
+dynamics at the interior frames, so the joint torques are functions of the trajectory and the
+GRF, and the six unactuated base rows are the dynamics slack (penalised, weight 1e4 on body
+weights squared, as the reference). Contact enters through bounds: forces only inside contact
+windows, non-negative normal force, a friction pyramid, no slip of the stance foot and the foot
+on the ground plane in stance (within a band) and above it in flight. The GRF prior is either
+the reference's sinusoidal profile with a +-20 % band, or free (within the friction pyramid).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from wildmotion.cameras import CameraRig
+from wildmotion.errors import SolverError
+from wildmotion.estimation.contact import (
+    Stance,
+    contact_mask,
+    infer_limb_roles,
+    peak_vertical_force,
+    sinusoidal_profile,
+)
+from wildmotion.estimation.fte import (
+    FteOptions,
+    SolveStats,
+    _cached,
+    _inverse_sd,
+    _ipopt_options,
+    _prior_cost,
+    reprojection_cost_function,
+    reprojection_parameters,
+    reprojection_term,
+)
+from wildmotion.estimation.hessian import (
+    BlockHessianAssembler,
+    block_indices,
+    triu_hessian_function,
+)
+from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
+from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
+from wildmotion.skeleton.spec import SegmentParameters, Skeleton
+
+log = logging.getLogger(__name__)
+
+GrfPrior = Literal["sinusoidal", "freeform"]
+
+
+@dataclass(frozen=True)
+class KfteOptions:
+    """Options of the K-FTE (on top of the kinematic :class:`FteOptions`).
+
+    Attributes
+    ----------
+    grf_prior : {"sinusoidal", "freeform"}
+        Sinusoidal: GRF within ``sinusoidal_band`` of the speed-based half-sine profile.
+        Freeform: GRF free inside the contact windows.
+    friction : float
+        Friction coefficient of the pyramid ``|Fx|, |Fy| <= mu Fz`` (the paper's 1.3).
+    no_slip_speed : float
+        Largest horizontal speed (m/s, per axis) of a stance foot.
+    foot_band : float
+        Stance: ``|z_foot - ground| <= foot_band``; flight: ``z_foot >= ground - foot_band`` (m).
+    sinusoidal_band : float
+        Relative band around the sinusoidal profile (0.2 = +-20 %).
+    max_grf_bw : float
+        Bound on every GRF component (body weights).
+    torque_weight : float
+        Weight of the squared joint torques in body-weight metres.
+    slack_weight : float
+        Weight of the squared dynamics slack (base rows, body weights).
+    motion_prior_weight : float
+        Multiplier of the kinematic constant-acceleration prior.
+    fte : FteOptions
+        Options of the kinematic part (reprojection cost, pose prior, initial FTE).
+    """
+
+    grf_prior: GrfPrior = "sinusoidal"
+    friction: float = 1.3
+    no_slip_speed: float = 1.0
+    foot_band: float = 0.05
+    sinusoidal_band: float = 0.2
+    max_grf_bw: float = 5.0
+    torque_weight: float = 1.0
+    slack_weight: float = 1e4
+    motion_prior_weight: float = 0.1
+    max_iter: int = 1000
+    tol: float = 1e-6
+    fte: FteOptions = field(default_factory=FteOptions)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Options as a plain dict (for provenance)."""
+        return asdict(self)
+
+
+@dataclass
+class KfteResult:
+    """Result of :func:`fit_kfte` (forces in N, torques in N m; NaN at the two end frames)."""
+
+    q: np.ndarray
+    positions: np.ndarray
+    grf: np.ndarray
+    torque: np.ndarray
+    slack: np.ndarray
+    contact: np.ndarray
+    profile: np.ndarray | None
+    stances: list[Stance]
+    body_weight: float
+    speed: float
+    stats: SolveStats
+    timings: dict[str, float]
+
+
+def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
+    """Per-frame dynamics ``(q-, q, q+, f, length, mass, radius, fps) -> (base, tau)`` and feet."""
+    n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
+    qm, q, qp = (ca.SX.sym(n, n_dof) for n in ("q_prev", "q", "q_next"))
+    f = ca.SX.sym("f", 3, n_feet)
+    length, mass, radius = (ca.SX.sym(n, n_links) for n in ("length", "mass", "radius"))
+    fps = ca.SX.sym("fps")
+    weight = ca.sum1(mass) * skeleton.gravity
+    qd = (qp - qm) * fps / 2
+    qdd = (qp - 2 * q + qm) * fps**2
+    tau = dynamics_functions(skeleton).inverse_dynamics(
+        q, qd, qdd, length, mass, radius, f * weight
+    )
+    dyn = ca.Function(
+        "frame_dynamics",
+        [qm, q, qp, f, length, mass, radius, fps],
+        [tau[:6] / weight, tau[6:] / weight],
+        ["q_prev", "q", "q_next", "f", "length", "mass", "radius", "fps"],
+        ["slack_bw", "torque_bwm"],
+    )
+    feet = kinematic_functions(skeleton).feet
+    return dyn, feet
+
+
+def _kfte_solver(
+    skeleton: Skeleton,
+    n_frames: int,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    ipopt: dict[str, Any],
+) -> ca.Function:
+    n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
+    inner = n_frames - 2
+    qmat = ca.MX.sym("Q", n_dof, n_frames)
+    fmat = ca.MX.sym("F", 3 * n_feet, inner)
+    reproj = reprojection_term(skeleton, qmat, models, thresholds)
+    p_len = reproj.params[3]
+    p_rad = reproj.params[4]
+    p_mass = ca.MX.sym("mass", n_links)
+    p_prior = ca.MX.sym("prior", n_dof)
+    p_pose = ca.MX.sym("pose", n_dof)
+    p_fps = ca.MX.sym("fps")
+    p_w = ca.MX.sym("weights", 2)  # torque, slack
+    p_mu = ca.MX.sym("mu")
+    dyn, feet = _frame_functions(skeleton)
+    sx_in = dyn.sx_in()
+    sx_w = ca.SX.sym("w", 2)
+    slack_sx, tau_sx = dyn(*sx_in)
+    frame_cost = ca.Function(
+        "dynamics_cost",
+        [*sx_in, sx_w],
+        [sx_w[0] * ca.sumsqr(tau_sx) + sx_w[1] * ca.sumsqr(slack_sx)],
+    )
+    f_frames = ca.reshape(fmat, 3, n_feet * inner)
+    dyn_cost = frame_cost.map(inner, "serial")(
+        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w
+    )
+    cost = reproj.cost + _prior_cost(qmat, p_prior, p_pose, p_fps) + ca.sum2(dyn_cost)
+    # constraints: foot height (all frames), foot horizontal velocity (frames 1..N-1), friction
+    foot = feet.map(n_frames, "serial")(qmat, p_len, p_rad)  # 3 x (n_feet * N)
+    fz = ca.reshape(foot[2, :], n_feet, n_frames)
+    fx = ca.reshape(foot[0, :], n_feet, n_frames)
+    fy = ca.reshape(foot[1, :], n_feet, n_frames)
+    vx = (fx[:, 1:] - fx[:, :-1]) * p_fps
+    vy = (fy[:, 1:] - fy[:, :-1]) * p_fps
+    grf = ca.reshape(fmat, 3, n_feet * inner)
+    gx, gy, gz = grf[0, :], grf[1, :], grf[2, :]
+    friction = ca.vertcat(p_mu * gz - gx, p_mu * gz + gx, p_mu * gz - gy, p_mu * gz + gy)
+    g = ca.vertcat(ca.vec(fz), ca.vec(vx), ca.vec(vy), ca.vec(friction))
+    p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_mass, p_prior, p_pose, p_fps, p_w, p_mu)
+    x = ca.vertcat(ca.vec(qmat), ca.vec(fmat))
+
+    # exact Hessian of the Lagrangian from per-frame symbolic Hessians (see hessian.py)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g.numel())
+    n_q = n_dof * n_frames
+    asm = BlockHessianAssembler(x.numel())
+    q_index = np.arange(n_q).reshape(n_frames, n_dof).T  # (n_dof, N)
+
+    dyn_h, r, c = triu_hessian_function(frame_cost, 4)
+    f_index = n_q + np.arange(3 * n_feet * inner).reshape(inner, 3 * n_feet).T
+    idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
+    vals = dyn_h.map(inner, "serial")(
+        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w
+    )
+    asm.add(lam_f * vals, *block_indices(r, c, idx))
+
+    rep_fn = reprojection_cost_function(skeleton, models, thresholds)
+    rep_h, r, c = triu_hessian_function(rep_fn, 1)
+    vals = rep_h.map(n_frames, "serial")(qmat, *reproj.params)
+    asm.add(lam_f * vals, *block_indices(r, c, q_index))
+
+    q_sx = ca.SX.sym("Q", n_dof, n_frames)
+    prior_sx = [ca.SX.sym(n, n_dof) for n in ("prior", "pose")]
+    fps_sx = ca.SX.sym("fps")
+    prior_fn = ca.Function(
+        "prior", [q_sx, *prior_sx, fps_sx], [_prior_cost(q_sx, *prior_sx, fps_sx)]
+    )
+    prior_h, r, c = triu_hessian_function(prior_fn, 1)
+    asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
+
+    q1 = ca.SX.sym("q", n_dof)
+    mu = ca.SX.sym("mu", 3, n_feet)
+    len_sx, rad_sx = ca.SX.sym("length", n_links), ca.SX.sym("radius", n_links)
+    feet_lag = ca.Function(
+        "feet_lagrangian", [q1, mu, len_sx, rad_sx], [ca.dot(mu, feet(q1, len_sx, rad_sx))]
+    )
+    feet_h, r, c = triu_hessian_function(feet_lag, 1)
+    n_h, n_v = n_feet * n_frames, n_feet * (n_frames - 1)
+    lam_h = ca.reshape(lam_g[:n_h], n_feet, n_frames)
+    zero = ca.MX.zeros(n_feet, 1)
+    mus = []
+    for i in range(2):
+        lam_v = ca.reshape(lam_g[n_h + i * n_v : n_h + (i + 1) * n_v], n_feet, n_frames - 1)
+        mus.append(p_fps * (ca.horzcat(zero, lam_v) - ca.horzcat(lam_v, zero)))
+    mu_all = ca.vertcat(*[ca.reshape(m, 1, n_feet * n_frames) for m in (*mus, lam_h)])
+    vals = feet_h.map(n_frames, "serial")(qmat, mu_all, p_len, p_rad)
+    asm.add(vals, *block_indices(r, c, q_index))
+
+    hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
+    opts = dict(ipopt, hess_lag=hess)
+    return ca.nlpsol("kfte", "ipopt", {"x": x, "p": p, "f": cost, "g": g}, opts)
+
+
+def grf_profile(
+    skeleton: Skeleton,
+    stances: list[Stance],
+    n_frames: int,
+    speed: float,
+    braking_sign: float,
+) -> np.ndarray:
+    """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights (first stance per foot)."""
+    out = np.zeros((n_frames, len(skeleton.feet), 3))
+    seen: set[str] = set()
+    for s in sorted(stances, key=lambda s: s.start):
+        if s.foot in seen:
+            continue
+        seen.add(s.foot)
+        if s.role not in ("leading", "trailing"):
+            raise ValueError(
+                f"contact of {s.foot} has no limb role (leading/trailing) and none could be "
+                "inferred from the contact order; the sinusoidal prior needs one"
+            )
+        limb = "fore" if s.foot[1] == "F" else "hind"
+        peak = peak_vertical_force(speed, s.role, limb)
+        fz, fx = sinusoidal_profile(s.start, s.end, n_frames, peak, braking_sign)
+        j = skeleton.foot_names.index(s.foot)
+        out[:, j, 2] = fz
+        out[:, j, 0] = fx
+    return out
+
+
+def _grf_bounds(
+    mask: np.ndarray, profile: np.ndarray | None, options: KfteOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``(n_frames, n_feet, 3)`` of the GRF in body weights."""
+    big = options.max_grf_bw
+    lo = np.where(mask[..., None], [-big, -big, 0.0], 0.0)
+    hi = np.where(mask[..., None], [big, big, big], 0.0)
+    if profile is not None:
+        band = options.sinusoidal_band
+        lo = np.where(mask[..., None], profile - band * np.abs(profile), 0.0)
+        hi = np.where(mask[..., None], profile + band * np.abs(profile), 0.0)
+        side = band * profile[..., 2]
+        lo[..., 1], hi[..., 1] = -side, side
+    return lo, hi
+
+
+def _initial_grf(
+    dyn: ca.Function,
+    q: np.ndarray,
+    params: SegmentParameters,
+    fps: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> np.ndarray:
+    """GRF (BW) that best balances the base rows of the dynamics at every interior frame."""
+    n_frames, n_feet = q.shape[0], lo.shape[1]
+    f_sym = ca.SX.sym("f", 3, n_feet)
+    q_syms = [ca.SX.sym(n, q.shape[1]) for n in ("a", "b", "c")]
+    base = dyn(*q_syms, f_sym, params.length, params.mass, params.radius, fps)[0]
+    lin = ca.Function("lin", [*q_syms, f_sym], [base, ca.jacobian(base, ca.vec(f_sym))])
+    out = np.zeros((n_frames, n_feet, 3))
+    for k in range(1, n_frames - 1):
+        b0, a = (np.asarray(v) for v in lin(q[k - 1], q[k], q[k + 1], np.zeros((3, n_feet))))
+        free = (hi[k] - lo[k]).T.ravel() > 0  # column-major (3, n_feet) order of vec(f)
+        if not free.any():
+            continue
+        lo_k, hi_k = lo[k].T.ravel()[free], hi[k].T.ravel()[free]
+        sol = lsq_linear(a[:, free], -b0.ravel(), bounds=(lo_k, hi_k + 1e-12))
+        x = np.zeros(3 * n_feet)
+        x[free] = sol.x
+        out[k] = x.reshape(n_feet, 3)
+    return out
+
+
+def fit_kfte(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    fps: float,
+    q_init: np.ndarray,
+    stances: list[Stance],
+    ground_height: float,
+    options: KfteOptions | None = None,
+    verbose: bool = False,
+) -> KfteResult:
+    """K-FTE of one trial, initialised from a kinematic solution.
+
+    Parameters
+    ----------
+    skeleton, params, rig, detections, likelihood, fps
+        As for :func:`~wildmotion.estimation.fte.fit_fte`.
+    q_init : numpy.ndarray
+        ``(N, n_dof)`` kinematic solution (the project's FTE).
+    stances : list of Stance
+        Contact windows (frame indices); limb roles are inferred where missing.
+    ground_height : float
+        World z of the ground plane (m).
+    options : KfteOptions, optional
+        Estimator options.
+    verbose : bool
+        Print IPOPT's per-iteration log.
+
+    Raises
+    ------
+    SolverError
+        If IPOPT does not converge.
+    ValueError
+        If the contact windows cannot be used.
+    """
+    options = options or KfteOptions()
+    n_frames, n_dof, n_feet = q_init.shape[0], skeleton.n_dof, len(skeleton.feet)
+    if n_frames < 5:
+        raise ValueError("K-FTE needs at least 5 frames")
+    unknown = sorted({s.foot for s in stances} - set(skeleton.foot_names))
+    if unknown:
+        raise ValueError(
+            f"contacts name unknown feet {unknown}; the model has {skeleton.foot_names}"
+        )
+    if not stances:
+        raise ValueError("K-FTE needs contact windows (metadata.json 'contacts')")
+    stances = infer_limb_roles(stances, {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")})
+    timings: dict[str, float] = {}
+    weight = params.total_mass * skeleton.gravity
+
+    com = centre_of_mass(skeleton, q_init, params.length, params.mass, params.radius)
+    com_vel = np.diff(com, axis=0) * fps
+    speed = float(np.mean(np.linalg.norm(com_vel, axis=1)))
+    braking_sign = 1.0 if com_vel[:, 0].mean() < 0 else -1.0
+    mask = contact_mask(stances, skeleton.foot_names, n_frames)
+    profile = None
+    if options.grf_prior == "sinusoidal":
+        profile = grf_profile(skeleton, stances, n_frames, speed, braking_sign)
+        mask = mask & (profile[..., 2] > 0)
+    elif options.grf_prior != "freeform":
+        raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
+    lo_f, hi_f = _grf_bounds(mask, profile, options)
+
+    ipopt = _ipopt_options(options.max_iter, options.tol, verbose)
+    key = (
+        "kfte",
+        skeleton.name,
+        n_frames,
+        rig.models,
+        options.fte.loss_thresholds,
+        options.max_iter,
+        options.tol,
+        verbose,
+    )
+    solver = _cached(
+        key,
+        skeleton,
+        lambda: _kfte_solver(skeleton, n_frames, rig.models, options.fte.loss_thresholds, ipopt),
+    )
+    dyn, _ = _frame_functions(skeleton)
+
+    t0 = time.perf_counter()
+    f0 = _initial_grf(dyn, q_init, params, fps, lo_f, hi_f)
+    timings["grf_init_s"] = time.perf_counter() - t0
+
+    inner = slice(1, n_frames - 1)
+    prior_w = np.concatenate(
+        [
+            _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),
+            _inverse_sd(skeleton.pose_sd, options.fte.pose_prior_weight),
+        ]
+    )
+    p = np.concatenate(
+        [
+            reprojection_parameters(skeleton, params, rig, detections, likelihood, options.fte),
+            params.mass,
+            prior_w,
+            [fps],
+            [options.torque_weight, options.slack_weight],
+            [options.friction],
+        ]
+    )
+    lbq = np.tile(np.where(np.isfinite(skeleton.lower), skeleton.lower, -1e20), n_frames)
+    ubq = np.tile(np.where(np.isfinite(skeleton.upper), skeleton.upper, 1e20), n_frames)
+    lbx = np.concatenate([lbq, lo_f[inner].ravel()])
+    ubx = np.concatenate([ubq, hi_f[inner].ravel()])
+    q0 = np.clip(q_init, skeleton.lower + 1e-6, skeleton.upper - 1e-6)
+    x0 = np.concatenate([q0.ravel(), np.clip(f0[inner], lo_f[inner], hi_f[inner]).ravel()])
+
+    band, inf = options.foot_band, 1e20
+    stance_any = mask | contact_mask(stances, skeleton.foot_names, n_frames)
+    lb_h = np.where(stance_any, -band, -band).T.ravel("F") + ground_height
+    ub_h = np.where(stance_any, band, inf).T.ravel("F") + ground_height
+    both = stance_any[1:] & stance_any[:-1]
+    eps = options.no_slip_speed
+    lb_v = np.where(both, -eps, -inf).T.ravel("F")
+    ub_v = np.where(both, eps, inf).T.ravel("F")
+    n_fric = 4 * n_feet * (n_frames - 2)
+    lbg = np.concatenate([lb_h, lb_v, lb_v, np.zeros(n_fric)])
+    ubg = np.concatenate([ub_h, ub_v, ub_v, np.full(n_fric, inf)])
+
+    t0 = time.perf_counter()
+    sol = solver.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    solve_time = time.perf_counter() - t0
+    st = solver.solver.stats()
+    status = str(st.get("return_status", "unknown"))
+    stats = SolveStats(
+        status=status,
+        success=status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
+        iterations=int(st.get("iter_count", -1)),
+        objective=float(sol["f"]),
+        build_time_s=solver.build_time_s if solver.uses == 0 else 0.0,
+        solve_time_s=solve_time,
+    )
+    solver.uses += 1
+    timings.update(build_s=stats.build_time_s, solve_s=solve_time)
+    if not stats.success:
+        raise SolverError(
+            f"K-FTE did not converge: IPOPT returned {status} after {stats.iterations} iterations "
+            f"(max_iter={options.max_iter}); nothing was written"
+        )
+    x = np.asarray(sol["x"]).ravel()
+    q = x[: n_dof * n_frames].reshape(n_frames, n_dof)
+    f_in = x[n_dof * n_frames :].reshape(n_frames - 2, n_feet, 3)
+    slack_bw, tau_bwm = dyn.map(n_frames - 2)(
+        q[:-2].T,
+        q[1:-1].T,
+        q[2:].T,
+        f_in.reshape(-1, 3).T,
+        params.length,
+        params.mass,
+        params.radius,
+        fps,
+    )
+    grf = np.full((n_frames, n_feet, 3), np.nan)
+    grf[inner] = f_in * weight
+    torque = np.full((n_frames, n_dof - 6), np.nan)
+    torque[inner] = np.asarray(tau_bwm).T * weight
+    slack = np.full((n_frames, 6), np.nan)
+    slack[inner] = np.asarray(slack_bw).T * weight
+    return KfteResult(
+        q=q,
+        positions=marker_positions(skeleton, q, params),
+        grf=grf,
+        torque=torque,
+        slack=slack,
+        contact=mask,
+        profile=None if profile is None else profile * weight,
+        stances=stances,
+        body_weight=weight,
+        speed=speed,
+        stats=stats,
+        timings=timings,
+    )
