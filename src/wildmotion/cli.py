@@ -96,7 +96,12 @@ def fit(
         Path, typer.Option("--out", "-o", help="Output folder; estimate.nc is written there.")
     ],
     method: Annotated[
-        str, typer.Option(help="Estimator: 'fte' (kinematic full-trajectory estimation).")
+        str,
+        typer.Option(
+            help="Estimator: 'fte' (kinematic full-trajectory estimation), 'kfte-sinusoidal' "
+            "(joint torques and GRF with the half-sine GRF prior) or 'kfte-freeform' (no GRF "
+            "profile assumed)."
+        ),
     ] = "fte",
     model: Annotated[
         str, typer.Option(help="Body model: preset name or .toml/.yaml file.")
@@ -114,6 +119,9 @@ def fit(
         list[str] | None, typer.Option(help="Per-camera weight, CAMERA=WEIGHT (repeatable).")
     ] = None,
     max_iter: Annotated[int, typer.Option(help="IPOPT iteration limit.")] = 1000,
+    friction: Annotated[
+        float, typer.Option(help="K-FTE: friction coefficient of the GRF pyramid.")
+    ] = 1.3,
     verbose: Annotated[
         bool,
         typer.Option(
@@ -124,6 +132,7 @@ def fit(
     """Fit one trial and write OUT/estimate.nc."""
     _setup_logging(verbose)
     from wildmotion.estimation.fte import FteOptions
+    from wildmotion.estimation.kfte import KfteOptions
     from wildmotion.io.estimate import write_estimate
     from wildmotion.pipeline import fit_trial
     from wildmotion.skeleton.spec import load_skeleton
@@ -137,6 +146,8 @@ def fit(
             camera_weights=_parse_camera_weights(camera_weight),
             max_iter=max_iter,
         )
+        if method.startswith("kfte"):
+            options = KfteOptions(fte=options, friction=friction, max_iter=max_iter)
         with (
             console.status(f"fitting {loaded.name} ({method})", spinner="dots")
             if not verbose

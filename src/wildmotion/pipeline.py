@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import platform
 import time
+from dataclasses import replace
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 import numpy as np
 import xarray as xr
 
+from wildmotion.estimation.contact import Stance
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
+from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte
 from wildmotion.io.estimate import rig_to_attr
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 from wildmotion.trial import Trial
 
-METHODS = ("fte",)
+METHODS = ("fte", "kfte-sinusoidal", "kfte-freeform")
 
 
 def package_versions() -> dict[str, str]:
@@ -29,15 +32,24 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def trial_stances(trial: Trial) -> list[Stance]:
+    """Contact windows of a trial as frame indices (roles kept where given)."""
+    return [
+        Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
+        for windows in trial.contacts.values()
+        for w in windows
+    ]
+
+
 def fit_trial(
     trial: Trial,
     skeleton: Skeleton,
     method: str = "fte",
-    options: FteOptions | None = None,
+    options: FteOptions | KfteOptions | None = None,
     subject: str | None = None,
     verbose: bool = False,
 ) -> xr.Dataset:
-    """Estimate the 3D motion of a trial.
+    """Estimate the 3D motion (and, for the kinetic methods, torques and GRF) of a trial.
 
     Parameters
     ----------
@@ -45,10 +57,11 @@ def fit_trial(
         A trial loaded with ``keypoint_names=skeleton.marker_names``.
     skeleton : Skeleton
         Body model.
-    method : {"fte"}
-        Estimator.
-    options : FteOptions, optional
-        Estimator options (the trial's likelihood threshold is used unless given here).
+    method : {"fte", "kfte-sinusoidal", "kfte-freeform"}
+        Kinematic FTE, or K-FTE with the sinusoidal or the freeform GRF prior (both start from
+        the kinematic FTE).
+    options : FteOptions or KfteOptions, optional
+        Estimator options (:class:`FteOptions` for ``fte``, :class:`KfteOptions` otherwise).
     subject : str, optional
         Subject whose segment dimensions to use; default the trial's subject.
     verbose : bool
@@ -65,19 +78,42 @@ def fit_trial(
         raise ValueError("the trial must be loaded with keypoint_names=skeleton.marker_names")
     t0 = time.perf_counter()
     params = skeleton.parameters(subject or trial.subject)
-    options = options or FteOptions(likelihood_threshold=trial.likelihood_threshold)
+    kinetic = method.startswith("kfte")
+    if kinetic:
+        kopts = options if isinstance(options, KfteOptions) else KfteOptions()
+        kopts = replace(kopts, grf_prior=method.removeprefix("kfte-"))
+        fte_options = kopts.fte
+    else:
+        fte_options = options if isinstance(options, FteOptions) else None
+        fte_options = fte_options or FteOptions(likelihood_threshold=trial.likelihood_threshold)
+    detections, likelihood = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
     result = fit_fte(
-        skeleton,
-        params,
-        trial.rig,
-        trial.keypoints.to_numpy(),
-        trial.likelihood.to_numpy(),
-        trial.fps,
-        options,
-        verbose=verbose,
+        skeleton, params, trial.rig, detections, likelihood, trial.fps, fte_options, verbose
     )
+    kinetics = None
+    if kinetic:
+        stances = trial_stances(trial)
+        if not stances:
+            raise ValueError(
+                f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows; "
+                f"{method} needs the stance frames of each foot"
+            )
+        kinetics = fit_kfte(
+            skeleton,
+            params,
+            trial.rig,
+            detections,
+            likelihood,
+            trial.fps,
+            result.q,
+            stances,
+            trial.ground_height,
+            kopts,
+            verbose,
+        )
     total = time.perf_counter() - t0
-    return estimate_dataset(trial, skeleton, params, result, method, options, total)
+    used = kopts if kinetic else fte_options
+    return estimate_dataset(trial, skeleton, params, result, method, used, total, kinetics)
 
 
 def estimate_dataset(
@@ -86,19 +122,24 @@ def estimate_dataset(
     params: SegmentParameters,
     result: FteResult,
     method: str,
-    options: FteOptions,
+    options: FteOptions | KfteOptions,
     total_time_s: float,
+    kinetics: KfteResult | None = None,
 ) -> xr.Dataset:
     """Assemble the estimate dataset of a fitted trial.
 
     Contains ``position(frame, keypoint, space)`` (m), ``q(frame, dof)``,
     ``joint_angle(frame, joint)`` (rad), ``reprojection_residual(frame, view, keypoint, uv)``
     (px, projection minus detection), the detections and likelihoods, the triangulated initial
-    points, and provenance attributes.
+    points, and provenance attributes. With ``kinetics``: ``torque(frame, joint)`` (N m),
+    ``grf(frame, foot, space)`` (N), ``dynamics_slack(frame, base_dof)``, ``contact(frame, foot)``,
+    ``grf_prior`` (sinusoidal prior) and the kinematic FTE's positions as ``fte_position``.
     """
     frames = trial.frames
     detections = trial.keypoints.to_numpy()
-    projected = trial.rig.project(result.positions).transpose(1, 0, 2, 3)  # (N, C, M, 2)
+    q = result.q if kinetics is None else kinetics.q
+    positions = result.positions if kinetics is None else kinetics.positions
+    projected = trial.rig.project(positions).transpose(1, 0, 2, 3)  # (N, C, M, 2)
     residual = projected - detections
     joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
     coords = {
@@ -111,7 +152,10 @@ def estimate_dataset(
         "dof": skeleton.dof_names,
         "joint": skeleton.joint_angle_names,
     }
-    stats = result.stats
+    stats = result.stats if kinetics is None else kinetics.stats
+    build = result.timings["build_s"] + (0.0 if kinetics is None else kinetics.timings["build_s"])
+    solve = result.timings["solve_s"] + (0.0 if kinetics is None else kinetics.timings["solve_s"])
+    fte_likelihood = options.fte.likelihood_threshold if isinstance(options, KfteOptions) else None
     attrs: dict[str, Any] = {
         "trial": trial.name,
         "subject": params.subject,
@@ -119,15 +163,18 @@ def estimate_dataset(
         "fps": float(trial.fps),
         "method": method,
         "options": options.to_dict(),
-        "likelihood_threshold": float(options.likelihood_threshold),
+        "likelihood_threshold": float(
+            fte_likelihood or getattr(options, "likelihood_threshold", 0.5)
+        ),
         "solver": "ipopt (CasADi, MUMPS)",
         "solver_status": stats.status,
         "success": stats.success,
         "iterations": stats.iterations,
         "ik_iterations": result.ik_stats.iterations,
+        "fte_iterations": result.stats.iterations,
         "objective": stats.objective,
-        "build_time_s": result.timings["build_s"],
-        "solve_time_s": result.timings["solve_s"],
+        "build_time_s": build,
+        "solve_time_s": solve,
         "initialisation_time_s": result.timings["triangulation_s"],
         "total_time_s": float(total_time_s),
         "ground_height_m": float(trial.ground_height),
@@ -137,27 +184,66 @@ def estimate_dataset(
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     units = {"units": "m"}
-    return xr.Dataset(
-        {
-            "position": (("frame", "keypoint", "space"), result.positions, units),
-            "q": (("frame", "dof"), result.q, {"units": "m (base_x/y/z), rad (angles)"}),
-            "joint_angle": (("frame", "joint"), result.q[:, joint_idx], {"units": "rad"}),
-            "reprojection_residual": (
-                ("frame", "view", "keypoint", "uv"),
-                residual,
-                {"units": "px", "description": "projection minus detection"},
+    data: dict[str, Any] = {
+        "position": (("frame", "keypoint", "space"), positions, units),
+        "q": (("frame", "dof"), q, {"units": "m (base_x/y/z), rad (angles)"}),
+        "joint_angle": (("frame", "joint"), q[:, joint_idx], {"units": "rad"}),
+        "reprojection_residual": (
+            ("frame", "view", "keypoint", "uv"),
+            residual,
+            {"units": "px", "description": "projection minus detection"},
+        ),
+        "detection": (("frame", "view", "keypoint", "uv"), detections, {"units": "px"}),
+        "likelihood": (("frame", "view", "keypoint"), trial.likelihood.to_numpy()),
+        "triangulated_position": (
+            ("frame", "keypoint", "space"),
+            result.initial_points,
+            {"units": "m", "description": "robust triangulation used to initialise"},
+        ),
+    }
+    if kinetics is not None:
+        coords["foot"] = skeleton.foot_names
+        coords["base_dof"] = skeleton.dof_names[:6]
+        nan_note = "NaN at the first and last frame (dynamics not evaluated there)"
+        data.update(
+            torque=(("frame", "joint"), kinetics.torque, {"units": "N m", "description": nan_note}),
+            grf=(("frame", "foot", "space"), kinetics.grf, {"units": "N", "description": nan_note}),
+            dynamics_slack=(
+                ("frame", "base_dof"),
+                kinetics.slack,
+                {
+                    "units": "N (base_x/y/z), N m (angles)",
+                    "description": "residual of the unactuated base rows of the dynamics",
+                },
             ),
-            "detection": (("frame", "view", "keypoint", "uv"), detections, {"units": "px"}),
-            "likelihood": (("frame", "view", "keypoint"), trial.likelihood.to_numpy()),
-            "triangulated_position": (
+            contact=(
+                ("frame", "foot"),
+                kinetics.contact.astype(np.int8),
+                {"description": "1 where the foot may carry load (contact schedule used)"},
+            ),
+            fte_position=(
                 ("frame", "keypoint", "space"),
-                result.initial_points,
-                {"units": "m", "description": "robust triangulation used to initialise"},
+                result.positions,
+                {"units": "m", "description": "kinematic FTE used to initialise"},
             ),
-        },
-        coords=coords,
-        attrs=attrs,
-    )
+        )
+        if kinetics.profile is not None:
+            data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
+        attrs.update(
+            body_weight_N=float(kinetics.body_weight),
+            running_speed_m_s=float(kinetics.speed),
+            grf_prior=method.removeprefix("kfte-"),
+            contacts=[
+                {
+                    "foot": s.foot,
+                    "start": int(frames[s.start]),
+                    "end": int(frames[s.end]),
+                    "role": s.role,
+                }
+                for s in kinetics.stances
+            ],
+        )
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 def mean_speed(positions: np.ndarray, fps: float) -> float:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import InterpolatedUnivariateSpline
 
-#: Peak vertical GRF (body weights) as a line through two (speed m/s, peak BW) points, per limb role.
+#: Peak vertical GRF (body weights): a line through two (speed m/s, peak BW) points per limb role.
 PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     "leading_fore": ((9.0, 2.0), (15.0, 1.8)),
     "trailing_fore": ((9.5, 2.1), (15.0, 2.0)),

@@ -44,7 +44,7 @@ class BlockHessianAssembler:
     cols: list[np.ndarray] = field(default_factory=list)
 
     def add(self, values: ca.MX, rows: np.ndarray, cols: np.ndarray) -> None:
-        """Add nonzeros ``values`` at global ``rows``, ``cols`` (``row <= col``), all column-major."""
+        """Add nonzeros ``values`` at global ``rows``, ``cols`` (row <= col; column-major)."""
         r, c = np.asarray(rows).ravel("F"), np.asarray(cols).ravel("F")
         if np.any(r > c):
             raise ValueError("block Hessian entries must be upper triangular in global indices")
