@@ -289,6 +289,220 @@ def align_frames(a: xr.Dataset, b: xr.Dataset) -> tuple[xr.Dataset, xr.Dataset]:
     return a.sel(sel), b.sel(sel)
 
 
+#: Name of the row of :func:`grf_errors` that pools all feet.
+ALL_FEET = "all"
+
+#: Columns of :func:`grf_errors`, in order (units in the names: N, N s, %).
+GRF_COLUMNS = (
+    "n_z",
+    "rmse_z_N",
+    "rmse_z_pct_peak",
+    "peak_z_est_N",
+    "peak_z_meas_N",
+    "impulse_est_Ns",
+    "impulse_meas_Ns",
+    "impulse_err_pct",
+    "impulse_z_est_Ns",
+    "impulse_z_meas_Ns",
+    "impulse_z_err_pct",
+    "n_xy",
+    "rmse_xy_N",
+    "impulse_xy_est_Ns",
+    "impulse_xy_meas_Ns",
+    "impulse_xy_err_pct",
+)
+
+
+def _rmse(diff: np.ndarray) -> float:
+    """Root mean square of a 1-D array; NaN if it is empty."""
+    return float(np.sqrt(np.mean(diff**2))) if diff.size else math.nan
+
+
+def _pct_error(estimate: float, measured: float) -> float:
+    """``100 * (estimate - measured) / |measured|``; NaN where ``measured`` is 0 or not finite."""
+    if not (math.isfinite(estimate) and math.isfinite(measured)) or measured == 0.0:
+        return math.nan
+    return 100.0 * (estimate - measured) / abs(measured)
+
+
+def _grf_row(est: np.ndarray, meas: np.ndarray, dt: float) -> dict[str, float]:
+    """The :func:`grf_errors` metrics pooled over all entries of ``(frame, foot, 3)`` arrays."""
+    ez, mz = est[..., 2], meas[..., 2]
+    vz = np.isfinite(ez) & np.isfinite(mz)
+    n_z = int(vz.sum())
+    rmse_z = _rmse(ez[vz] - mz[vz])
+    peak_est = float(ez[vz].max()) if n_z else math.nan
+    peak_meas = float(mz[vz].max()) if n_z else math.nan
+    pct_peak = 100.0 * rmse_z / peak_meas if n_z and peak_meas > 0 else math.nan
+    imp_z_est = float(ez[vz].sum()) * dt if n_z else math.nan
+    imp_z_meas = float(mz[vz].sum()) * dt if n_z else math.nan
+
+    mag_est = np.linalg.norm(est, axis=-1)  # NaN where any component is NaN
+    horizontal = meas[..., :2]
+    horizontal_or_0 = np.where(np.isfinite(horizontal), horizontal, 0.0)
+    mag_meas = np.sqrt(mz**2 + np.sum(horizontal_or_0**2, axis=-1))  # NaN where Fz is NaN
+    vm = np.isfinite(mag_est) & np.isfinite(mag_meas)
+    imp_est = float(mag_est[vm].sum()) * dt if vm.any() else math.nan
+    imp_meas = float(mag_meas[vm].sum()) * dt if vm.any() else math.nan
+
+    eh, mh = est[..., :2], horizontal
+    vh = np.isfinite(eh) & np.isfinite(mh)
+    n_xy = int(vh.sum())
+    imp_xy_est = float(np.abs(eh[vh]).sum()) * dt if n_xy else math.nan
+    imp_xy_meas = float(np.abs(mh[vh]).sum()) * dt if n_xy else math.nan
+    return {
+        "n_z": n_z,
+        "rmse_z_N": rmse_z,
+        "rmse_z_pct_peak": pct_peak,
+        "peak_z_est_N": peak_est,
+        "peak_z_meas_N": peak_meas,
+        "impulse_est_Ns": imp_est,
+        "impulse_meas_Ns": imp_meas,
+        "impulse_err_pct": _pct_error(imp_est, imp_meas),
+        "impulse_z_est_Ns": imp_z_est,
+        "impulse_z_meas_Ns": imp_z_meas,
+        "impulse_z_err_pct": _pct_error(imp_z_est, imp_z_meas),
+        "n_xy": n_xy,
+        "rmse_xy_N": _rmse(eh[vh] - mh[vh]),
+        "impulse_xy_est_Ns": imp_xy_est,
+        "impulse_xy_meas_Ns": imp_xy_meas,
+        "impulse_xy_err_pct": _pct_error(imp_xy_est, imp_xy_meas),
+    }
+
+
+def grf_errors(
+    estimate_grf: np.ndarray,
+    measured_grf: np.ndarray,
+    fps: float,
+    feet: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """Compare estimated ground reaction forces (GRF) with force-plate measurements.
+
+    Both arrays are ``(frame, foot, space)`` in N on the same frames and feet, ``space`` =
+    ``(x, y, z)`` (world axes, z up). Every metric is computed for each foot (its frames) and,
+    in the row ``"all"``, pooled over all feet and frames; ``dt = 1 / fps``. Zeros outside
+    contact (foot in the air) are ordinary values and count wherever they are finite.
+
+    - **Vertical** (``Fz``), over the ``(frame, foot)`` entries where both ``Fz`` are finite
+      (``n_z`` of them): ``rmse_z_N = sqrt(mean (Fz_est - Fz_meas)^2)``, the reference's
+      definition (RMSE over all feet x all frames, zeros included); ``peak_z_est_N`` and
+      ``peak_z_meas_N`` = max of ``Fz`` over those entries (per foot, or over all feet and
+      frames for ``"all"``); ``rmse_z_pct_peak = 100 * rmse_z_N / peak_z_meas_N`` (NaN if the
+      peak is not positive); vertical impulse ``impulse_z_{est,meas}_Ns = sum Fz * dt``.
+    - **Magnitude**: ``impulse_{est,meas}_Ns = sum ||F||_2 * dt`` over the entries where both
+      magnitudes are finite. The force plates keep only the dominant horizontal component per
+      contact frame (the other is NaN, and its magnitude is at most that of the kept one):
+      for the measured magnitude a NaN ``Fx`` or ``Fy`` is taken as 0 (a slight underestimate),
+      while a NaN ``Fz`` leaves the entry out. The estimate needs all three components finite.
+    - **Horizontal**, over the ``(frame, foot, component)`` entries with ``component`` in
+      ``(x, y)`` where both the measured and the estimated component are finite (``n_xy``; in
+      contact this is the dominant component only, outside contact both zeros):
+      ``rmse_xy_N = sqrt(mean (F_est - F_meas)^2)``, and the horizontal impulse
+      ``impulse_xy_{est,meas}_Ns = sum |F_c| * dt`` (absolute values, so that braking and
+      propulsion do not cancel).
+    - Impulse errors ``impulse*_err_pct = 100 * (est - meas) / |meas|`` (signed; NaN if the
+      measured impulse is 0).
+
+    A metric with no valid entry is NaN.
+
+    Parameters
+    ----------
+    estimate_grf : numpy.ndarray
+        Estimated GRF ``(frame, foot, 3)`` in N, NaN where not evaluated.
+    measured_grf : numpy.ndarray
+        Force-plate GRF, same shape and frames, NaN where unknown.
+    fps : float
+        Frame rate (Hz); the impulse time step is ``1 / fps``.
+    feet : sequence of str, optional
+        Foot names (row labels), by default ``"0"``, ``"1"``, ...
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index ``foot`` (each foot, then ``"all"``), columns :data:`GRF_COLUMNS`: ``n_z``,
+        ``rmse_z_N``, ``rmse_z_pct_peak``, ``peak_z_est_N``, ``peak_z_meas_N``,
+        ``impulse_est_Ns``, ``impulse_meas_Ns``, ``impulse_err_pct``, ``impulse_z_est_Ns``,
+        ``impulse_z_meas_Ns``, ``impulse_z_err_pct``, ``n_xy``, ``rmse_xy_N``,
+        ``impulse_xy_est_Ns``, ``impulse_xy_meas_Ns``, ``impulse_xy_err_pct``.
+
+    Raises
+    ------
+    ValueError
+        If the shapes differ or are not ``(frame, foot, 3)``, ``fps`` is not positive, or the
+        number of foot names does not match.
+    """
+    est = np.asarray(estimate_grf, dtype=float)
+    meas = np.asarray(measured_grf, dtype=float)
+    if est.shape != meas.shape or est.ndim != 3 or est.shape[-1] != 3:
+        raise ValueError(
+            f"GRF arrays must both have shape (frame, foot, 3), got {est.shape} and {meas.shape}"
+        )
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    n_feet = est.shape[1]
+    names = [str(i) for i in range(n_feet)] if feet is None else [str(f) for f in feet]
+    if len(names) != n_feet:
+        raise ValueError(f"{len(names)} foot names given for {n_feet} feet")
+    dt = 1.0 / float(fps)
+    rows = {
+        name: _grf_row(est[:, j : j + 1], meas[:, j : j + 1], dt) for j, name in enumerate(names)
+    }
+    rows[ALL_FEET] = _grf_row(est, meas, dt)
+    table = pd.DataFrame.from_dict(rows, orient="index", columns=list(GRF_COLUMNS))
+    table["n_z"] = table["n_z"].astype(int)
+    table["n_xy"] = table["n_xy"].astype(int)
+    table.index.name = "foot"
+    return table
+
+
+def align_grf(
+    estimate_grf: xr.DataArray, measured_grf: xr.DataArray
+) -> tuple[xr.DataArray, xr.DataArray]:
+    """Restrict two GRF arrays to the frames and feet they share, matched by label.
+
+    Frames and feet keep the order of ``estimate_grf`` (feet are matched by their names as
+    strings); both results are ``(frame, foot, space)`` with ``space`` = ``x, y, z``.
+
+    Parameters
+    ----------
+    estimate_grf, measured_grf : xarray.DataArray
+        GRF with dims ``frame``, ``foot`` and ``space`` (e.g. the estimate's ``grf`` and
+        :func:`wildmotion.io.forceplates.load_force_plates`).
+
+    Returns
+    -------
+    tuple of xarray.DataArray
+        ``estimate_grf`` and ``measured_grf`` on the common frames and feet.
+
+    Raises
+    ------
+    ValueError
+        If a dimension is missing or they have no frame or no foot in common.
+    """
+    arrays = []
+    for name, grf in (("estimate", estimate_grf), ("force-plate", measured_grf)):
+        missing = {"frame", "foot", "space"} - set(grf.dims)
+        if missing:
+            raise ValueError(f"the {name} GRF lacks the dims {sorted(missing)}")
+        arrays.append(grf.transpose("frame", "foot", "space").sel(space=["x", "y", "z"]))
+    est, meas = arrays
+    meas_frames = set(meas["frame"].values.tolist())
+    frames = [f for f in est["frame"].values.tolist() if f in meas_frames]
+    if not frames:
+        raise ValueError("the estimate and the force plates have no frame in common")
+    meas_feet = {str(f): f for f in meas["foot"].values.tolist()}
+    feet = [f for f in est["foot"].values.tolist() if str(f) in meas_feet]
+    if not feet:
+        raise ValueError(
+            "the estimate and the force plates have no foot in common: "
+            f"{[str(f) for f in est['foot'].values]} vs {sorted(meas_feet)}"
+        )
+    return (
+        est.sel(frame=frames, foot=feet),
+        meas.sel(frame=frames, foot=[meas_feet[str(f)] for f in feet]),
+    )
+
+
 @dataclass
 class EvaluationReport:
     """Metrics of one estimate.
@@ -324,7 +538,8 @@ class EvaluationReport:
     pck_per_keypoint : pandas.DataFrame or None
         Index ``keypoint``; columns ``n`` (evaluated) and ``fraction`` (correct).
     grf : pandas.DataFrame or None
-        Reserved for ground-reaction-force metrics (not computed yet).
+        :func:`grf_errors` of the estimate's ``grf`` against the force plates: index ``foot``
+        (each foot, then ``"all"``), columns :data:`GRF_COLUMNS` (N, N s, %).
     """
 
     trial: str
@@ -426,13 +641,64 @@ class EvaluationReport:
                 f"in {self.pck_images} images"
             )
         if self.grf is not None:
-            table = Table(title="Ground reaction forces")
-            table.add_column("")
-            for col in self.grf.columns:
-                table.add_column(str(col), justify="right")
-            for idx, row in self.grf.iterrows():
-                table.add_row(str(idx), *(_fmt(v) for v in row))
-            console.print(table)
+            _render_grf(self.grf, console)
+
+
+#: Tables printed by :meth:`EvaluationReport.render` for :func:`grf_errors`: title and
+#: ``(column, header)`` pairs; other columns go to a last table under their own names.
+_GRF_TABLES = (
+    (
+        "Ground reaction force error vs force plates",
+        (
+            ("n_z", "n Fz"),
+            ("rmse_z_N", "RMSE Fz (N)"),
+            ("rmse_z_pct_peak", "RMSE Fz (% peak)"),
+            ("peak_z_est_N", "peak Fz est (N)"),
+            ("peak_z_meas_N", "peak Fz plates (N)"),
+            ("n_xy", "n Fxy"),
+            ("rmse_xy_N", "RMSE Fxy (N)"),
+        ),
+    ),
+    (
+        "Ground reaction force impulse vs force plates",
+        (
+            ("impulse_est_Ns", "|F| est (N s)"),
+            ("impulse_meas_Ns", "|F| plates (N s)"),
+            ("impulse_err_pct", "|F| err (%)"),
+            ("impulse_z_est_Ns", "Fz est (N s)"),
+            ("impulse_z_meas_Ns", "Fz plates (N s)"),
+            ("impulse_z_err_pct", "Fz err (%)"),
+            ("impulse_xy_est_Ns", "|Fxy| est (N s)"),
+            ("impulse_xy_meas_Ns", "|Fxy| plates (N s)"),
+            ("impulse_xy_err_pct", "|Fxy| err (%)"),
+        ),
+    ),
+)
+
+
+def _render_grf(grf: pd.DataFrame, console: Console) -> None:
+    """Print a :func:`grf_errors` table (or any table) as ``rich`` tables with unit headers."""
+    from rich.table import Table
+
+    known = {col for _, cols in _GRF_TABLES for col, _ in cols}
+    groups = [(title, [c for c in cols if c[0] in grf.columns]) for title, cols in _GRF_TABLES]
+    extra = [(str(c), str(c)) for c in grf.columns if c not in known]
+    groups.append(("Ground reaction forces", extra))
+    for title, cols in groups:
+        if not cols:
+            continue
+        table = Table(title=title)
+        table.add_column(str(grf.index.name or ""))
+        for _, header in cols:
+            table.add_column(header, justify="right")
+        for idx in grf.index:
+            cells = []
+            for col, _ in cols:
+                value = grf.at[idx, col]
+                is_count = col.startswith("n_") and isinstance(value, int | np.integer)
+                cells.append(str(int(value)) if is_count else _fmt(value))
+            table.add_row(str(idx), *cells)
+        console.print(table)
 
 
 def _fmt(value: Any) -> str:
@@ -505,6 +771,7 @@ def evaluate_estimate(
     *,
     nose: str = "nose",
     eyes: Sequence[str] = ("r_eye", "l_eye"),
+    force_plates: xr.DataArray | None = None,
 ) -> EvaluationReport:
     """Evaluate an estimate.
 
@@ -514,6 +781,10 @@ def evaluate_estimate(
       ``position`` on the frames and keypoints both share (:func:`align_frames`).
     - With ``labels``: :func:`pck` of ``position`` reprojected through the estimate's cameras
       (attr ``cameras``) against the labels, on the frames, views and keypoints both share.
+    - With ``force_plates`` and where the estimate has ``grf(frame, foot, space)`` (N):
+      :func:`grf_errors` on the frames and feet both share (:func:`align_grf`), with the frame
+      rate from the estimate's attr ``fps`` (else its ``time`` coordinate, else that of the
+      force plates).
 
     Parameters
     ----------
@@ -531,11 +802,21 @@ def evaluate_estimate(
         Nose keypoint name for PCK, by default ``"nose"``.
     eyes : sequence of str, optional
         Eye keypoint names for PCK, by default ``("r_eye", "l_eye")``.
+    force_plates : xarray.DataArray, optional
+        Force-plate GRF ``(frame, foot, space)`` in N, NaN where unknown, as from
+        :func:`wildmotion.io.forceplates.load_force_plates`; ignored if the estimate has no
+        ``grf``.
 
     Returns
     -------
     EvaluationReport
         The metrics; fields of the parts not computed are None.
+
+    Raises
+    ------
+    ValueError
+        Where a comparison is asked for but the data share nothing (frames, keypoints, views,
+        feet) or the GRF frame rate is unknown.
     """
     residual = estimate["reprojection_residual"].transpose("frame", "view", "keypoint", "uv")
     likelihood = None
@@ -590,4 +871,31 @@ def evaluate_estimate(
             {"n": n_kp.astype(int), "fraction": frac},
             index=pd.Index(keypoints, name="keypoint"),
         )
+    if force_plates is not None and "grf" in estimate.data_vars:
+        est_grf, meas_grf = align_grf(estimate["grf"], force_plates)
+        report.grf = grf_errors(
+            est_grf.values,
+            meas_grf.values,
+            _frame_rate(estimate, force_plates),
+            feet=[str(f) for f in est_grf["foot"].values],
+        )
     return report
+
+
+def _frame_rate(estimate: xr.Dataset, force_plates: xr.DataArray) -> float:
+    """Frame rate (Hz): attr ``fps``, else from the ``time`` coordinate of either array."""
+    fps = estimate.attrs.get("fps")
+    if fps is not None and math.isfinite(float(fps)) and float(fps) > 0:
+        return float(fps)
+    for data in (estimate, force_plates):
+        if "time" in data.coords and data.sizes.get("frame", 0) > 1:
+            frame = np.asarray(data["frame"].values, dtype=float)
+            time = np.asarray(data["time"].values, dtype=float)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rate = np.median(np.diff(frame) / np.diff(time))
+            if math.isfinite(rate) and rate > 0:
+                return float(rate)
+    raise ValueError(
+        "cannot compare GRF impulses: the estimate has no attr 'fps' and no usable 'time' "
+        "coordinate"
+    )

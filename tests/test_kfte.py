@@ -1,0 +1,130 @@
+"""K-FTE: GRF priors, contact schedule and an end-to-end kinetic fit on force-plate data."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wildmotion.estimation.contact import (
+    Stance,
+    contact_mask,
+    infer_limb_roles,
+    peak_vertical_force,
+    sinusoidal_profile,
+)
+
+PAIRS = {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}
+
+
+@pytest.mark.parametrize(
+    ("speed", "role", "limb", "peak"),
+    [
+        (9.0, "leading", "fore", 2.0),
+        (15.0, "leading", "fore", 1.8),
+        (9.5, "trailing", "fore", 2.1),
+        (15.0, "trailing", "fore", 2.0),
+        (9.0, "leading", "hind", 2.1),
+        (15.0, "leading", "hind", 2.6),
+        (9.0, "trailing", "hind", 1.7),
+        (12.0, "trailing", "hind", 2.1),
+    ],
+)
+def test_peak_force_models(speed, role, limb, peak):
+    assert peak_vertical_force(speed, role, limb) == pytest.approx(peak, abs=1e-12)
+
+
+def test_peak_force_model_rejects_unknown_roles():
+    with pytest.raises(ValueError, match="unknown limb role 'TBD'"):
+        peak_vertical_force(10.0, "TBD", "fore")
+
+
+def test_sinusoidal_profile_matches_the_reference_sample():
+    """Reference 2019_03_07 phantom HFL (leading fore), contact frames 168-180 of 135-192.
+
+    At 6.082 m/s its largest stored sample is 2.082 BW (kfte-reference.md 3.7): the leading
+    fore line gives a 2.0973 BW peak, sampled at sin(6 pi / 13).
+    """
+    start, end, first = 168, 180, 135
+    peak = peak_vertical_force(6.082, "leading", "fore")
+    fz, fx = sinusoidal_profile(start - first, end - first, 58, peak, braking_sign=-1.0)
+    nonzero = np.flatnonzero(np.abs(fz) > 1e-12)
+    assert nonzero[0] == start - first and nonzero[-1] == end - first - 1  # frames c0..c1-1
+    assert fz.max() == pytest.approx(peak * np.sin(6 * np.pi / 13), abs=1e-9)
+    assert fz.max() == pytest.approx(2.082, abs=5e-4)
+    # Fx: braking first (sign -1: running along +x), then propulsion, zero at the ends
+    window = fx[start - first - 1 : end - first + 1]
+    samples = window.size
+    t = np.linspace(0, samples, samples)
+    p = samples // 2
+    assert window[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.interp(p // 2, t, window) == pytest.approx(-0.5 * peak, abs=0.05)
+    assert window[-1] == pytest.approx(0.0, abs=1e-12)
+    assert window[: samples // 2].mean() < 0 < window[samples // 2 + 1 :].mean()
+
+
+def test_sinusoidal_profile_is_clipped_to_the_trial():
+    fz, _ = sinusoidal_profile(0, 6, 10, 2.0, 1.0)
+    assert fz.shape == (10,) and fz[0] == 0.0 and np.all(fz[8:] == 0.0)
+
+
+def test_limb_roles_inferred_from_contact_order():
+    stances = [
+        Stance("HFL", 11, 20),
+        Stance("HFR", 3, 12),
+        Stance("HBL", 30, 40),
+        Stance("HBR", 37, 47, "leading"),
+    ]
+    roles = {s.foot: s.role for s in infer_limb_roles(stances, PAIRS)}
+    assert roles == {"HFL": "leading", "HFR": "trailing", "HBL": "trailing", "HBR": "leading"}
+
+
+def test_contact_mask():
+    mask = contact_mask([Stance("HFL", 2, 4), Stance("HBR", 8, 12)], ["HFL", "HBR"], 10)
+    assert mask[:, 0].tolist() == [0, 0, 1, 1, 1, 0, 0, 0, 0, 0]
+    assert mask[:, 1].tolist() == [0] * 8 + [1, 1]
+
+
+@pytest.mark.slow
+def test_kfte_on_force_plate_trial(shared_data: Path):
+    """Kinetic T1: GRF against the force plates and every contact constraint at the solution."""
+    from wildmotion.evaluation import mpe
+    from wildmotion.pipeline import fit_trial
+    from wildmotion.skeleton.kinematics import foot_positions
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.trial import load_trial
+
+    cheetah = load_skeleton("cheetah")
+    folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    ds = fit_trial(trial, cheetah, "kfte-sinusoidal")
+    assert ds.attrs["success"]
+    grf = ds["grf"].to_numpy()
+    plates = trial.force_plates.sel(foot=cheetah.foot_names).to_numpy()
+    both = np.isfinite(grf[..., 2]) & np.isfinite(plates[..., 2])
+    rmse = np.sqrt(np.mean((grf[..., 2][both] - plates[..., 2][both]) ** 2))
+    assert rmse <= 171.0  # the paper's sinusoidal K-FTE: 171 N
+    inner = grf[1:-1]
+    contact = ds["contact"].to_numpy()[1:-1].astype(bool)
+    assert np.all(inner[~contact] == 0.0)  # forces only inside contact windows
+    assert np.all(inner[..., 2] >= -1e-6)  # non-negative normal force
+    mu = ds.attrs["options"]["friction"]
+    assert np.all(np.abs(inner[..., :2]) <= mu * inner[..., 2:3] + 1e-4)  # friction pyramid
+    weight = ds.attrs["body_weight_N"]
+    assert np.nanmax(np.abs(ds["dynamics_slack"].to_numpy()[:, :3])) < 0.1 * weight
+    feet = foot_positions(cheetah, ds["q"].to_numpy(), cheetah.parameters("arabia"))
+    opts = ds.attrs["options"]
+    windows = ds.attrs["contacts"]
+    for w in windows:
+        j = cheetah.foot_names.index(w["foot"])
+        k = np.arange(w["start"], w["end"] + 1) - trial.start_frame
+        height = feet[k, j, 2] - trial.ground_height
+        assert np.all(np.abs(height) <= opts["foot_band"] + 1e-5)  # on the ground in stance
+        speed = np.abs(np.diff(feet[k, j, :2], axis=0)) * trial.fps
+        assert np.all(speed <= opts["no_slip_speed"] + 1e-4)  # no slip
+    assert np.all(feet[..., 2] - trial.ground_height >= -opts["foot_band"] - 1e-5)
+    assert mpe(ds["position"].to_numpy(), ds["fte_position"].to_numpy()) <= 35.0
+    meta = json.loads((folder / "metadata.json").read_text())
+    assert ds.attrs["body_weight_N"] == pytest.approx(meta["body_weight_N"], rel=1e-6)
