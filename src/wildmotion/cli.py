@@ -176,11 +176,21 @@ def evaluate(
             "after the cameras, rows = camera-1 frames)."
         ),
     ] = None,
+    force_plates: Annotated[
+        Path | None,
+        typer.Option(
+            help="Force-plate table (force_plates/grf.csv) for GRF RMSE, % of peak and impulse."
+        ),
+    ] = None,
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the metrics as JSON.")
     ] = None,
 ) -> None:
-    """Reprojection statistics, PCK against 2D labels and MPE/MPJPE against a reference."""
+    """Evaluate an estimate: reprojection, PCK, MPE/MPJPE and GRF against force plates.
+
+    Reprojection statistics per camera always; PCK with --labels; MPE/MPJPE with --reference;
+    GRF RMSE, % of peak and impulse with --force-plates.
+    """
     from wildmotion.evaluation import evaluate_estimate
     from wildmotion.io.estimate import read_estimate, read_reference_npz
 
@@ -194,7 +204,19 @@ def evaluate(
                 else read_estimate(reference)
             )
         label_da = _read_labels(labels, ds) if labels is not None else None
-        report = evaluate_estimate(ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5))
+        plates = None
+        if force_plates is not None:
+            from wildmotion.io.forceplates import load_force_plates
+
+            if "grf" not in ds:
+                raise ValueError(
+                    f"{estimate}: has no 'grf' (method {ds.attrs.get('method')!r}); fit with "
+                    "--method kfte-sinusoidal or kfte-freeform to compare with force plates"
+                )
+            plates = load_force_plates(force_plates)
+        report = evaluate_estimate(
+            ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5), force_plates=plates
+        )
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         _fail(err)
     report.render(console)
@@ -243,6 +265,41 @@ def demo(
     console.print(
         f"trial folder: [bold]{result.trial_folder}[/], estimate: [bold]{result.estimate_path}[/]"
     )
+
+
+@app.command()
+def report(
+    estimate: Annotated[Path, typer.Argument(help="An estimate.nc written by 'wildmotion fit'.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the figures.")],
+    force_plates: Annotated[
+        Path | None,
+        typer.Option(help="Force-plate table to draw with the estimated GRF (grf.csv)."),
+    ] = None,
+    frame: Annotated[
+        int | None, typer.Option(help="Frame (camera-1 video frame) of the reprojection figure.")
+    ] = None,
+) -> None:
+    """Draw the figures of an estimate as PNG and PDF.
+
+    GRF per foot, total vertical GRF / body weight, joint angles and torques over stance,
+    skeleton reprojection and reprojection errors per camera.
+    """
+    from wildmotion.io.estimate import read_estimate
+    from wildmotion.plots import write_report
+
+    try:
+        ds = read_estimate(estimate)
+        plates = None
+        if force_plates is not None:
+            from wildmotion.io.forceplates import load_force_plates
+
+            plates = load_force_plates(force_plates)
+        with console.status("drawing figures", spinner="dots"):
+            paths = write_report(ds, out, force_plates=plates, frame=frame)
+    except (WildmotionError, ValueError, FileNotFoundError) as err:
+        _fail(err)
+    for path in paths:
+        console.print(f"wrote [bold]{path}[/]")
 
 
 def _read_labels(folder: Path, ds):

@@ -350,13 +350,13 @@ def read_reference_npz(path: Path | str) -> xr.Dataset:
             np.asarray(data["residual_px"], dtype=float),
             {"units": "px", "definition": "projection - detection"},
         )
-    if "com_pos" in data:
+    if "com_pos" in data and np.ndim(data["com_pos"]) == 2:
         ds["com_position"] = (
             ("frame", "space"),
             np.asarray(data["com_pos"], float),
             {"units": "m"},
         )
-    if "com_vel" in data:
+    if "com_vel" in data and np.ndim(data["com_vel"]) == 2:
         vel = np.full((n, 3), np.nan)
         com_vel = np.asarray(data["com_vel"], dtype=float)
         vel[: com_vel.shape[0]] = com_vel

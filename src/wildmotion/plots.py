@@ -1,0 +1,843 @@
+"""Publication figures of an estimate: ground reaction forces, joint kinetics and reprojection.
+
+Every plotting function takes an estimate dataset (the ``estimate.nc`` layout, see
+:mod:`wildmotion.io.estimate`) and returns a :class:`matplotlib.figure.Figure` built without
+pyplot, so no global state is touched and no display is needed; :func:`write_report` saves all
+the figures that apply to an estimate.
+
+Time axes are in milliseconds (from the dataset's ``time`` coordinate, s), or in camera-1 frames
+where the frame rate is unknown. Forces are in N in the world frame (z up), joint angles in
+degrees and joint torques in N m.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
+
+from wildmotion.io.estimate import atomic_write, rig_from_attr
+
+#: Standard gravity (m/s^2), for a body weight derived from ``body_mass_kg``.
+GRAVITY = 9.81
+
+#: Stick-figure segments of the cheetah model, as pairs of marker names. Pairs with a marker
+#: that a dataset lacks are skipped, so other animals still show their points.
+CHEETAH_SEGMENTS: tuple[tuple[str, str], ...] = (
+    ("nose", "r_eye"),
+    ("nose", "l_eye"),
+    ("r_eye", "l_eye"),
+    ("neck_base", "spine"),
+    ("spine", "tail_base"),
+    ("tail_base", "tail1"),
+    ("tail1", "tail2"),
+    ("neck_base", "r_shoulder"),
+    ("r_shoulder", "r_front_knee"),
+    ("r_front_knee", "r_front_ankle"),
+    ("r_front_ankle", "r_front_paw"),
+    ("neck_base", "l_shoulder"),
+    ("l_shoulder", "l_front_knee"),
+    ("l_front_knee", "l_front_ankle"),
+    ("l_front_ankle", "l_front_paw"),
+    ("tail_base", "r_hip"),
+    ("r_hip", "r_back_knee"),
+    ("r_back_knee", "r_back_ankle"),
+    ("r_back_ankle", "r_back_paw"),
+    ("tail_base", "l_hip"),
+    ("l_hip", "l_back_knee"),
+    ("l_back_knee", "l_back_ankle"),
+    ("l_back_ankle", "l_back_paw"),
+)
+
+#: Panel titles of the feet (H = hoof/paw, F/B = fore/back (hind), L/R = left/right).
+FOOT_TITLES = {
+    "HFL": "Fore left (HFL)",
+    "HFR": "Fore right (HFR)",
+    "HBL": "Hind left (HBL)",
+    "HBR": "Hind right (HBR)",
+}
+
+#: Columns of :func:`plot_joint_kinetics`: title, left joint, right joint, left foot, right foot.
+KINETICS_COLUMNS: tuple[tuple[str, str, str, str, str], ...] = (
+    ("Fore shoulder", "l_shoulder_pitch", "r_shoulder_pitch", "HFL", "HFR"),
+    ("Fore ankle", "l_front_ankle_pitch", "r_front_ankle_pitch", "HFL", "HFR"),
+    ("Hind hip", "l_hip_pitch", "r_hip_pitch", "HBL", "HBR"),
+    ("Hind ankle", "l_back_ankle_pitch", "r_back_ankle_pitch", "HBL", "HBR"),
+)
+
+_FOOT_ORDER = ("HFL", "HFR", "HBL", "HBR")
+_FZ_COLOUR = "tab:blue"
+_FX_COLOUR = "tab:orange"
+_LEFT_COLOUR = "tab:blue"
+_RIGHT_COLOUR = "tab:red"
+_MIDLINE_COLOUR = "0.25"
+_USED_COLOUR = "tab:green"
+_REJECTED_COLOUR = "tab:purple"
+_CONTACT_COLOUR = "0.88"
+_PNG_DPI = 200
+
+
+class _TimeAxis:
+    """Map camera-1 frame numbers to the plotted time (ms, or frames without a frame rate)."""
+
+    def __init__(self, ds: xr.Dataset) -> None:
+        frames = np.asarray(ds["frame"].to_numpy(), dtype=float)
+        self.frame0 = float(frames[0]) if frames.size else 0.0
+        fps = _frame_rate(ds)
+        self.fps = fps
+        if fps is None:
+            self.t0 = 0.0
+            self.label = "Frame (camera 1)"
+        else:
+            if "time" in ds.coords and ds["time"].size:
+                self.t0 = float(ds["time"].to_numpy()[0])
+            else:
+                self.t0 = self.frame0 / fps
+            self.label = "Time (ms)"
+
+    def __call__(self, frames: np.ndarray | float) -> np.ndarray:
+        f = np.asarray(frames, dtype=float)
+        if self.fps is None:
+            return f
+        return (self.t0 + (f - self.frame0) / self.fps) * 1e3
+
+    @property
+    def frame_width(self) -> float:
+        """Width of one frame on the plotted axis."""
+        return 1.0 if self.fps is None else 1e3 / self.fps
+
+
+def _frame_rate(ds: xr.Dataset) -> float | None:
+    """Frame rate (Hz) from ``attrs["fps"]`` or, failing that, the ``time`` coordinate."""
+    fps = ds.attrs.get("fps")
+    if isinstance(fps, int | float | np.number) and np.isfinite(fps) and fps > 0:
+        return float(fps)
+    if "time" in ds.coords and ds.sizes.get("frame", 0) > 1:
+        dt = np.diff(np.asarray(ds["time"].to_numpy(), dtype=float))
+        df = np.diff(np.asarray(ds["frame"].to_numpy(), dtype=float))
+        ok = np.isfinite(dt) & (dt > 0) & (df > 0)
+        if ok.any():
+            return float(np.median(df[ok] / dt[ok]))
+    return None
+
+
+def _body_weight(ds: xr.Dataset) -> float | None:
+    """Body weight (N) from ``body_weight_N`` or ``body_mass_kg``; None if neither is usable."""
+    bw = ds.attrs.get("body_weight_N")
+    if isinstance(bw, int | float | np.number) and np.isfinite(bw) and bw > 0:
+        return float(bw)
+    mass = ds.attrs.get("body_mass_kg")
+    if isinstance(mass, int | float | np.number) and np.isfinite(mass) and mass > 0:
+        return float(mass) * GRAVITY
+    return None
+
+
+def _describe(ds: xr.Dataset) -> str:
+    """``"<trial> (<method>)"`` for figure titles, from whatever attributes exist."""
+    trial = str(ds.attrs.get("trial", "") or "").strip()
+    method = str(ds.attrs.get("method", "") or "").strip()
+    if trial and method:
+        return f"{trial} ({method})"
+    return trial or method or "estimate"
+
+
+def _require(ds: xr.Dataset, *names: str) -> None:
+    """Raise a clear error if a variable the figure needs is missing."""
+    missing = [n for n in names if n not in ds.variables]
+    if missing:
+        raise ValueError(f"the estimate has no {', '.join(missing)}; cannot draw this figure")
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges ``(start, end)``, both inclusive, of the runs of true values of ``mask``."""
+    m = np.nan_to_num(np.asarray(mask, dtype=float)) > 0.5
+    edges = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return list(zip(starts.tolist(), ends.tolist(), strict=True))
+
+
+def _contact_runs(ds: xr.Dataset, foot: str) -> list[tuple[int, int]]:
+    """Contact windows of ``foot`` as frame numbers ``(first, last)``; empty if unknown."""
+    if "contact" not in ds.variables or foot not in ds["contact"].coords["foot"].values:
+        return []
+    frames = ds["frame"].to_numpy()
+    mask = ds["contact"].sel(foot=foot).transpose("frame").to_numpy()
+    return [(int(frames[a]), int(frames[b])) for a, b in _runs(mask)]
+
+
+def _shade_contacts(ax: Axes, windows: Sequence[tuple[int, int]], tx: _TimeAxis) -> None:
+    """Shade contact windows (each frame covers half a frame either side of its instant)."""
+    half = 0.5 * tx.frame_width
+    for first, last in windows:
+        ax.axvspan(
+            float(tx(first)) - half,
+            float(tx(last)) + half,
+            color=_CONTACT_COLOUR,
+            lw=0,
+            zorder=0,
+        )
+
+
+def _ordered_feet(names: Sequence[str]) -> list[str]:
+    """The quadruped feet in reading order (fore left, fore right, hind left, hind right) first."""
+    known = [f for f in _FOOT_ORDER if f in names]
+    return known + [f for f in names if f not in known]
+
+
+def _plates_in_range(force_plates: xr.DataArray | None, ds: xr.Dataset) -> xr.DataArray | None:
+    """The force-plate samples within the estimate's frames, or None."""
+    if force_plates is None:
+        return None
+    for dim in ("frame", "foot", "space"):
+        if dim not in force_plates.dims:
+            raise ValueError(
+                f"force_plates must have dims (frame, foot, space); got {force_plates.dims}"
+            )
+    frames = ds["frame"].to_numpy()
+    plate_frames = force_plates["frame"].to_numpy()
+    keep = (plate_frames >= frames.min()) & (plate_frames <= frames.max())
+    plates = force_plates.isel(frame=np.flatnonzero(keep)).sortby("frame")
+    return plates if plates.sizes["frame"] else None
+
+
+def _grid(n: int, max_cols: int) -> tuple[int, int]:
+    """Rows and columns of a near-square grid for ``n`` panels."""
+    ncols = max(1, min(n, max_cols, math.ceil(math.sqrt(n))))
+    return math.ceil(n / ncols), ncols
+
+
+def _drop_unused(fig: Figure, axes: np.ndarray, n_used: int) -> list[Axes]:
+    """Remove the grid cells beyond the first ``n_used``; return the used axes."""
+    flat = list(axes.ravel())
+    for ax in flat[n_used:]:
+        fig.delaxes(ax)
+    return flat[:n_used]
+
+
+def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure:
+    """Estimated ground reaction forces per foot, with force plates and prior where known.
+
+    One panel per foot (fore left / fore right on top, hind left / hind right below) shows the
+    vertical (Fz) and horizontal world-x (Fx) components over time: the estimate as solid lines,
+    the force plates dashed, the prior profile ``grf_prior`` (if present) dotted, and the
+    contact windows of ``contact`` shaded. With a known body weight the right-hand axes also
+    read in body weights.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A kinetic estimate with ``grf(frame, foot, space)`` in N; optionally ``contact(frame,
+        foot)``, ``grf_prior(frame, foot, space)`` and the attribute ``body_weight_N``.
+    force_plates : xarray.DataArray, optional
+        Measured forces ``(frame, foot, space)`` in N (see
+        :func:`wildmotion.io.forceplates.load_force_plates`), matched by frame and foot name.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per foot.
+
+    Raises
+    ------
+    ValueError
+        If the estimate has no ``grf``.
+    """
+    _require(ds, "grf")
+    grf = ds["grf"].transpose("frame", "foot", "space")
+    feet = _ordered_feet([str(f) for f in grf["foot"].values])
+    prior = ds["grf_prior"] if "grf_prior" in ds.data_vars else None
+    plates = _plates_in_range(force_plates, ds)
+    plate_feet = [] if plates is None else [str(f) for f in plates["foot"].values]
+    tx = _TimeAxis(ds)
+    x = tx(ds["frame"].to_numpy())
+    bw = _body_weight(ds)
+
+    nrows, ncols = _grid(len(feet), 2)
+    fig = Figure(figsize=(4.4 * ncols + 0.6, 3.0 * nrows + 1.0), layout="constrained")
+    grid = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    axes = _drop_unused(fig, grid, len(feet))
+    shaded = has_prior = has_plates = False
+    for i, (ax, foot) in enumerate(zip(axes, feet, strict=True)):
+        windows = _contact_runs(ds, foot)
+        _shade_contacts(ax, windows, tx)
+        shaded |= bool(windows)
+        ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
+        for comp, colour in (("z", _FZ_COLOUR), ("x", _FX_COLOUR)):
+            if prior is not None and foot in prior["foot"].values:
+                y = prior.sel(foot=foot, space=comp).to_numpy()
+                if np.isfinite(y).any():
+                    ax.plot(x, y, color=colour, ls=":", lw=1.4, zorder=2)
+                    has_prior = True
+            if plates is not None and foot in plate_feet:
+                y = plates.sel(foot=foot, space=comp).to_numpy()
+                if np.isfinite(y).any():
+                    ax.plot(
+                        tx(plates["frame"].to_numpy()), y, color=colour, ls="--", lw=1.4, zorder=3
+                    )
+                    has_plates = True
+            ax.plot(x, grf.sel(foot=foot, space=comp).to_numpy(), color=colour, lw=1.9, zorder=4)
+        ax.set_title(FOOT_TITLES.get(foot, foot))
+        ax.set_xlabel(tx.label)
+        ax.set_ylabel("Force (N)")
+        ax.tick_params(labelbottom=True, labelleft=True)
+        ax.grid(True, color="0.92", lw=0.6)
+        ax.set_axisbelow(True)
+        if bw is not None and (i % ncols == ncols - 1 or i == len(feet) - 1):
+            sec = ax.secondary_yaxis("right", functions=(lambda f: f / bw, lambda b: b * bw))
+            sec.set_ylabel("Force (body weights)")
+    if len(x):
+        axes[0].set_xlim(float(x[0]) - 0.5 * tx.frame_width, float(x[-1]) + 0.5 * tx.frame_width)
+
+    handles: list[Line2D | Patch] = [
+        Line2D([], [], color=_FZ_COLOUR, lw=2, label="Fz (vertical)"),
+        Line2D([], [], color=_FX_COLOUR, lw=2, label="Fx (horizontal, world x)"),
+        Line2D([], [], color="0.2", lw=1.9, label=f"estimate ({ds.attrs.get('method', 'model')})"),
+    ]
+    if has_plates:
+        handles.append(Line2D([], [], color="0.2", lw=1.4, ls="--", label="force plate"))
+    if has_prior:
+        handles.append(Line2D([], [], color="0.2", lw=1.4, ls=":", label="prior profile"))
+    if shaded:
+        handles.append(Patch(color=_CONTACT_COLOUR, label="contact"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6))
+    fig.suptitle(f"Ground reaction forces: {_describe(ds)}")
+    return fig
+
+
+def _total_vertical(forces: xr.DataArray) -> np.ndarray:
+    """Sum of Fz over the feet; NaN at a frame where any foot's Fz is unknown."""
+    return forces.sel(space="z").sum("foot", skipna=False).transpose("frame").to_numpy()
+
+
+def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure:
+    """Total vertical ground reaction force, in body weights, estimate against force plates.
+
+    The vertical force summed over the feet is divided by the body weight (a frame where any
+    foot's force is unknown is left out). A horizontal line marks 1 body weight, the mean
+    vertical force over a stride of steady locomotion. Where the estimate has ``contact``, a
+    footfall diagram below shows the contact window of each foot.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A kinetic estimate with ``grf(frame, foot, space)`` in N and the attribute
+        ``body_weight_N`` (or ``body_mass_kg``); optionally ``grf_prior`` and ``contact``.
+    force_plates : xarray.DataArray, optional
+        Measured forces ``(frame, foot, space)`` in N.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The force axes, plus the footfall axes where ``contact`` exists.
+
+    Raises
+    ------
+    ValueError
+        If the estimate has no ``grf`` or no body weight.
+    """
+    _require(ds, "grf")
+    bw = _body_weight(ds)
+    if bw is None:
+        raise ValueError("the estimate has no body weight (attrs body_weight_N or body_mass_kg)")
+    tx = _TimeAxis(ds)
+    frames = ds["frame"].to_numpy()
+    x = tx(frames)
+    feet = _ordered_feet([str(f) for f in ds["grf"]["foot"].values])
+    windows = {foot: _contact_runs(ds, foot) for foot in feet}
+    gait = any(windows.values())
+
+    fig = Figure(figsize=(7.0, 4.8 if gait else 3.8), layout="constrained")
+    if gait:
+        ax, ax_gait = fig.subplots(
+            2, 1, sharex=True, gridspec_kw={"height_ratios": [4, max(1, len(feet)) * 0.3]}
+        )
+    else:
+        ax, ax_gait = fig.subplots(1, 1), None
+    method = ds.attrs.get("method", "model")
+    ax.plot(
+        x, _total_vertical(ds["grf"]) / bw, color=_FZ_COLOUR, lw=2.0, label=f"estimate ({method})"
+    )
+    if "grf_prior" in ds.data_vars:
+        total = _total_vertical(ds["grf_prior"]) / bw
+        if np.isfinite(total).any():
+            ax.plot(x, total, color=_FZ_COLOUR, lw=1.4, ls=":", label="prior profile")
+    plates = _plates_in_range(force_plates, ds)
+    if plates is not None:
+        total = _total_vertical(plates) / bw
+        if np.isfinite(total).any():
+            ax.plot(
+                tx(plates["frame"].to_numpy()),
+                total,
+                color="k",
+                lw=1.5,
+                ls="--",
+                label="force plates",
+            )
+    ax.axhline(1.0, color="0.35", lw=1.0, ls="-.", label="1 body weight")
+    ax.axhline(0.0, color="0.6", lw=0.6)
+    ax.set_ylabel("Total vertical GRF (body weights)")
+    ax.set_title(f"Total vertical ground reaction force: {_describe(ds)}\nbody weight {bw:.1f} N")
+    ax.grid(True, color="0.92", lw=0.6)
+    ax.set_axisbelow(True)
+    ax.legend(loc="upper right", fontsize="small")
+    if len(x):
+        ax.set_xlim(float(x[0]) - 0.5 * tx.frame_width, float(x[-1]) + 0.5 * tx.frame_width)
+    if ax_gait is None:
+        ax.set_xlabel(tx.label)
+        return fig
+    half = 0.5 * tx.frame_width
+    for row, foot in enumerate(feet):
+        spans = [(float(tx(a)) - half, float(tx(b) - tx(a)) + 2 * half) for a, b in windows[foot]]
+        ax_gait.broken_barh(spans, (row - 0.35, 0.7), color="0.35")
+    ax_gait.set_yticks(range(len(feet)), feet)
+    ax_gait.set_ylim(len(feet) - 0.5, -0.5)
+    ax_gait.set_ylabel("Contact")
+    ax_gait.set_xlabel(tx.label)
+    ax_gait.grid(True, axis="x", color="0.92", lw=0.6)
+    ax_gait.set_axisbelow(True)
+    return fig
+
+
+def _stance_percent(ds: xr.Dataset, foot: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Frame indices of the first contact window of ``foot`` and their % of stance."""
+    windows = _runs(ds["contact"].sel(foot=foot).transpose("frame").to_numpy())
+    if not windows:
+        return None
+    a, b = windows[0]
+    idx = np.arange(a, b + 1)
+    return idx, 100.0 * (idx - a) / max(b - a, 1)
+
+
+def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
+    """Joint angles and torques of the fore and hind limbs over stance, left against right.
+
+    Columns: fore shoulder, fore ankle, hind hip and hind ankle (pitch joints); rows: joint
+    angle (deg) and, for a kinetic estimate, joint torque (N m). Each limb's curves run over the
+    first contact window of its foot (fore limbs HFL/HFR, hind limbs HBL/HBR, from ``contact``)
+    as 0-100 % of stance. Without ``contact`` (a kinematic estimate) the angles are drawn over
+    the whole trial against time; without ``torque`` only the angle row is drawn.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``joint_angle(frame, joint)`` in rad; optionally ``torque(frame,
+        joint)`` in N m and ``contact(frame, foot)``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        A grid of 1 (angles) or 2 (angles, torques) rows by 4 columns.
+
+    Raises
+    ------
+    ValueError
+        If the estimate has no ``joint_angle``.
+    """
+    _require(ds, "joint_angle")
+    rows: list[tuple[str, str, Callable[[np.ndarray], np.ndarray]]] = [
+        ("joint_angle", "Joint angle (deg)", np.degrees)
+    ]
+    if "torque" in ds.data_vars:
+        rows.append(("torque", "Joint torque (N m)", np.asarray))
+    use_stance = "contact" in ds.variables
+    tx = _TimeAxis(ds)
+    time_x = tx(ds["frame"].to_numpy())
+
+    ncols = len(KINETICS_COLUMNS)
+    fig = Figure(figsize=(3.1 * ncols, 2.7 * len(rows) + 1.0), layout="constrained")
+    axes = fig.subplots(len(rows), ncols, sharex=True, squeeze=False)
+    for col, (title, left, right, left_foot, right_foot) in enumerate(KINETICS_COLUMNS):
+        notes: list[str] = []
+        for joint, foot, colour in (
+            (left, left_foot, _LEFT_COLOUR),
+            (right, right_foot, _RIGHT_COLOUR),
+        ):
+            if joint not in ds["joint"].values:
+                notes.append(f"no {joint}")
+                continue
+            if use_stance:
+                stance = _stance_percent(ds, foot) if foot in ds["contact"]["foot"].values else None
+                if stance is None:
+                    notes.append(f"no stance of {foot}")
+                    continue
+                idx, x = stance
+            else:
+                idx, x = np.arange(ds.sizes["frame"]), time_x
+            for row, (var, _label, convert) in enumerate(rows):
+                y = convert(ds[var].sel(joint=joint).transpose("frame").to_numpy()[idx])
+                axes[row, col].plot(x, y, color=colour, lw=1.8, marker="." if len(x) < 25 else None)
+        for row, (var, label, _convert) in enumerate(rows):
+            ax = axes[row, col]
+            ax.set_ylabel(label)
+            ax.grid(True, color="0.92", lw=0.6)
+            ax.set_axisbelow(True)
+            if var == "torque":
+                ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
+            if notes:
+                ax.text(
+                    0.02,
+                    0.02,
+                    "; ".join(notes),
+                    transform=ax.transAxes,
+                    fontsize="x-small",
+                    color="0.4",
+                    va="bottom",
+                )
+        axes[0, col].set_title(f"{title}\n({left_foot}, {right_foot})" if use_stance else title)
+        axes[-1, col].set_xlabel("Stance (%)" if use_stance else tx.label)
+        if use_stance:
+            axes[-1, col].set_xlim(0.0, 100.0)
+    handles = [
+        Line2D([], [], color=_LEFT_COLOUR, lw=2, label="left limb"),
+        Line2D([], [], color=_RIGHT_COLOUR, lw=2, label="right limb"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=2)
+    what = "Joint angles and torques" if len(rows) == 2 else "Joint angles"
+    span = "over the first stance of each foot" if use_stance else "over the trial"
+    fig.suptitle(f"{what} {span}: {_describe(ds)}")
+    return fig
+
+
+def _middle_frame(ds: xr.Dataset) -> int:
+    """The middle frame number of the estimate."""
+    frames = ds["frame"].to_numpy()
+    return int(frames[len(frames) // 2])
+
+
+def _resolve_frame(ds: xr.Dataset, frame: int | None) -> int:
+    """``frame`` (a camera-1 frame number in the estimate) or the middle frame."""
+    if frame is None:
+        return _middle_frame(ds)
+    frames = ds["frame"].to_numpy()
+    if int(frame) not in frames:
+        raise ValueError(f"frame {frame} is not in the estimate (frames {frames[0]}..{frames[-1]})")
+    return int(frame)
+
+
+def _segment_colour(a: str, b: str) -> str:
+    """Stick-figure colour: left limbs, right limbs, midline."""
+    if a.startswith("l_") or b.startswith("l_"):
+        return _LEFT_COLOUR
+    if a.startswith("r_") or b.startswith("r_"):
+        return _RIGHT_COLOUR
+    return _MIDLINE_COLOUR
+
+
+def _axis_limits(size: float, values: np.ndarray) -> tuple[float, float]:
+    """Limits covering the image extent ``[0, size]`` and the points (up to one image beyond)."""
+    lo, hi = 0.0, float(size)
+    vals = values[np.isfinite(values)]
+    vals = vals[(vals > -size) & (vals < 2 * size)]
+    if vals.size:
+        lo, hi = min(lo, float(vals.min())), max(hi, float(vals.max()))
+    pad = 0.03 * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
+    """Detections and the reprojected model of one frame, one panel per camera.
+
+    Each panel shows the image rectangle (from the camera's image size), the 2D detections
+    (filled: likelihood at or above the threshold, i.e. used; hollow: below it, rejected), the
+    estimated 3D keypoints projected through the camera and joined as a stick figure (left
+    limbs blue, right limbs red), and grey lines from each used detection to its reprojection.
+    Image coordinates: u to the right, v down, equal scale on both axes.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``position``, ``detection``, ``likelihood`` and the ``cameras``
+        attribute (see :func:`wildmotion.io.estimate.rig_to_attr`).
+    frame : int, optional
+        Camera-1 frame number; default the middle frame of the estimate.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per camera (``view``).
+
+    Raises
+    ------
+    ValueError
+        If a needed variable or the cameras are missing, or ``frame`` is not in the estimate.
+    """
+    _require(ds, "position", "detection", "likelihood")
+    if "cameras" not in ds.attrs:
+        raise ValueError("the estimate has no 'cameras' attribute; cannot reproject")
+    rig = rig_from_attr(ds.attrs["cameras"])
+    frame = _resolve_frame(ds, frame)
+    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
+    keypoints = [str(k) for k in ds["keypoint"].values]
+    views = [str(v) for v in ds["view"].values]
+    missing = [v for v in views if v not in rig.names]
+    if missing:
+        raise ValueError(f"no camera in the 'cameras' attribute for views {missing}")
+    at = ds.sel(frame=frame)
+    position = at["position"].transpose("keypoint", "space").to_numpy()
+    segments = [
+        (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
+        for a, b in CHEETAH_SEGMENTS
+        if a in keypoints and b in keypoints
+    ]
+
+    nrows, ncols = _grid(len(views), 3)
+    fig = Figure(figsize=(4.8 * ncols, 3.9 * nrows + 0.9), layout="constrained")
+    axes = _drop_unused(fig, fig.subplots(nrows, ncols, squeeze=False), len(views))
+    for ax, view in zip(axes, views, strict=True):
+        cam = rig[view]
+        width, height = cam.image_size
+        ax.add_patch(
+            Rectangle((0, 0), width, height, facecolor="0.97", edgecolor="0.3", lw=1.0, zorder=0)
+        )
+        depth = position @ cam.rotation.T[:, 2] + cam.translation[2]
+        proj = cam.project(position)
+        proj[~(depth > 0)] = np.nan
+        det = at["detection"].sel(view=view).transpose("keypoint", "uv").to_numpy()
+        lik = at["likelihood"].sel(view=view).transpose("keypoint").to_numpy()
+        seen = np.isfinite(det).all(axis=1)
+        used = seen & (np.nan_to_num(lik, nan=-np.inf) >= threshold)
+        rejected = seen & ~used
+        for k in np.flatnonzero(used & np.isfinite(proj).all(axis=1)):
+            ax.plot(
+                [det[k, 0], proj[k, 0]], [det[k, 1], proj[k, 1]], color="0.55", lw=0.8, zorder=2
+            )
+        for a, b, colour in segments:
+            ax.plot(
+                proj[[a, b], 0],
+                proj[[a, b], 1],
+                color=colour,
+                lw=1.6,
+                zorder=3,
+                solid_capstyle="round",
+            )
+        ax.plot(proj[:, 0], proj[:, 1], ls="none", marker="o", ms=2.5, color="k", zorder=4)
+        ax.scatter(
+            det[used, 0], det[used, 1], s=16, color=_USED_COLOUR, edgecolors="none", zorder=5
+        )
+        ax.scatter(
+            det[rejected, 0],
+            det[rejected, 1],
+            s=22,
+            facecolors="none",
+            edgecolors=_REJECTED_COLOUR,
+            linewidths=1.0,
+            zorder=5,
+        )
+        us = np.concatenate([proj[:, 0], det[seen, 0]])
+        vs = np.concatenate([proj[:, 1], det[seen, 1]])
+        ax.set_xlim(*_axis_limits(width, us))
+        lo, hi = _axis_limits(height, vs)
+        ax.set_ylim(hi, lo)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("v (px)")
+        ax.set_title(
+            f"{view} ({width}\u00d7{height} px): {int(used.sum())} used, "
+            f"{int(rejected.sum())} rejected",
+            fontsize="medium",
+        )
+    handles = [
+        Line2D(
+            [],
+            [],
+            ls="none",
+            marker="o",
+            ms=5,
+            color=_USED_COLOUR,
+            label=f"detection, likelihood \u2265 {threshold:g} (used)",
+        ),
+        Line2D(
+            [],
+            [],
+            ls="none",
+            marker="o",
+            ms=5,
+            markerfacecolor="none",
+            markeredgecolor=_REJECTED_COLOUR,
+            label=f"detection, likelihood < {threshold:g} (rejected)",
+        ),
+        Line2D(
+            [],
+            [],
+            color=_LEFT_COLOUR,
+            lw=1.6,
+            marker="o",
+            ms=2.5,
+            markerfacecolor="k",
+            markeredgecolor="k",
+            label="reprojected model, left",
+        ),
+        Line2D([], [], color=_RIGHT_COLOUR, lw=1.6, label="reprojected model, right"),
+        Line2D([], [], color=_MIDLINE_COLOUR, lw=1.6, label="reprojected model, midline"),
+        Line2D([], [], color="0.55", lw=0.8, label="reprojection error"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize="small")
+    tx = _TimeAxis(ds)
+    when = f", t = {float(tx(frame)):.0f} ms" if tx.fps is not None else ""
+    fig.suptitle(f"Reprojection of frame {frame}{when}: {_describe(ds)}")
+    return fig
+
+
+def reprojection_errors(ds: xr.Dataset) -> dict[str, np.ndarray]:
+    """Reprojection error (px) of each used detection, per camera.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``reprojection_residual(frame, view, keypoint, uv)`` and
+        ``likelihood(frame, view, keypoint)``.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        Per view, the Euclidean residuals of the detections whose likelihood is at or above
+        ``attrs["likelihood_threshold"]`` (default 0.5), NaN residuals left out.
+    """
+    _require(ds, "reprojection_residual", "likelihood")
+    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
+    residual = ds["reprojection_residual"].transpose("frame", "view", "keypoint", "uv").to_numpy()
+    error = np.hypot(residual[..., 0], residual[..., 1])
+    lik = ds["likelihood"].transpose("frame", "view", "keypoint").to_numpy()
+    used = np.isfinite(error) & (np.nan_to_num(lik, nan=-np.inf) >= threshold)
+    return {str(view): error[:, i][used[:, i]] for i, view in enumerate(ds["view"].values)}
+
+
+def plot_reprojection_errors(ds: xr.Dataset) -> Figure:
+    """Distribution of the reprojection error per camera (box plot).
+
+    Only detections with a likelihood at or above the threshold (those the estimator used)
+    count. Boxes span the quartiles with the median marked, whiskers reach the furthest point
+    within 1.5 interquartile ranges, points beyond are drawn individually; the median and the
+    number of detections are written per camera.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``reprojection_residual`` and ``likelihood``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        A single axes.
+    """
+    errors = reprojection_errors(ds)
+    views = list(errors)
+    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
+    fig = Figure(figsize=(max(4.5, 1.3 * len(views) + 2.0), 4.2), layout="constrained")
+    ax = fig.subplots()
+    positions = np.arange(1, len(views) + 1)
+    data = [errors[v] if errors[v].size else np.array([np.nan]) for v in views]
+    ax.boxplot(
+        data,
+        positions=positions,
+        widths=0.55,
+        patch_artist=True,
+        boxprops={"facecolor": "#c6dbef", "edgecolor": "0.2"},
+        medianprops={"color": "k", "lw": 1.5},
+        flierprops={
+            "marker": ".",
+            "markersize": 3,
+            "markerfacecolor": "0.4",
+            "markeredgecolor": "none",
+        },
+    )
+    ax.set_xticks(positions, [f"{v}\nn = {errors[v].size}" for v in views])
+    top = max([float(np.nanmax(d)) for d in data if np.isfinite(d).any()], default=1.0)
+    ax.set_ylim(0.0, 1.12 * top if top > 0 else 1.0)
+    for pos, v in zip(positions, views, strict=True):
+        if errors[v].size:
+            ax.text(
+                pos,
+                1.02 * top,
+                f"median {np.median(errors[v]):.1f}",
+                ha="center",
+                va="bottom",
+                fontsize="small",
+            )
+    all_errors = np.concatenate([errors[v] for v in views]) if views else np.zeros(0)
+    summary = (
+        f"all cameras: median {np.median(all_errors):.2f} px, "
+        f"RMS {np.sqrt(np.mean(all_errors**2)):.2f} px"
+        if all_errors.size
+        else "no used detections"
+    )
+    ax.set_xlabel("Camera")
+    ax.set_ylabel("Reprojection error (px)")
+    ax.set_title(
+        f"Reprojection error, detections with likelihood \u2265 {threshold:g}\n"
+        f"{_describe(ds)}; {summary}",
+        fontsize="medium",
+    )
+    ax.grid(True, axis="y", color="0.92", lw=0.6)
+    ax.set_axisbelow(True)
+    return fig
+
+
+def _save(fig: Figure, path: Path, fmt: str) -> None:
+    """Save ``fig`` to ``path`` atomically (temporary file beside it, then ``os.replace``)."""
+    dpi = _PNG_DPI if fmt == "png" else "figure"
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi))
+
+
+def write_report(
+    ds: xr.Dataset,
+    out_dir: Path | str,
+    force_plates: xr.DataArray | None = None,
+    frame: int | None = None,
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:
+    """Write every figure that applies to an estimate.
+
+    Figures (file stems): ``grf`` and ``vertical_grf_bw`` (kinetic estimates, the latter with a
+    known body weight), ``joint_kinetics``, ``reprojection_frame<N>`` (with the cameras and
+    detections) and ``reprojection_errors``. Each file is written atomically.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The estimate.
+    out_dir : pathlib.Path or str
+        Output folder, created if needed.
+    force_plates : xarray.DataArray, optional
+        Measured forces ``(frame, foot, space)`` in N, drawn with the GRF figures.
+    frame : int, optional
+        Camera-1 frame of the reprojection figure; default the middle frame.
+    formats : sequence of str
+        File formats (extensions) understood by matplotlib, e.g. ``"png"``, ``"pdf"``, ``"svg"``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, figure by figure, in the order of ``formats``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fmts = [str(f).lower().lstrip(".") for f in formats]
+    figures: list[tuple[str, Callable[[], Figure]]] = []
+    if "grf" in ds.data_vars:
+        figures.append(("grf", lambda: plot_grf(ds, force_plates)))
+        if _body_weight(ds) is not None:
+            figures.append(("vertical_grf_bw", lambda: plot_vertical_grf_bw(ds, force_plates)))
+    if "joint_angle" in ds.data_vars:
+        figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds)))
+    if "cameras" in ds.attrs and all(v in ds.data_vars for v in ("detection", "likelihood")):
+        chosen = _resolve_frame(ds, frame)
+        figures.append((f"reprojection_frame{chosen}", lambda: plot_reprojection(ds, chosen)))
+    if "reprojection_residual" in ds.data_vars and "likelihood" in ds.data_vars:
+        figures.append(("reprojection_errors", lambda: plot_reprojection_errors(ds)))
+    paths: list[Path] = []
+    for stem, make in figures:
+        fig = make()
+        for fmt in fmts:
+            path = out / f"{stem}.{fmt}"
+            _save(fig, path, fmt)
+            paths.append(path)
+    return paths

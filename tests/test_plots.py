@@ -1,0 +1,306 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+from matplotlib.figure import Figure
+
+from wildmotion.cameras import Camera, CameraRig
+from wildmotion.io.estimate import read_estimate, rig_to_attr
+from wildmotion.plots import (
+    plot_grf,
+    plot_joint_kinetics,
+    plot_reprojection,
+    plot_reprojection_errors,
+    plot_vertical_grf_bw,
+    reprojection_errors,
+    write_report,
+)
+from wildmotion.skeleton.spec import load_skeleton
+
+REAL_ESTIMATE = Path("/tmp/kfte_arabia/estimate.nc")
+FEET = ["HFL", "HFR", "HBL", "HBR"]
+FPS = 200.0
+N_FRAMES = 30
+#: Contact windows (frame indices, inclusive) of the synthetic gallop.
+STANCES = {"HFL": (12, 20), "HFR": (4, 12), "HBL": (20, 27), "HBR": (1, 8)}
+BODY_WEIGHT = 300.0
+
+
+def side_camera(name: str, side: float) -> Camera:
+    """A pinhole camera 5 m to the side of the track (``side`` = -1 or +1), looking at it."""
+    # rows: image right, image down (-z), viewing direction (towards the track, -side * y)
+    rotation = np.array([[-side, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -side, 0.0]])
+    centre = np.array([0.0, 5.0 * side, 0.5])
+    k = [[1500.0, 0.0, 640.0], [0.0, 1500.0, 512.0], [0.0, 0.0, 1.0]]
+    return Camera(name, "pinhole", k, np.zeros(5), rotation, -rotation @ centre, (1280, 1024))
+
+
+def cheetah_pose(markers: list[str]) -> np.ndarray:
+    """A rough standing cheetah (m), running along -x."""
+    base = {
+        "nose": (-0.75, 0.0, 0.70),
+        "r_eye": (-0.70, -0.04, 0.74),
+        "l_eye": (-0.70, 0.04, 0.74),
+        "neck_base": (-0.45, 0.0, 0.70),
+        "spine": (-0.05, 0.0, 0.72),
+        "tail_base": (0.35, 0.0, 0.68),
+        "tail1": (0.65, 0.0, 0.55),
+        "tail2": (0.95, 0.0, 0.45),
+    }
+    for side, y in (("r", -0.1), ("l", 0.1)):
+        base |= {
+            f"{side}_shoulder": (-0.40, y, 0.55),
+            f"{side}_front_knee": (-0.35, y, 0.35),
+            f"{side}_front_ankle": (-0.38, y, 0.10),
+            f"{side}_front_paw": (-0.45, y, 0.0),
+            f"{side}_hip": (0.30, y, 0.55),
+            f"{side}_back_knee": (0.20, y, 0.35),
+            f"{side}_back_ankle": (0.35, y, 0.15),
+            f"{side}_back_paw": (0.30, y, 0.0),
+        }
+    return np.array([base[m] for m in markers])
+
+
+def make_estimate(kinetic: bool = True) -> xr.Dataset:
+    rng = np.random.default_rng(1)
+    skeleton = load_skeleton("cheetah")
+    markers = skeleton.marker_names
+    joints = skeleton.joint_angle_names
+    rig = CameraRig([side_camera("cam1", -1.0), side_camera("cam2", 1.0)])
+    frames = np.arange(100, 100 + N_FRAMES)
+    shift = np.zeros((N_FRAMES, 1, 3))
+    shift[:, 0, 0] = -0.05 * np.arange(N_FRAMES)
+    position = cheetah_pose(markers)[None] + shift
+    projection = rig.project(position).transpose(1, 0, 2, 3)  # (frame, view, keypoint, uv)
+    detection = projection + rng.normal(scale=3.0, size=projection.shape)
+    detection[0, 1, :3] = np.nan
+    likelihood = rng.uniform(0.2, 1.0, size=projection.shape[:3])
+    likelihood[np.isnan(detection[..., 0])] = np.nan
+    data = {
+        "position": (("frame", "keypoint", "space"), position, {"units": "m"}),
+        "joint_angle": (
+            ("frame", "joint"),
+            0.3 * np.sin(np.linspace(0, 2 * np.pi, N_FRAMES))[:, None]
+            + 0.01 * np.arange(len(joints)),
+            {"units": "rad"},
+        ),
+        "reprojection_residual": (("frame", "view", "keypoint", "uv"), projection - detection),
+        "detection": (("frame", "view", "keypoint", "uv"), detection),
+        "likelihood": (("frame", "view", "keypoint"), likelihood),
+    }
+    coords = {
+        "frame": frames,
+        "time": ("frame", frames / FPS),
+        "keypoint": markers,
+        "space": ["x", "y", "z"],
+        "view": rig.names,
+        "uv": ["u", "v"],
+        "joint": joints,
+    }
+    attrs = {
+        "trial": "synthetic_gallop",
+        "method": "kfte-sinusoidal" if kinetic else "fte",
+        "fps": FPS,
+        "likelihood_threshold": 0.5,
+        "cameras": rig_to_attr(rig),
+    }
+    if kinetic:
+        contact = np.zeros((N_FRAMES, len(FEET)), dtype=np.int8)
+        grf = np.zeros((N_FRAMES, len(FEET), 3))
+        for j, foot in enumerate(FEET):
+            a, b = STANCES[foot]
+            contact[a : b + 1, j] = 1
+            phase = np.linspace(0.0, np.pi, b - a + 1)
+            grf[a : b + 1, j, 2] = 2.0 * BODY_WEIGHT * np.sin(phase)
+            grf[a : b + 1, j, 0] = 0.3 * BODY_WEIGHT * np.sin(2 * phase)
+        prior = grf * 0.9
+        grf[[0, -1]] = np.nan
+        torque = 20.0 * np.cos(np.linspace(0, 3 * np.pi, N_FRAMES))[:, None] * np.ones(len(joints))
+        torque[[0, -1]] = np.nan
+        coords["foot"] = FEET
+        data |= {
+            "torque": (("frame", "joint"), torque, {"units": "N m"}),
+            "grf": (("frame", "foot", "space"), grf, {"units": "N"}),
+            "grf_prior": (("frame", "foot", "space"), prior, {"units": "N"}),
+            "contact": (("frame", "foot"), contact),
+        }
+        attrs["body_weight_N"] = BODY_WEIGHT
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def make_plates(ds: xr.Dataset) -> xr.DataArray:
+    plates = ds["grf"].fillna(0.0) * 1.05
+    plates.loc[{"foot": "HFL", "space": "x"}] = np.nan  # horizontal component unknown
+    return plates.drop_vars("time")
+
+
+def assert_labelled(fig: Figure) -> None:
+    for ax in fig.axes:
+        assert ax.get_ylabel(), ax
+    assert any(ax.get_xlabel() for ax in fig.axes)
+    assert fig.get_suptitle() or all(ax.get_title() for ax in fig.axes)
+
+
+@pytest.fixture(scope="module")
+def kinetic() -> xr.Dataset:
+    return make_estimate(kinetic=True)
+
+
+@pytest.fixture(scope="module")
+def kinematic() -> xr.Dataset:
+    return make_estimate(kinetic=False)
+
+
+def test_plot_grf(kinetic: xr.Dataset) -> None:
+    fig = plot_grf(kinetic, make_plates(kinetic))
+    assert isinstance(fig, Figure)
+    assert len(fig.axes) == 4
+    assert [ax.get_title() for ax in fig.axes] == [
+        "Fore left (HFL)",
+        "Fore right (HFR)",
+        "Hind left (HBL)",
+        "Hind right (HBR)",
+    ]
+    assert all(ax.get_xlabel() == "Time (ms)" and ax.get_ylabel() == "Force (N)" for ax in fig.axes)
+    # estimate Fz, Fx, prior Fz, Fx, plates Fz (+ Fx except HFL) + zero line
+    assert len(fig.axes[0].lines) == 1 + 2 + 2 + 1
+    assert len(fig.axes[1].lines) == 1 + 2 + 2 + 2
+    assert fig.legends
+    # without plates and prior
+    fig = plot_grf(kinetic.drop_vars("grf_prior"))
+    assert len(fig.axes[0].lines) == 3
+
+
+def test_plot_grf_needs_grf(kinematic: xr.Dataset) -> None:
+    with pytest.raises(ValueError, match="grf"):
+        plot_grf(kinematic)
+
+
+def test_plot_vertical_grf_bw(kinetic: xr.Dataset) -> None:
+    fig = plot_vertical_grf_bw(kinetic, make_plates(kinetic))
+    assert isinstance(fig, Figure)
+    assert len(fig.axes) == 2  # forces + footfall diagram
+    ax = fig.axes[0]
+    assert "body weight" in ax.get_ylabel()
+    labels = ax.get_legend_handles_labels()[1]
+    assert "force plates" in labels and "1 body weight" in labels
+    total = ax.lines[0].get_ydata()
+    np.testing.assert_allclose(
+        total[1:-1], kinetic["grf"].sel(space="z").sum("foot")[1:-1] / BODY_WEIGHT
+    )
+    assert fig.axes[1].get_xlabel() == "Time (ms)"
+    no_contact = kinetic.drop_vars("contact")
+    assert len(plot_vertical_grf_bw(no_contact).axes) == 1
+
+
+def test_plot_vertical_grf_bw_needs_body_weight(kinetic: xr.Dataset) -> None:
+    ds = kinetic.copy()
+    ds.attrs = {k: v for k, v in ds.attrs.items() if k != "body_weight_N"}
+    with pytest.raises(ValueError, match="body weight"):
+        plot_vertical_grf_bw(ds)
+    ds.attrs["body_mass_kg"] = 30.0
+    assert isinstance(plot_vertical_grf_bw(ds), Figure)
+
+
+def test_plot_joint_kinetics(kinetic: xr.Dataset) -> None:
+    fig = plot_joint_kinetics(kinetic)
+    assert len(fig.axes) == 8
+    assert_labelled(fig)
+    assert fig.axes[0].get_ylabel() == "Joint angle (deg)"
+    assert fig.axes[4].get_ylabel() == "Joint torque (N m)"
+    assert fig.axes[4].get_xlabel() == "Stance (%)"
+    left = fig.axes[0].lines[0]
+    a, b = STANCES["HFL"]
+    assert len(left.get_xdata()) == b - a + 1
+    assert left.get_xdata()[0] == 0 and left.get_xdata()[-1] == 100
+    expected = np.degrees(kinetic["joint_angle"].sel(joint="l_shoulder_pitch")[a : b + 1])
+    np.testing.assert_allclose(left.get_ydata(), expected)
+
+
+def test_plot_joint_kinetics_kinematic(kinematic: xr.Dataset) -> None:
+    fig = plot_joint_kinetics(kinematic)
+    assert len(fig.axes) == 4  # angles only
+    assert_labelled(fig)
+    assert fig.axes[0].get_xlabel() == "Time (ms)"
+
+
+def test_plot_joint_kinetics_other_animal(kinetic: xr.Dataset) -> None:
+    ds = kinetic.sel(joint=[j for j in kinetic["joint"].values if "ankle" not in j])
+    fig = plot_joint_kinetics(ds)
+    assert len(fig.axes) == 8
+    assert not fig.axes[1].lines  # fore ankle column is empty but present
+    assert fig.axes[1].texts
+
+
+def test_plot_reprojection(kinetic: xr.Dataset) -> None:
+    fig = plot_reprojection(kinetic)
+    assert len(fig.axes) == 2
+    assert_labelled(fig)
+    assert "frame 115" in fig.get_suptitle()
+    for ax in fig.axes:
+        assert ax.get_xlabel() == "u (px)" and ax.get_ylabel() == "v (px)"
+        bottom, top = ax.get_ylim()
+        assert bottom > top  # image coordinates: v grows downwards
+        assert ax.get_aspect() == 1.0
+        assert len(ax.patches) == 1  # image rectangle
+        assert ax.patches[0].get_width() == 1280
+    fig = plot_reprojection(kinetic, frame=100)
+    assert "frame 100" in fig.get_suptitle()
+    with pytest.raises(ValueError, match="frame 5"):
+        plot_reprojection(kinetic, frame=5)
+
+
+def test_plot_reprojection_other_animal(kinetic: xr.Dataset) -> None:
+    ds = kinetic.isel(keypoint=[0, 3, 4]).assign_coords(keypoint=["snout", "neck_base", "spine"])
+    fig = plot_reprojection(ds)
+    # only neck_base-spine remains of the stick figure (plus the points and residual lines)
+    assert len(fig.axes) == 2
+
+
+def test_reprojection_errors(kinetic: xr.Dataset) -> None:
+    errors = reprojection_errors(kinetic)
+    assert list(errors) == ["cam1", "cam2"]
+    lik = kinetic["likelihood"].sel(view="cam1").to_numpy()
+    assert errors["cam1"].size == int((lik >= 0.5).sum())
+    fig = plot_reprojection_errors(kinetic)
+    assert len(fig.axes) == 1
+    assert fig.axes[0].get_ylabel() == "Reprojection error (px)"
+    assert fig.axes[0].get_xlabel() == "Camera"
+
+
+def test_write_report(tmp_path: Path, kinetic: xr.Dataset) -> None:
+    out = tmp_path / "report"
+    paths = write_report(kinetic, out, force_plates=make_plates(kinetic))
+    names = sorted(p.name for p in paths)
+    stems = [
+        "grf",
+        "joint_kinetics",
+        "reprojection_errors",
+        "reprojection_frame115",
+        "vertical_grf_bw",
+    ]
+    assert names == sorted(f"{s}.{f}" for s in stems for f in ("png", "pdf"))
+    for path in paths:
+        assert path.is_file() and path.stat().st_size > 1000
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert paths[1].read_bytes()[:5] == b"%PDF-"
+    assert sorted(p.name for p in out.iterdir()) == names  # no temporary files left
+
+
+def test_write_report_kinematic(tmp_path: Path, kinematic: xr.Dataset) -> None:
+    paths = write_report(kinematic, tmp_path, frame=103, formats=("png",))
+    assert sorted(p.name for p in paths) == [
+        "joint_kinetics.png",
+        "reprojection_errors.png",
+        "reprojection_frame103.png",
+    ]
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_real_estimate(tmp_path: Path) -> None:
+    if not REAL_ESTIMATE.is_file():
+        pytest.skip(f"{REAL_ESTIMATE} not found")
+    ds = read_estimate(REAL_ESTIMATE)
+    paths = write_report(ds, tmp_path, formats=("png",))
+    assert paths and all(p.stat().st_size > 1000 for p in paths)
