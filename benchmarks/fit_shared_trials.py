@@ -1,14 +1,18 @@
-"""Fit every shared trial with the kinematic FTE and print a table of times and accuracy.
+"""Fit every shared trial and print a table of times and accuracy per method.
 
 Usage::
 
-    python benchmarks/fit_shared_trials.py [--data DIR] [--warm] [--json out.json]
+    python benchmarks/fit_shared_trials.py [--methods fte,kfte-sinusoidal,kfte-freeform]
+        [--data DIR] [--warm] [--json out.json]
 
 Each trial is fitted the way ``wildmotion fit`` does it. By default the solver cache is cleared
-before every trial, so "build" is a cold build; ``--warm`` reuses solvers across trials of the
-same structure (same frame count and camera models), as a batch run would. MPE is against the
-reference FTE (``reference/fte.npz``); "median" is the median reprojection residual over
+before every fit, so "build" is a cold build; ``--warm`` reuses solvers across trials of the same
+structure (frame count and camera models), as a batch run would. For ``fte``, MPE is against the
+reference FTE (``reference/fte.npz``) and "median" is the median reprojection residual over
 detections with likelihood > 0.5, next to the reference FTE's median over the same detections.
+For the K-FTE methods, MPE is against the project's own FTE (the initialisation) and the GRF
+columns compare with the force plates where the trial has them. Times include the kinematic FTE
+that initialises the K-FTE.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from wildmotion.estimation import fte  # noqa: E402
-from wildmotion.evaluation import mpe  # noqa: E402
+from wildmotion.evaluation import align_grf, grf_errors, mpe  # noqa: E402
 from wildmotion.pipeline import fit_trial  # noqa: E402
 from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
 from wildmotion.trial import load_trial  # noqa: E402
@@ -36,9 +40,45 @@ from wildmotion.trial import load_trial  # noqa: E402
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheetah"
 
 
+def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
+    if not warm:
+        fte._SOLVERS.clear()
+    t0 = time.perf_counter()
+    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+    ds = fit_trial(trial, skeleton, method)
+    total = time.perf_counter() - t0
+    ref = np.load(folder / "reference" / "fte.npz")
+    used = ds["likelihood"].to_numpy() > 0.5
+    res = np.linalg.norm(ds["reprojection_residual"].to_numpy(), axis=-1)
+    row = {
+        "trial": name,
+        "method": method,
+        "cameras": trial.n_views,
+        "frames": trial.n_frames,
+        "build_s": ds.attrs["build_time_s"],
+        "solve_s": ds.attrs["solve_time_s"],
+        "total_s": total,
+        "iterations": ds.attrs["iterations"],
+        "median_px": float(np.median(res[used])),
+        "ref_median_px": float(np.median(np.linalg.norm(ref["residual_px"], axis=-1)[used])),
+    }
+    if method == "fte":
+        row["mpe_mm"] = mpe(ds["position"].to_numpy(), ref["positions"])
+    else:
+        row["mpe_mm"] = mpe(ds["position"].to_numpy(), ds["fte_position"].to_numpy())
+        if trial.force_plates is not None:
+            est, meas = align_grf(ds["grf"], trial.force_plates)
+            table = grf_errors(est.to_numpy(), meas.to_numpy(), trial.fps, list(est["foot"].values))
+            row["grf_rmse_N"] = float(table.loc["all", "rmse_z_N"])
+            row["grf_rmse_pct"] = float(table.loc["all", "rmse_z_pct_peak"])
+            row["impulse_err_pct"] = float(table.loc["all", "impulse_err_pct"])
+    return row
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser.add_argument("--methods", default="fte")
     parser.add_argument("--warm", action="store_true", help="reuse solvers across trials")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
@@ -48,76 +88,72 @@ def main() -> None:
         console.print(f"shared data not found at {args.data}: nothing to benchmark")
         return
     skeleton = load_skeleton("cheetah")
+    entries = json.loads(index.read_text())["trials"]
     rows = []
-    for entry in json.loads(index.read_text())["trials"]:
-        folder = args.data / entry["dir"]
-        if not args.warm:
-            fte._SOLVERS.clear()
-        t0 = time.perf_counter()
-        trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
-        ds = fit_trial(trial, skeleton, "fte")
-        total = time.perf_counter() - t0
-        ref = np.load(folder / "reference" / "fte.npz")
-        used = ds["likelihood"].to_numpy() > 0.5
-        res = np.linalg.norm(ds["reprojection_residual"].to_numpy(), axis=-1)
-        ref_res = np.linalg.norm(ref["residual_px"], axis=-1)
-        rows.append(
-            {
-                "trial": entry["dir"],
-                "cameras": trial.n_views,
-                "frames": trial.n_frames,
-                "build_s": ds.attrs["build_time_s"],
-                "solve_s": ds.attrs["solve_time_s"],
-                "total_s": total,
-                "iterations": ds.attrs["iterations"],
-                "mpe_mm": mpe(ds["position"].to_numpy(), ref["positions"]),
-                "median_px": float(np.median(res[used])),
-                "ref_median_px": float(np.median(ref_res[used])),
-            }
-        )
-        console.print(f"{entry['dir']}: {total:.1f} s, MPE {rows[-1]['mpe_mm']:.1f} mm")
-    table = Table(title="Kinematic FTE on the shared trials (this machine)")
-    for col in (
-        "trial",
-        "cams",
-        "frames",
-        "build s",
-        "solve s",
-        "total s",
-        "iter",
-        "MPE mm",
-        "median px",
-        "ref median px",
-    ):
-        table.add_column(col, justify="left" if col == "trial" else "right")
-    for r in rows:
-        table.add_row(
-            r["trial"],
-            str(r["cameras"]),
-            str(r["frames"]),
-            f"{r['build_s']:.1f}",
-            f"{r['solve_s']:.1f}",
-            f"{r['total_s']:.1f}",
-            str(r["iterations"]),
-            f"{r['mpe_mm']:.1f}",
-            f"{r['median_px']:.2f}",
-            f"{r['ref_median_px']:.2f}",
-        )
-    mpes = [r["mpe_mm"] for r in rows]
-    table.add_section()
-    table.add_row(
-        "mean",
-        "",
-        "",
-        "",
-        "",
-        f"{np.mean([r['total_s'] for r in rows]):.1f}",
-        "",
-        f"{np.mean(mpes):.1f}",
-        "",
-        "",
-    )
-    console.print(table)
+    for method in args.methods.split(","):
+        for entry in entries:
+            row = fit_row(args.data / entry["dir"], entry["dir"], method, skeleton, args.warm)
+            rows.append(row)
+            console.print(
+                f"{method} {entry['dir']}: {row['total_s']:.1f} s, MPE {row['mpe_mm']:.1f}"
+            )
+    for method in args.methods.split(","):
+        sub = [r for r in rows if r["method"] == method]
+        kinetic = method != "fte"
+        table = Table(title=f"{method} on the shared trials (this machine)")
+        cols = [
+            "trial",
+            "cams",
+            "frames",
+            "build s",
+            "solve s",
+            "total s",
+            "iter",
+            "MPE vs own FTE mm" if kinetic else "MPE vs ref mm",
+            "median px",
+            "ref median px",
+        ]
+        if kinetic:
+            cols += ["GRF RMSE N", "% peak", "impulse err %"]
+        for col in cols:
+            table.add_column(col, justify="left" if col == "trial" else "right")
+        for r in sub:
+            cells = [
+                r["trial"],
+                str(r["cameras"]),
+                str(r["frames"]),
+                f"{r['build_s']:.1f}",
+                f"{r['solve_s']:.1f}",
+                f"{r['total_s']:.1f}",
+                str(r["iterations"]),
+                f"{r['mpe_mm']:.1f}",
+                f"{r['median_px']:.2f}",
+                f"{r['ref_median_px']:.2f}",
+            ]
+            if kinetic:
+                cells += [
+                    f"{r[k]:.1f}" if k in r else "-"
+                    for k in ("grf_rmse_N", "grf_rmse_pct", "impulse_err_pct")
+                ]
+            table.add_row(*cells)
+        table.add_section()
+        mean = [
+            "mean",
+            "",
+            "",
+            "",
+            "",
+            f"{np.mean([r['total_s'] for r in sub]):.1f}",
+            "",
+            f"{np.mean([r['mpe_mm'] for r in sub]):.1f}",
+            "",
+            "",
+        ]
+        if kinetic:
+            grf = [r["grf_rmse_N"] for r in sub if "grf_rmse_N" in r]
+            mean += [f"{np.mean(grf):.1f}" if grf else "-", "", ""]
+        table.add_row(*mean)
+        console.print(table)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
 
