@@ -1,0 +1,160 @@
+"""K-FTE on a tiny two-legged model standing still: the contact forces must carry its weight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wildmotion.cameras import Camera, CameraRig
+from wildmotion.estimation.contact import Stance
+from wildmotion.estimation.fte import fit_fte
+from wildmotion.estimation.kfte import KfteOptions, fit_kfte
+from wildmotion.skeleton.kinematics import marker_positions
+from wildmotion.skeleton.spec import skeleton_from_dict
+
+TINY = {
+    "model": {"name": "tiny", "default_subject": "s"},
+    "links": [
+        {
+            "name": "body",
+            "alignment": "-x",
+            "joint": {
+                "type": "free",
+                "limits": [["-inf", "inf"], ["-1", "1"], ["-1", "1"]],
+                "motion_sd": [1, 1, 1, 1, 1, 1],
+            },
+        },
+        {
+            "name": "left",
+            "parent": "body",
+            "alignment": "-z",
+            "attach": {"anchor": "com", "offset": [0, "-radius", 0]},
+            "joint": {
+                "name": "l_hip",
+                "type": "revolute",
+                "axes": ["y"],
+                "limits": [["-1", "1"]],
+                "motion_sd": [10],
+            },
+        },
+        {
+            "name": "right",
+            "parent": "body",
+            "alignment": "-z",
+            "attach": {"anchor": "com", "offset": [0, "radius", 0]},
+            "joint": {
+                "name": "r_hip",
+                "type": "revolute",
+                "axes": ["y"],
+                "limits": [["-1", "1"]],
+                "motion_sd": [10],
+            },
+        },
+    ],
+    "markers": [
+        {"name": "front", "link": "body", "anchor": "bottom", "sigma_px": 2},
+        {"name": "back", "link": "body", "anchor": "top", "sigma_px": 2},
+        {
+            "name": "l_side",
+            "link": "body",
+            "anchor": "com",
+            "offset": [0, -0.1, 0.05],
+            "sigma_px": 2,
+        },
+        {
+            "name": "r_side",
+            "link": "body",
+            "anchor": "com",
+            "offset": [0, 0.1, 0.05],
+            "sigma_px": 2,
+        },
+        {"name": "l_knee", "link": "left", "anchor": "com", "sigma_px": 2},
+        {"name": "r_knee", "link": "right", "anchor": "com", "sigma_px": 2},
+        {"name": "l_foot", "link": "left", "anchor": "bottom", "sigma_px": 2},
+        {"name": "r_foot", "link": "right", "anchor": "bottom", "sigma_px": 2},
+    ],
+    "feet": [{"name": "L", "link": "left"}, {"name": "R", "link": "right"}],
+    "subjects": {
+        "s": {"body": [0.5, 10.0, 0.1], "left": [0.4, 1.0, 0.02], "right": [0.4, 1.0, 0.02]}
+    },
+}
+
+
+def _camera(name: str, centre: np.ndarray) -> Camera:
+    forward = (np.array([0.0, 0.0, 0.3]) - centre) / np.linalg.norm(np.array([0, 0, 0.3]) - centre)
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    rot = np.stack([right, np.cross(forward, right), forward])
+    return Camera(
+        name,
+        "pinhole",
+        [[1000, 0, 640], [0, 1000, 360], [0, 0, 1]],
+        [0] * 5,
+        rot,
+        -rot @ centre,
+        (1280, 720),
+    )
+
+
+@pytest.mark.parametrize("prior", ["freeform"])
+def test_standing_still_weight_is_carried_by_the_feet(prior):
+    model = skeleton_from_dict(TINY, "tiny")
+    params = model.parameters("s")
+    n = 12
+    q = np.zeros((n, model.n_dof))
+    q[:, 2] = 0.4  # body centre 0.4 m up: feet exactly on the ground
+    rig = CameraRig(
+        [
+            _camera("a", np.array([3.0, -3, 1])),
+            _camera("b", np.array([-3.0, -3, 1.5])),
+            _camera("c", np.array([0.0, 4, 1])),
+        ]
+    )
+    truth = marker_positions(model, q, params)
+    det = rig.project(truth).transpose(1, 0, 2, 3)
+    lik = np.ones(det.shape[:3])
+    kin = fit_fte(model, params, rig, det, lik, 100.0)
+    np.testing.assert_allclose(kin.positions, truth, atol=1e-3)
+    stances = [Stance("L", 0, n - 1), Stance("R", 0, n - 1)]
+    res = fit_kfte(
+        model, params, rig, det, lik, 100.0, kin.q, stances, 0.0, KfteOptions(grf_prior=prior)
+    )
+    weight = params.total_mass * model.gravity
+    grf = res.grf[1:-1]
+    np.testing.assert_allclose(grf[..., 2].sum(axis=1), weight, rtol=0.02)  # Fz carries weight
+    np.testing.assert_allclose(grf[..., 2], weight / 2, rtol=0.05)  # shared by symmetry
+    assert np.abs(grf[..., :2]).max() < 0.02 * weight  # no horizontal force needed
+    assert np.abs(res.torque[1:-1]).max() < 0.5  # legs vertical: hips need (almost) no torque
+    assert np.abs(res.slack[1:-1]).max() < 0.01 * weight
+    np.testing.assert_allclose(res.positions, truth, atol=2e-3)
+
+
+def test_flight_frames_carry_no_force():
+    model = skeleton_from_dict(TINY, "tiny")
+    params = model.parameters("s")
+    n = 10
+    q = np.zeros((n, model.n_dof))
+    t = np.arange(n) / 100.0
+    q[:, 2] = 0.45 + 0.5 * (-9.81) * (t - t.mean()) ** 2  # ballistic: free fall is consistent
+    rig = CameraRig([_camera("a", np.array([3.0, -3, 1])), _camera("b", np.array([-3.0, -3, 1.5]))])
+    truth = marker_positions(model, q, params)
+    det = rig.project(truth).transpose(1, 0, 2, 3)
+    lik = np.ones(det.shape[:3])
+    kin = fit_fte(model, params, rig, det, lik, 100.0)
+    # a contact window only on one frame of one foot: forces elsewhere must be exactly zero
+    res = fit_kfte(
+        model,
+        params,
+        rig,
+        det,
+        lik,
+        100.0,
+        kin.q,
+        [Stance("L", 4, 5)],
+        -0.5,
+        KfteOptions(grf_prior="freeform", foot_band=1.0),
+    )
+    grf = res.grf[1:-1]
+    flight = ~res.contact[1:-1]
+    assert np.all(grf[flight] == 0.0)
+    assert np.all(grf[..., 2] >= -1e-8)
