@@ -307,7 +307,7 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
         handles.append(Line2D([], [], color="0.2", lw=1.4, ls=":", label="prior profile"))
     if shaded:
         handles.append(Patch(color=_CONTACT_COLOUR, label="contact"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 6))
+    fig.legend(handles=handles, loc="outside lower center", ncols=3)
     fig.suptitle(f"Ground reaction forces: {_describe(ds)}")
     return fig
 
@@ -354,7 +354,7 @@ def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = Non
     windows = {foot: _contact_runs(ds, foot) for foot in feet}
     gait = any(windows.values())
 
-    fig = Figure(figsize=(7.0, 4.8 if gait else 3.8), layout="constrained")
+    fig = Figure(figsize=(8.6, 4.8 if gait else 3.8), layout="constrained")
     if gait:
         ax, ax_gait = fig.subplots(
             2, 1, sharex=True, gridspec_kw={"height_ratios": [4, max(1, len(feet)) * 0.3]}
@@ -384,10 +384,10 @@ def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = Non
     ax.axhline(1.0, color="0.35", lw=1.0, ls="-.", label="1 body weight")
     ax.axhline(0.0, color="0.6", lw=0.6)
     ax.set_ylabel("Total vertical GRF (body weights)")
-    ax.set_title(f"Total vertical ground reaction force: {_describe(ds)}\nbody weight {bw:.1f} N")
+    ax.set_title(f"Total vertical ground reaction force\n{_describe(ds)}, body weight {bw:.1f} N")
     ax.grid(True, color="0.92", lw=0.6)
     ax.set_axisbelow(True)
-    ax.legend(loc="upper right", fontsize="small")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0)
     if len(x):
         ax.set_xlim(float(x[0]) - 0.5 * tx.frame_width, float(x[-1]) + 0.5 * tx.frame_width)
     if ax_gait is None:
@@ -542,6 +542,121 @@ def _axis_limits(size: float, values: np.ndarray) -> tuple[float, float]:
     return lo - pad, hi + pad
 
 
+class _View:
+    """What one camera panel of :func:`plot_reprojection` shows (pixels, NaN where absent)."""
+
+    def __init__(
+        self,
+        name: str,
+        image_size: tuple[int, int],
+        projection: np.ndarray,
+        detection: np.ndarray,
+        used: np.ndarray,
+        rejected: np.ndarray,
+    ) -> None:
+        self.name = name
+        self.width, self.height = image_size
+        self.projection = projection
+        self.detection = detection
+        self.used = used
+        self.rejected = rejected
+
+    def points(self) -> np.ndarray:
+        """All drawn points ``(n, 2)``: reprojections and detections, finite only."""
+        pts = np.concatenate([self.projection, self.detection[self.used | self.rejected]])
+        return pts[np.isfinite(pts).all(axis=1)]
+
+    def limits(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Axis limits ``(u_lo, u_hi), (v_lo, v_hi)`` covering the image and the points."""
+        pts = self.points()
+        return _axis_limits(self.width, pts[:, 0]), _axis_limits(self.height, pts[:, 1])
+
+
+def _draw_view(ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]]) -> None:
+    """Draw the image rectangle, detections, residuals and reprojected stick figure."""
+    det, proj = view.detection, view.projection
+    ax.add_patch(
+        Rectangle(
+            (0, 0), view.width, view.height, facecolor="0.97", edgecolor="0.3", lw=1.0, zorder=0
+        )
+    )
+    for k in np.flatnonzero(view.used & np.isfinite(proj).all(axis=1)):
+        ax.plot([det[k, 0], proj[k, 0]], [det[k, 1], proj[k, 1]], color="0.55", lw=0.8, zorder=2)
+    for a, b, colour in segments:
+        ax.plot(
+            proj[[a, b], 0],
+            proj[[a, b], 1],
+            color=colour,
+            lw=1.6,
+            zorder=3,
+            solid_capstyle="round",
+        )
+    ax.plot(proj[:, 0], proj[:, 1], ls="none", marker="o", ms=2.5, color="k", zorder=4)
+    used, rejected = view.used, view.rejected
+    ax.scatter(det[used, 0], det[used, 1], s=16, color=_USED_COLOUR, edgecolors="none", zorder=5)
+    ax.scatter(
+        det[rejected, 0],
+        det[rejected, 1],
+        s=22,
+        facecolors="none",
+        edgecolors=_REJECTED_COLOUR,
+        linewidths=1.0,
+        zorder=5,
+    )
+
+
+def _add_zoom(
+    ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]], size: float = 0.46
+) -> Axes | None:
+    """Add an inset magnifying the animal, in a corner clear of it; None if not worth it."""
+    pts = view.projection[np.isfinite(view.projection).all(axis=1)]
+    if len(pts) < 2:
+        return None
+    (u_lo, u_hi), (v_lo, v_hi) = ax.get_xlim(), sorted(ax.get_ylim())
+    pad_u = max(0.12 * float(np.ptp(pts[:, 0])), 0.02 * (u_hi - u_lo))
+    pad_v = max(0.12 * float(np.ptp(pts[:, 1])), 0.02 * (v_hi - v_lo))
+    box_u = (float(pts[:, 0].min()) - pad_u, float(pts[:, 0].max()) + pad_u)
+    box_v = (float(pts[:, 1].min()) - pad_v, float(pts[:, 1].max()) + pad_v)
+    # the animal's box in axes fractions (x to the right, y up; v is drawn downwards)
+    fx = ((box_u[0] - u_lo) / (u_hi - u_lo), (box_u[1] - u_lo) / (u_hi - u_lo))
+    fy = ((v_hi - box_v[1]) / (v_hi - v_lo), (v_hi - box_v[0]) / (v_hi - v_lo))
+    if max(fx[1] - fx[0], fy[1] - fy[0]) > 0.6 * size:
+        return None  # the animal is large already
+    margin = 0.02
+    corners = [
+        (x0, y0)
+        for x0 in (margin, 1.0 - margin - size)
+        for y0 in (margin, 1.0 - margin - size)
+        if x0 + size < fx[0] or x0 > fx[1] or y0 + size < fy[0] or y0 > fy[1]
+    ]
+    if not corners:
+        return None
+    centre = (0.5 * (fx[0] + fx[1]), 0.5 * (fy[0] + fy[1]))
+    x0, y0 = max(
+        corners,
+        key=lambda c: (c[0] + size / 2 - centre[0]) ** 2 + (c[1] + size / 2 - centre[1]) ** 2,
+    )
+    # widen the zoomed box to the inset's shape (that of the main axes), so one scale fits both
+    ratio = (v_hi - v_lo) / (u_hi - u_lo)
+    du, dv = box_u[1] - box_u[0], box_v[1] - box_v[0]
+    if dv < ratio * du:
+        grow = 0.5 * (ratio * du - dv)
+        box_v = (box_v[0] - grow, box_v[1] + grow)
+    else:
+        grow = 0.5 * (dv / ratio - du)
+        box_u = (box_u[0] - grow, box_u[1] + grow)
+    inset = ax.inset_axes((x0, y0, size, size))
+    _draw_view(inset, view, segments)
+    inset.set_xlim(*box_u)
+    inset.set_ylim(box_v[1], box_v[0])
+    inset.set_aspect("equal", adjustable="box")
+    inset.set_xticks([])
+    inset.set_yticks([])
+    inset.set_facecolor("white")
+    ax.indicate_inset_zoom(inset, edgecolor="0.35", lw=0.8)
+    return inset
+
+
 def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     """Detections and the reprojected model of one frame, one panel per camera.
 
@@ -549,7 +664,8 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     (filled: likelihood at or above the threshold, i.e. used; hollow: below it, rejected), the
     estimated 3D keypoints projected through the camera and joined as a stick figure (left
     limbs blue, right limbs red), and grey lines from each used detection to its reprojection.
-    Image coordinates: u to the right, v down, equal scale on both axes.
+    Where the animal covers a small part of the image, an inset magnifies it. Image
+    coordinates: u to the right, v down, equal scale on both axes.
 
     Parameters
     ----------
@@ -562,7 +678,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     Returns
     -------
     matplotlib.figure.Figure
-        One axes per camera (``view``).
+        One axes per camera (``view``); the zoom insets are child axes of these.
 
     Raises
     ------
@@ -576,8 +692,8 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     frame = _resolve_frame(ds, frame)
     threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
     keypoints = [str(k) for k in ds["keypoint"].values]
-    views = [str(v) for v in ds["view"].values]
-    missing = [v for v in views if v not in rig.names]
+    names = [str(v) for v in ds["view"].values]
+    missing = [v for v in names if v not in rig.names]
     if missing:
         raise ValueError(f"no camera in the 'cameras' attribute for views {missing}")
     at = ds.sel(frame=frame)
@@ -587,63 +703,40 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
         for a, b in CHEETAH_SEGMENTS
         if a in keypoints and b in keypoints
     ]
-
-    nrows, ncols = _grid(len(views), 3)
-    fig = Figure(figsize=(4.8 * ncols, 3.9 * nrows + 0.9), layout="constrained")
-    axes = _drop_unused(fig, fig.subplots(nrows, ncols, squeeze=False), len(views))
-    for ax, view in zip(axes, views, strict=True):
-        cam = rig[view]
-        width, height = cam.image_size
-        ax.add_patch(
-            Rectangle((0, 0), width, height, facecolor="0.97", edgecolor="0.3", lw=1.0, zorder=0)
-        )
-        depth = position @ cam.rotation.T[:, 2] + cam.translation[2]
+    views = []
+    for name in names:
+        cam = rig[name]
+        depth = position @ cam.rotation[2] + cam.translation[2]
         proj = cam.project(position)
-        proj[~(depth > 0)] = np.nan
-        det = at["detection"].sel(view=view).transpose("keypoint", "uv").to_numpy()
-        lik = at["likelihood"].sel(view=view).transpose("keypoint").to_numpy()
+        proj[~(depth > 0)] = np.nan  # behind the camera
+        det = at["detection"].sel(view=name).transpose("keypoint", "uv").to_numpy()
+        lik = at["likelihood"].sel(view=name).transpose("keypoint").to_numpy()
         seen = np.isfinite(det).all(axis=1)
         used = seen & (np.nan_to_num(lik, nan=-np.inf) >= threshold)
-        rejected = seen & ~used
-        for k in np.flatnonzero(used & np.isfinite(proj).all(axis=1)):
-            ax.plot(
-                [det[k, 0], proj[k, 0]], [det[k, 1], proj[k, 1]], color="0.55", lw=0.8, zorder=2
-            )
-        for a, b, colour in segments:
-            ax.plot(
-                proj[[a, b], 0],
-                proj[[a, b], 1],
-                color=colour,
-                lw=1.6,
-                zorder=3,
-                solid_capstyle="round",
-            )
-        ax.plot(proj[:, 0], proj[:, 1], ls="none", marker="o", ms=2.5, color="k", zorder=4)
-        ax.scatter(
-            det[used, 0], det[used, 1], s=16, color=_USED_COLOUR, edgecolors="none", zorder=5
-        )
-        ax.scatter(
-            det[rejected, 0],
-            det[rejected, 1],
-            s=22,
-            facecolors="none",
-            edgecolors=_REJECTED_COLOUR,
-            linewidths=1.0,
-            zorder=5,
-        )
-        us = np.concatenate([proj[:, 0], det[seen, 0]])
-        vs = np.concatenate([proj[:, 1], det[seen, 1]])
-        ax.set_xlim(*_axis_limits(width, us))
-        lo, hi = _axis_limits(height, vs)
-        ax.set_ylim(hi, lo)
+        views.append(_View(name, cam.image_size, proj, det, used, seen & ~used))
+
+    nrows, ncols = _grid(len(views), 3)
+    limits = [v.limits() for v in views]
+    aspect = max((v[1] - v[0]) / (u[1] - u[0]) for u, v in limits)
+    panel_w = 4.8
+    fig = Figure(
+        figsize=(panel_w * ncols, (0.85 * panel_w * aspect + 0.8) * nrows + 1.0),
+        layout="constrained",
+    )
+    axes = _drop_unused(fig, fig.subplots(nrows, ncols, squeeze=False), len(views))
+    for ax, view, (u_lim, v_lim) in zip(axes, views, limits, strict=True):
+        _draw_view(ax, view, segments)
+        ax.set_xlim(*u_lim)
+        ax.set_ylim(v_lim[1], v_lim[0])
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("u (px)")
         ax.set_ylabel("v (px)")
         ax.set_title(
-            f"{view} ({width}\u00d7{height} px): {int(used.sum())} used, "
-            f"{int(rejected.sum())} rejected",
+            f"{view.name} ({view.width}\u00d7{view.height} px): {int(view.used.sum())} used, "
+            f"{int(view.rejected.sum())} rejected",
             fontsize="medium",
         )
+        _add_zoom(ax, view, segments)
     handles = [
         Line2D(
             [],
@@ -664,19 +757,19 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
             markeredgecolor=_REJECTED_COLOUR,
             label=f"detection, likelihood < {threshold:g} (rejected)",
         ),
+        Line2D([], [], color=_LEFT_COLOUR, lw=1.6, label="reprojected model, left"),
+        Line2D([], [], color=_RIGHT_COLOUR, lw=1.6, label="reprojected model, right"),
         Line2D(
             [],
             [],
-            color=_LEFT_COLOUR,
+            color=_MIDLINE_COLOUR,
             lw=1.6,
             marker="o",
             ms=2.5,
             markerfacecolor="k",
             markeredgecolor="k",
-            label="reprojected model, left",
+            label="reprojected model, midline (dots: keypoints)",
         ),
-        Line2D([], [], color=_RIGHT_COLOUR, lw=1.6, label="reprojected model, right"),
-        Line2D([], [], color=_MIDLINE_COLOUR, lw=1.6, label="reprojected model, midline"),
         Line2D([], [], color="0.55", lw=0.8, label="reprojection error"),
     ]
     fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize="small")
