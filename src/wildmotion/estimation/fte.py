@@ -123,9 +123,10 @@ class _CachedSolver:
         self.build_time_s = build_time_s
         self.uses = 0
 
-    def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray):
+    def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, **bounds):
+        """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``."""
         t0 = time.perf_counter()
-        sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx)
+        sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, **bounds)
         elapsed = time.perf_counter() - t0
         st = self.solver.stats()
         status = str(st.get("return_status", "unknown"))
@@ -293,7 +294,8 @@ def _ik_solver(
     return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
 
-def _bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+def coordinate_bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joint-limit bounds of the stacked coordinates of ``n_frames`` frames (inf as 1e20)."""
     lb = np.tile(skeleton.lower, n_frames)
     ub = np.tile(skeleton.upper, n_frames)
     return np.where(np.isfinite(lb), lb, -1e20), np.where(np.isfinite(ub), ub, 1e20)
@@ -381,7 +383,7 @@ def fit_fte(
     q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
     timings["triangulation_s"] = time.perf_counter() - t0
 
-    lbx, ubx = _bounds(skeleton, n_frames)
+    lbx, ubx = coordinate_bounds(skeleton, n_frames)
     prior_w = np.concatenate(
         [
             _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),

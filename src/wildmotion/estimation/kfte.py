@@ -38,6 +38,7 @@ from wildmotion.estimation.fte import (
     _inverse_sd,
     _ipopt_options,
     _prior_cost,
+    coordinate_bounds,
     reprojection_cost_function,
     reprojection_parameters,
     reprojection_term,
@@ -421,8 +422,7 @@ def fit_kfte(
             [options.friction],
         ]
     )
-    lbq = np.tile(np.where(np.isfinite(skeleton.lower), skeleton.lower, -1e20), n_frames)
-    ubq = np.tile(np.where(np.isfinite(skeleton.upper), skeleton.upper, 1e20), n_frames)
+    lbq, ubq = coordinate_bounds(skeleton, n_frames)
     lbx = np.concatenate([lbq, lo_f[inner].ravel()])
     ubx = np.concatenate([ubq, hi_f[inner].ravel()])
     q0 = np.clip(q_init, skeleton.lower + 1e-6, skeleton.upper - 1e-6)
@@ -440,27 +440,13 @@ def fit_kfte(
     lbg = np.concatenate([lb_h, lb_v, lb_v, np.zeros(n_fric)])
     ubg = np.concatenate([ub_h, ub_v, ub_v, np.full(n_fric, inf)])
 
-    t0 = time.perf_counter()
-    sol = solver.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-    solve_time = time.perf_counter() - t0
-    st = solver.solver.stats()
-    status = str(st.get("return_status", "unknown"))
-    stats = SolveStats(
-        status=status,
-        success=status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
-        iterations=int(st.get("iter_count", -1)),
-        objective=float(sol["f"]),
-        build_time_s=solver.build_time_s if solver.uses == 0 else 0.0,
-        solve_time_s=solve_time,
-    )
-    solver.uses += 1
-    timings.update(build_s=stats.build_time_s, solve_s=solve_time)
+    x, stats = solver.solve(x0, p, lbx, ubx, lbg=lbg, ubg=ubg)
+    timings.update(build_s=stats.build_time_s, solve_s=stats.solve_time_s)
     if not stats.success:
         raise SolverError(
-            f"K-FTE did not converge: IPOPT returned {status} after {stats.iterations} iterations "
-            f"(max_iter={options.max_iter}); nothing was written"
+            f"K-FTE did not converge: IPOPT returned {stats.status} after {stats.iterations} "
+            f"iterations (max_iter={options.max_iter}); nothing was written"
         )
-    x = np.asarray(sol["x"]).ravel()
     q = x[: n_dof * n_frames].reshape(n_frames, n_dof)
     f_in = x[n_dof * n_frames :].reshape(n_frames - 2, n_feet, 3)
     slack_bw, tau_bwm = dyn.map(n_frames - 2)(
