@@ -128,3 +128,21 @@ def test_kfte_on_force_plate_trial(shared_data: Path):
     assert mpe(ds["position"].to_numpy(), ds["fte_position"].to_numpy()) <= 35.0
     meta = json.loads((folder / "metadata.json").read_text())
     assert ds.attrs["body_weight_N"] == pytest.approx(meta["body_weight_N"], rel=1e-6)
+
+
+def test_sinusoidal_bounds_are_well_posed_band():
+    from wildmotion.estimation.kfte import KfteOptions, _grf_bounds
+
+    n, feet = 30, 4
+    profile = np.zeros((n, feet, 3))
+    mask = np.zeros((n, feet), dtype=bool)
+    for j, (s, e) in enumerate([(1, 9), (6, 14), (15, 24), (20, 29)]):
+        fz, fx = sinusoidal_profile(s, e, n, 2.0, 1.0)
+        profile[:, j, 2], profile[:, j, 0] = fz, fx
+        mask[s : e + 1, j] = True
+    lo, hi = _grf_bounds(mask & (profile[..., 2] > 0), profile, KfteOptions())
+    assert np.all(lo <= hi)
+    inside = mask & (profile[..., 2] > 0)
+    np.testing.assert_allclose(lo[..., 2][inside], 0.8 * profile[..., 2][inside])
+    np.testing.assert_allclose(hi[..., 2][inside], 1.2 * profile[..., 2][inside])
+    assert np.all(lo[~inside] == 0) and np.all(hi[~inside] == 0)

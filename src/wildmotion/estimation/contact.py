@@ -122,6 +122,9 @@ def sinusoidal_profile(
     knots_f = [0.0, dec, 0.0, -0.5 * dec, 0.0]
     fx_w = InterpolatedUnivariateSpline(knots_t, knots_f, k=2)(t)
     fz, fx = np.zeros(n_frames), np.zeros(n_frames)
-    fz[lo : lo + samples] = fz_w
+    fz[lo : lo + samples] = np.maximum(fz_w, 0.0)
     fx[lo : lo + samples] = fx_w
+    tiny = 1e-12 * max(abs(peak), 1.0)
+    fz[np.abs(fz) < tiny] = 0.0  # sin(pi) round-off
+    fx[np.abs(fx) < tiny] = 0.0
     return fz, fx

@@ -285,7 +285,7 @@ def _grf_bounds(
         band = options.sinusoidal_band
         lo = np.where(mask[..., None], profile - band * np.abs(profile), 0.0)
         hi = np.where(mask[..., None], profile + band * np.abs(profile), 0.0)
-        side = band * profile[..., 2]
+        side = band * np.abs(profile[..., 2])
         lo[..., 1], hi[..., 1] = -side, side
     return lo, hi
 
