@@ -80,6 +80,9 @@ class KfteOptions:
         Weight of the squared joint torques in body-weight metres.
     slack_weight : float
         Weight of the squared dynamics slack (base rows, body weights).
+    grf_rate_weight : float
+        Weight of the squared frame-to-frame change of the GRF (body weights): forces rise and
+        fall smoothly, as force plates show, instead of absorbing marker noise as spikes.
     motion_prior_weight : float
         Multiplier of the kinematic constant-acceleration prior.
     fte : FteOptions
@@ -94,6 +97,7 @@ class KfteOptions:
     max_grf_bw: float = 5.0
     torque_weight: float = 1.0
     slack_weight: float = 1e4
+    grf_rate_weight: float = 100.0
     motion_prior_weight: float = 0.1
     max_iter: int = 1000
     tol: float = 1e-6
@@ -146,6 +150,11 @@ def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
     return dyn, feet
 
 
+def _grf_rate_cost(fmat: Any, weight: Any) -> Any:
+    """Penalty on the frame-to-frame change of every GRF component (body weights)."""
+    return weight * ca.sumsqr(fmat[:, 1:] - fmat[:, :-1])
+
+
 def _kfte_solver(
     skeleton: Skeleton,
     n_frames: int,
@@ -164,7 +173,7 @@ def _kfte_solver(
     p_prior = ca.MX.sym("prior", n_dof)
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
-    p_w = ca.MX.sym("weights", 2)  # torque, slack
+    p_w = ca.MX.sym("weights", 3)  # torque, slack, GRF rate
     p_mu = ca.MX.sym("mu")
     dyn, feet = _frame_functions(skeleton)
     sx_in = dyn.sx_in()
@@ -177,9 +186,14 @@ def _kfte_solver(
     )
     f_frames = ca.reshape(fmat, 3, n_feet * inner)
     dyn_cost = frame_cost.map(inner, "serial")(
-        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w
+        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w[:2]
     )
-    cost = reproj.cost + _prior_cost(qmat, p_prior, p_pose, p_fps) + ca.sum2(dyn_cost)
+    cost = (
+        reproj.cost
+        + _prior_cost(qmat, p_prior, p_pose, p_fps)
+        + ca.sum2(dyn_cost)
+        + _grf_rate_cost(fmat, p_w[2])
+    )
     # constraints: foot height (all frames), foot horizontal velocity (frames 1..N-1), friction
     foot = feet.map(n_frames, "serial")(qmat, p_len, p_rad)  # 3 x (n_feet * N)
     fz = ca.reshape(foot[2, :], n_feet, n_frames)
@@ -205,7 +219,7 @@ def _kfte_solver(
     f_index = n_q + np.arange(3 * n_feet * inner).reshape(inner, 3 * n_feet).T
     idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
     vals = dyn_h.map(inner, "serial")(
-        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w
+        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w[:2]
     )
     asm.add(lam_f * vals, *block_indices(r, c, idx))
 
@@ -222,6 +236,12 @@ def _kfte_solver(
     )
     prior_h, r, c = triu_hessian_function(prior_fn, 1)
     asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
+
+    f_sx = ca.SX.sym("F", 3 * n_feet, inner)
+    w_sx = ca.SX.sym("w")
+    rate_fn = ca.Function("grf_rate", [f_sx, w_sx], [_grf_rate_cost(f_sx, w_sx)])
+    rate_h, r, c = triu_hessian_function(rate_fn, 1)
+    asm.add(lam_f * rate_h(fmat, p_w[2]), r + n_q, c + n_q)
 
     q1 = ca.SX.sym("q", n_dof)
     mu = ca.SX.sym("mu", 3, n_feet)
@@ -418,7 +438,7 @@ def fit_kfte(
             params.mass,
             prior_w,
             [fps],
-            [options.torque_weight, options.slack_weight],
+            [options.torque_weight, options.slack_weight, options.grf_rate_weight],
             [options.friction],
         ]
     )
