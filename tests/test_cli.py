@@ -107,3 +107,30 @@ def test_fit_and_evaluate_a_shared_trial(tmp_path, shared_data: Path):
     metrics = json.loads(report.read_text())
     assert metrics["position"]["mpe_mm"] <= 30.0
     assert set(metrics["reprojection"]) == {"cam1", "cam2", "cam3", "cam4", "cam5", "cam6", "all"}
+
+
+def test_kfte_without_contacts_is_refused(tmp_path):
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    meta_path = folder / "metadata.json"
+    meta = json.loads(meta_path.read_text())
+    meta["contacts"] = {}
+    meta_path.write_text(json.dumps(meta))
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(folder), "--out", str(out), "--method", "kfte-freeform"])
+    assert result.exit_code == 1
+    text = "".join(result.output.split())  # rich wraps long lines anywhere
+    assert "metadata.json" in text and "field'contacts'hasnocontactwindows" in text
+    assert not (out / "estimate.nc").exists()
+
+
+def test_evaluate_force_plates_needs_a_kinetic_estimate(tmp_path):
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    out = tmp_path / "out"
+    assert runner.invoke(app, ["fit", str(folder), "--out", str(out)]).exit_code == 0
+    plates = tmp_path / "grf.csv"
+    plates.write_text("frame,time_s,HFL_Fx_N,HFL_Fy_N,HFL_Fz_N\n0,0.0,0,0,0\n")
+    result = runner.invoke(
+        app, ["evaluate", str(out / "estimate.nc"), "--force-plates", str(plates)]
+    )
+    assert result.exit_code == 1
+    assert "has no 'grf'" in " ".join(result.output.split())
