@@ -116,7 +116,9 @@ def test_kfte_without_contacts_is_refused(tmp_path):
     meta["contacts"] = {}
     meta_path.write_text(json.dumps(meta))
     out = tmp_path / "out"
-    result = runner.invoke(app, ["fit", str(folder), "--out", str(out), "--method", "kfte-freeform"])
+    result = runner.invoke(
+        app, ["fit", str(folder), "--out", str(out), "--method", "kfte-freeform"]
+    )
     assert result.exit_code == 1
     text = "".join(result.output.split())  # rich wraps long lines anywhere
     assert "metadata.json" in text and "field'contacts'hasnocontactwindows" in text
