@@ -30,6 +30,15 @@ app = typer.Typer(
 console = Console()
 
 
+def _mount_calibration() -> None:
+    from wildmotion.calibration.cli import calibrate_app
+
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+_mount_calibration()
+
+
 def _setup_logging(verbose: bool) -> None:
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,

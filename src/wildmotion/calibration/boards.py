@@ -183,7 +183,7 @@ class CharucoBoard:
         return (self.cols - 1) * (self.rows - 1)
 
     @property
-    def cv_board(self) -> Any:
+    def cv_board(self) -> cv2.aruco.CharucoBoard:
         """The ``cv2.aruco.CharucoBoard``."""
         return self._board
 

@@ -19,7 +19,7 @@ import numpy as np
 from wildmotion.calibration.boards import Board, BoardTexture, PlanarTarget
 from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.geometry import to_pixels, undistort
-from wildmotion.cameras import Camera
+from wildmotion.cameras import Camera, CameraModel, CameraRig
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class BoardPose:
         return np.asarray(points, dtype=float) @ self.rotation.T + self.translation
 
 
-_RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+_RAY_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 def _camera_key(camera: Camera, supersample: int) -> tuple:
@@ -47,8 +47,11 @@ def _camera_key(camera: Camera, supersample: int) -> tuple:
     )
 
 
-def _image_rays(camera: Camera, supersample: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rays ``(H*s, W*s, 3)`` of the sub-pixel samples, and their validity (cached)."""
+def _image_rays(camera: Camera, supersample: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normalised ray coordinates ``a, b`` and validity of the sub-pixel samples (cached).
+
+    Each array is ``(H * s, W * s)``.
+    """
     key = _camera_key(camera, supersample)
     if key not in _RAY_CACHE:
         w, h = camera.image_size
@@ -57,10 +60,13 @@ def _image_rays(camera: Camera, supersample: int) -> tuple[np.ndarray, np.ndarra
         v = (np.arange(h * s) + 0.5) / s - 0.5
         grid = np.stack(np.meshgrid(u, v), axis=-1)
         ab, valid = undistort(camera, grid)
-        rays = np.concatenate([ab, np.ones(ab.shape[:-1] + (1,))], axis=-1)
         if len(_RAY_CACHE) > 8:
             _RAY_CACHE.clear()
-        _RAY_CACHE[key] = (rays.astype(np.float64), valid)
+        _RAY_CACHE[key] = (
+            np.ascontiguousarray(ab[..., 0]),
+            np.ascontiguousarray(ab[..., 1]),
+            valid,
+        )
     return _RAY_CACHE[key]
 
 
@@ -110,20 +116,22 @@ def render_board(
     if isinstance(board, PlanarTarget):
         raise CalibrationError("a hand-labelled target has no texture to render")
     tex = texture if texture is not None else board.texture()
-    rays, valid = _image_rays(camera, int(supersample))
+    ray_a, ray_b, valid = _image_rays(camera, int(supersample))
     r = np.asarray(pose.rotation, dtype=float)
     t = np.asarray(pose.translation, dtype=float)
+    # Ray d = (a, b, 1) meets the plane R (x, y, 0) + t at s d with s = (n . t) / (n . d);
+    # there, x = s (d . R[:, 0]) - R[:, 0] . t and y likewise.
     normal = r[:, 2]
-    denom = rays @ normal
     with np.errstate(all="ignore"):
-        s = float(normal @ t) / denom
+        s = float(normal @ t) / (ray_a * normal[0] + ray_b * normal[1] + normal[2])
     hit = valid & np.isfinite(s) & (s > 0)
-    points = rays * np.where(hit, s, 0.0)[..., None]
-    local = (points - t) @ r  # R^T (X - t)
-    tex_u = tex.origin[0] + tex.pixels_per_metre * local[..., 0] - 0.5
-    tex_v = tex.origin[1] + tex.pixels_per_metre * local[..., 1] - 0.5
-    tex_u = np.where(hit, tex_u, -1e6).astype(np.float32)
-    tex_v = np.where(hit, tex_v, -1e6).astype(np.float32)
+    scale = tex.pixels_per_metre
+    coords = []
+    for axis, origin in ((0, tex.origin[0]), (1, tex.origin[1])):
+        col = r[:, axis]
+        local = s * (ray_a * col[0] + ray_b * col[1] + col[2]) - float(col @ t)
+        coords.append(np.where(hit, origin - 0.5 + scale * local, -1e6).astype(np.float32))
+    tex_u, tex_v = coords
     front = float(normal @ t) > 0
     source = tex.image if front else np.full_like(tex.image, back_side)
     sampled = cv2.remap(
@@ -292,5 +300,159 @@ def random_board_poses(
         t = centre_cam - rot @ centre_board
         pose = BoardPose(rot, t)
         if board_visible(board, camera, pose, margin_px):
+            poses.append(pose)
+    return poses
+
+
+def board_in_camera(camera: Camera, world_pose: BoardPose) -> BoardPose:
+    """Board-to-camera pose of a board placed in the world (``camera``'s pose used)."""
+    return BoardPose(
+        camera.rotation @ world_pose.rotation,
+        camera.rotation @ world_pose.translation + camera.translation,
+    )
+
+
+def look_at(centre: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """World-to-camera rotation of a camera at ``centre`` looking at ``target`` (OpenCV axes).
+
+    The camera's ``y`` axis points down, away from ``up`` (default world ``z``).
+    """
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
+    z = np.asarray(target, dtype=float) - np.asarray(centre, dtype=float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])
+
+
+def synthetic_rig(
+    n_cameras: int = 4,
+    *,
+    model: CameraModel = "pinhole",
+    image_size: tuple[int, int] = (640, 480),
+    focal: float = 600.0,
+    distortion: np.ndarray | None = None,
+    radius: float = 1.6,
+    spread_deg: float = 100.0,
+    heights: tuple[float, float] = (0.3, 0.9),
+    target: np.ndarray | None = None,
+    rng: np.random.Generator | None = None,
+) -> CameraRig:
+    """Cameras on an arc around a point, all looking at it (world frame z up, metres).
+
+    Parameters
+    ----------
+    n_cameras : int
+        Number of cameras, named ``cam1``, ``cam2``, ...
+    model : {"pinhole", "fisheye"}
+        Lens model of all cameras.
+    image_size : tuple of int
+        ``(width, height)``.
+    focal : float
+        Focal length (px); each camera gets a slightly different one.
+    distortion : numpy.ndarray, optional
+        Distortion coefficients (default: a mild barrel distortion for the model).
+    radius : float
+        Horizontal distance of the cameras from the target (m).
+    spread_deg : float
+        Angle of the arc the cameras are spread over.
+    heights : tuple of float
+        Range of camera heights (m).
+    target : numpy.ndarray, optional
+        Point the cameras look at (default ``(0, 0, 0.5)``).
+    rng : numpy.random.Generator, optional
+        Random source for small variations.
+
+    Returns
+    -------
+    CameraRig
+        The cameras, with poses in the world frame.
+    """
+    gen = rng if rng is not None else np.random.default_rng(0)
+    target = np.array([0.0, 0.0, 0.5]) if target is None else np.asarray(target, dtype=float)
+    if distortion is None:
+        distortion = (
+            np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
+            if model == "pinhole"
+            else np.array([0.03, -0.01, 0.002, -0.0005])
+        )
+    w, h = image_size
+    cameras = []
+    angles = np.radians(np.linspace(-spread_deg / 2, spread_deg / 2, n_cameras))
+    for i, a in enumerate(angles):
+        z = np.interp(i % 2, [0, 1], heights) + gen.uniform(-0.05, 0.05)
+        centre = np.array([radius * np.sin(a), -radius * np.cos(a), z])
+        aim = target + gen.uniform(-0.05, 0.05, 3)
+        rot = look_at(centre, aim)
+        f = focal * gen.uniform(0.97, 1.03)
+        k = np.array(
+            [
+                [f, 0, w / 2 + gen.uniform(-8, 8)],
+                [0, f * gen.uniform(0.998, 1.002), h / 2],
+                [0, 0, 1],
+            ]
+        )
+        k[1, 2] += gen.uniform(-8, 8)
+        cameras.append(Camera(f"cam{i + 1}", model, k, distortion, rot, -rot @ centre, image_size))
+    return CameraRig(cameras)
+
+
+def random_world_board_poses(
+    board: Board,
+    rig: CameraRig,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    centre: np.ndarray | None = None,
+    jitter: float = 0.15,
+    tilt_deg: float = 30.0,
+    roll_deg: float = 20.0,
+    min_cameras: int = 2,
+    max_obliquity_deg: float = 60.0,
+    max_tries: int = 20_000,
+) -> list[BoardPose]:
+    """Board poses in the world, each fully seen by at least ``min_cameras`` cameras.
+
+    Each board faces a randomly chosen camera of the rig, turned by up to ``tilt_deg``
+    about a random axis and ``roll_deg`` about its normal, so that different frames are
+    seen by different subsets of cameras.
+
+    Returns
+    -------
+    list of BoardPose
+        Board-to-world poses.
+    """
+    centre = np.array([0.0, 0.0, 0.5]) if centre is None else np.asarray(centre, dtype=float)
+    outline = board.texture(pixels_per_square=8).outline()
+    mid = np.mean(outline, axis=0)
+    poses: list[BoardPose] = []
+    tries = 0
+    while len(poses) < n:
+        tries += 1
+        if tries > max_tries:
+            raise CalibrationError(
+                f"found only {len(poses)} of {n} board poses seen by {min_cameras} cameras"
+            )
+        position = centre + rng.uniform(-jitter, jitter, 3)
+        facing = rig.cameras[int(rng.integers(len(rig)))].center
+        # The board's z axis points into the board, away from the camera it faces.
+        base = look_at(facing, position).T  # columns: camera axes in the world
+        phi = rng.uniform(0, 2 * np.pi)
+        tilt = np.radians(rng.uniform(0, tilt_deg))
+        roll = np.radians(rng.uniform(-roll_deg, roll_deg))
+        rot = (
+            base
+            @ _rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt)
+            @ _rotation_about([0.0, 0.0, 1.0], roll)
+        )
+        pose = BoardPose(rot, position - rot @ mid)
+        seen = sum(
+            board_visible(
+                board, cam, board_in_camera(cam, pose), max_obliquity_deg=max_obliquity_deg
+            )
+            for cam in rig.cameras
+        )
+        if seen >= min_cameras:
             poses.append(pose)
     return poses

@@ -1,0 +1,314 @@
+"""``wildmotion calibrate``: intrinsic, extrinsic and world-frame calibration, and its report.
+
+A typer sub-application, mounted by the main command line as
+``app.add_typer(calibrate_app, name="calibrate")``. Calibrations are written as Anipose
+TOML files; next to each, ``<name>.observations.npz`` keeps the board observations for
+``calibrate report``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from wildmotion.cameras import CameraRig
+from wildmotion.errors import WildmotionError
+
+calibrate_app = typer.Typer(
+    help="Calibrate cameras: intrinsics from board or labelled views, rig extrinsics by "
+    "bundle adjustment, a world frame from known points, and reprojection reports.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+
+#: Failed frames listed in full before the rest are counted.
+MAX_LISTED = 20
+
+
+def _fail(err: Exception) -> None:
+    console.print(f"[bold red]error:[/] {err}")
+    raise typer.Exit(code=1)
+
+
+def _parse_size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        sep = ""
+    if not sep or size[0] <= 0 or size[1] <= 0:
+        raise typer.BadParameter(f"expected WIDTHxHEIGHT in pixels, got {text!r}")
+    return size
+
+
+def _print_failed(failed: dict[str, str], camera: str = "") -> None:
+    if not failed:
+        return
+    where = f"{camera}: " if camera else ""
+    table = Table(title=f"{where}{len(failed)} frames without detection")
+    table.add_column("frame")
+    table.add_column("reason")
+    for name, reason in list(failed.items())[:MAX_LISTED]:
+        table.add_row(name, reason)
+    if len(failed) > MAX_LISTED:
+        table.add_row(f"... and {len(failed) - MAX_LISTED} more", "")
+    console.print(table)
+
+
+def _default_camera_name(out: Path) -> str:
+    stem = out.stem
+    for suffix in ("_intrinsics", "-intrinsics", "_intrinsic", "_calibration", "_calib"):
+        if stem.lower().endswith(suffix) and len(stem) > len(suffix):
+            return stem[: -len(suffix)]
+    return stem or "cam1"
+
+
+def _write_rig(rig: CameraRig, out: Path) -> None:
+    from wildmotion.io.calibration import write_anipose_toml
+
+    if out.suffix.lower() != ".toml":
+        raise typer.BadParameter(f"--out must be a .toml file (Anipose format), got {out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_anipose_toml(rig, out)
+
+
+@calibrate_app.command()
+def intrinsics(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output calibration (.toml).")],
+    images: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder of images or a video file (frames are sampled); with --labels, the "
+            "folder of the labelled images (for their size)."
+        ),
+    ] = None,
+    board: Annotated[
+        str | None,
+        typer.Option(
+            help="Board: checkerboard:COLSxROWS:SQUARE (inner corners, m) or "
+            "charuco:COLSxROWS:SQUARE:MARKER[:DICT] (squares, m)."
+        ),
+    ] = None,
+    target: Annotated[
+        Path | None,
+        typer.Option(help="Planar target file (.toml, [points] NAME = [x, y] in m)."),
+    ] = None,
+    labels: Annotated[
+        Path | None,
+        typer.Option(help="Hand labels of the target (CSV: image, point, x, y)."),
+    ] = None,
+    image_size: Annotated[
+        str | None, typer.Option(help="WIDTHxHEIGHT of labelled images, without --images.")
+    ] = None,
+    model: Annotated[str, typer.Option(help="Lens model: pinhole or fisheye.")] = "pinhole",
+    name: Annotated[
+        str | None,
+        typer.Option(
+            help="Camera name (default: from --out, cam1_intrinsics.toml -> cam1); it must "
+            "match the camera's folder for 'calibrate extrinsics'."
+        ),
+    ] = None,
+    every: Annotated[
+        int | None, typer.Option(help="Video: take every N-th frame (default: evenly spread).")
+    ] = None,
+    max_frames: Annotated[int, typer.Option(help="Video: the most frames taken.")] = 60,
+    reject_factor: Annotated[
+        float, typer.Option(help="Reject views with RMS above this times the median.")
+    ] = 3.0,
+) -> None:
+    """Calibrate one camera's intrinsics from board views or hand-labelled target views."""
+    from wildmotion.calibration.boards import parse_board, read_target
+    from wildmotion.calibration.intrinsics import (
+        calibrate_intrinsics,
+        detect_source,
+        read_labels,
+    )
+    from wildmotion.calibration.observations import Observations, observations_path
+
+    size = _parse_size(image_size)
+    if model not in ("pinhole", "fisheye"):
+        raise typer.BadParameter(f"--model must be pinhole or fisheye, got {model!r}")
+    if (board is None) == (target is None):
+        raise typer.BadParameter("give either --board (detected) or --target with --labels")
+    if target is not None and labels is None:
+        raise typer.BadParameter("--target needs --labels (CSV: image, point, x, y)")
+    if board is not None and images is None:
+        raise typer.BadParameter("--board needs --images (a folder of images or a video)")
+    try:
+        if board is not None:
+            assert images is not None
+            spec = parse_board(board)
+            with console.status(f"detecting {spec} in {images}", spinner="dots"):
+                dets = detect_source(images, spec, every=every, max_frames=max_frames)
+        else:
+            assert target is not None and labels is not None
+            dets = read_labels(labels, read_target(target), size, images)
+        cam_name = name or _default_camera_name(out)
+        _print_failed(dets.failed)
+        camera, report = calibrate_intrinsics(
+            dets,
+            model,
+            cam_name,
+            reject_factor=reject_factor,  # type: ignore[arg-type]
+        )
+        _write_rig(CameraRig([camera]), out)
+        Observations.from_detections({cam_name: dets}).save(observations_path(out))
+    except WildmotionError as err:
+        _fail(err)
+    for line in report.lines(include_failed=False):
+        console.print(line)
+    if dets.failed:
+        console.print(f"[yellow]{len(dets.failed)} frames without detection (listed above)[/]")
+    k = camera.matrix
+    console.print(
+        f"fx {k[0, 0]:.2f}, fy {k[1, 1]:.2f}, cx {k[0, 2]:.2f}, cy {k[1, 2]:.2f} px; "
+        f"distortion {[round(float(d), 5) for d in camera.distortion]}"
+    )
+    console.print(f"wrote [bold]{out}[/]")
+
+
+@calibrate_app.command()
+def extrinsics(
+    board: Annotated[str, typer.Option(help="Board seen by the cameras (as for intrinsics).")],
+    images_dir: Annotated[
+        Path,
+        typer.Option(
+            help="Folder with one subfolder of images (or one video) per camera, named after "
+            "the cameras; synchronised frames share a file name."
+        ),
+    ],
+    intrinsics_files: Annotated[
+        list[Path],
+        typer.Option(
+            "--intrinsics",
+            help="Intrinsics calibration(s) (.toml/.json), repeatable; camera order = rig order.",
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output rig calibration (.toml).")],
+    camera: Annotated[
+        list[str] | None,
+        typer.Option(help="Use these cameras, in this order (repeatable); default: all."),
+    ] = None,
+    loss: Annotated[str, typer.Option(help="Robust loss: soft_l1, huber or cauchy.")] = "soft_l1",
+    every: Annotated[int | None, typer.Option(help="Videos: take every N-th frame.")] = None,
+    max_frames: Annotated[int, typer.Option(help="Videos: the most frames taken.")] = 100,
+) -> None:
+    """Calibrate the camera poses of a rig by bundle adjustment over board views."""
+    from wildmotion.calibration.boards import parse_board
+    from wildmotion.calibration.errors import CalibrationError
+    from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
+    from wildmotion.calibration.observations import Observations, observations_path
+    from wildmotion.io.calibration import read_calibration
+
+    if loss not in ("soft_l1", "huber", "cauchy", "linear"):
+        raise typer.BadParameter(f"--loss must be soft_l1, huber, cauchy or linear, got {loss!r}")
+    try:
+        spec = parse_board(board)
+        cams = []
+        for path in intrinsics_files:
+            cams += read_calibration(path).cameras
+        names = [c.name for c in cams]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise CalibrationError(f"cameras {dup} appear in more than one intrinsics file")
+        if camera:
+            unknown = [n for n in camera if n not in names]
+            if unknown:
+                raise CalibrationError(f"cameras {unknown} are not in the intrinsics {names}")
+            cams = [cams[names.index(n)] for n in camera]
+        with console.status(f"detecting {spec} in {images_dir}", spinner="dots"):
+            dets = detect_rig(
+                images_dir, [c.name for c in cams], spec, every=every, max_frames=max_frames
+            )
+        for name, d in dets.items():
+            _print_failed(d.failed, name)
+        with console.status("bundle adjustment", spinner="dots"):
+            rig, report = calibrate_extrinsics(cams, dets, board=spec, loss=loss)
+        _write_rig(rig, out)
+        Observations.from_detections(dets).save(observations_path(out))
+    except WildmotionError as err:
+        _fail(err)
+    for line in report.lines():
+        console.print(line)
+    console.print(f"wrote [bold]{out}[/] (rig frame: {rig.names[0]}; run 'calibrate world' next)")
+
+
+@calibrate_app.command()
+def world(
+    rig_file: Annotated[Path, typer.Argument(help="Rig calibration (.toml/.json).")],
+    points: Annotated[
+        Path, typer.Option(help="Known world points (CSV: point, x, y, z in m, z up).")
+    ],
+    labels: Annotated[
+        Path, typer.Option(help="The points labelled in the cameras (CSV: camera, point, x, y).")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output rig calibration (.toml).")],
+    method: Annotated[
+        str, typer.Option(help="Initialisation: auto, triangulation or pnp.")
+    ] = "auto",
+) -> None:
+    """Move a rig into the world frame of known 3D points (z up) labelled in the images."""
+    from wildmotion.calibration.extrinsics import (
+        read_world_labels,
+        read_world_points,
+        world_frame,
+    )
+    from wildmotion.calibration.observations import observations_path
+    from wildmotion.io.calibration import read_calibration
+
+    try:
+        rig = read_calibration(rig_file)
+        new_rig, report = world_frame(
+            rig, read_world_points(points), read_world_labels(labels), method=method
+        )
+        _write_rig(new_rig, out)
+        src, dst = observations_path(rig_file), observations_path(out)
+        if src.is_file() and src.resolve() != dst.resolve():
+            shutil.copyfile(src, dst)
+    except WildmotionError as err:
+        _fail(err)
+    for line in report.lines():
+        console.print(line)
+    console.print(f"wrote [bold]{out}[/]")
+
+
+@calibrate_app.command()
+def report(
+    rig_file: Annotated[Path, typer.Argument(help="Calibration (.toml/.json).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the report.")],
+    observations: Annotated[
+        Path | None,
+        typer.Option(help="Board observations (default: <rig>.observations.npz next to it)."),
+    ] = None,
+) -> None:
+    """Write per-camera reprojection-error figures and tables of a calibration."""
+    from wildmotion.calibration.observations import Observations, observations_path
+    from wildmotion.calibration.report import write_report
+    from wildmotion.io.calibration import read_calibration
+
+    try:
+        rig = read_calibration(rig_file)
+        obs = Observations.load(observations or observations_path(rig_file))
+        summary = write_report(rig, obs, out)
+    except WildmotionError as err:
+        _fail(err)
+    table = Table(title=f"reprojection error of {rig_file.name} (px)")
+    for col in ("camera", "points", "RMS", "median", "95%", "max"):
+        table.add_column(col, justify="right" if col != "camera" else "left")
+    for name, s in summary.items():
+        table.add_row(
+            name,
+            str(int(s["points"])),
+            *(f"{s[k]:.3f}" for k in ("rms", "median", "p95", "max")),
+        )
+    console.print(table)
+    console.print(f"wrote [bold]{out}[/]")
