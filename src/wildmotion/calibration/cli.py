@@ -312,3 +312,114 @@ def report(
         )
     console.print(table)
     console.print(f"wrote [bold]{out}[/]")
+
+
+@calibrate_app.command("from-animal")
+def from_animal(
+    trial_dir: Annotated[
+        Path, typer.Argument(help="Trial folder (metadata.json, pose_2d/, calibration/).")
+    ],
+    cameras: Annotated[
+        str,
+        typer.Option(
+            help="Cameras to recover, comma-separated (e.g. cam3,cam4); the others stay fixed. "
+            "Only their intrinsics are taken from the trial's calibration, not their poses."
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output rig calibration: .toml (Anipose) or .json (AcinoSet scene, fisheye).",
+        ),
+    ],
+    estimate_focal: Annotated[
+        bool, typer.Option("--estimate-focal", help="Also estimate their focal lengths.")
+    ] = False,
+    straight_line: Annotated[
+        bool,
+        typer.Option(
+            "--straight-line", help="Prior: the body centroid runs along a straight line."
+        ),
+    ] = False,
+    model: Annotated[
+        str, typer.Option(help="Body model (preset or file) whose markers are the keypoints.")
+    ] = "cheetah",
+    likelihood_threshold: Annotated[
+        float, typer.Option(help="Detections with a likelihood above this are used.")
+    ] = 0.5,
+    loss: Annotated[str, typer.Option(help="Robust loss: soft_l1, huber or cauchy.")] = "soft_l1",
+    f_scale: Annotated[
+        float, typer.Option(help="Residual (px) at which the robust loss sets in.")
+    ] = 3.0,
+    max_rotation_sd: Annotated[
+        float,
+        typer.Option(
+            help="Refuse a camera whose orientation standard deviation exceeds this (degrees)."
+        ),
+    ] = 5.0,
+) -> None:
+    """Recover camera poses (and focal lengths) from the animal's 2D detections.
+
+    The other cameras stay fixed: the keypoints are triangulated from them, each camera to
+    recover is placed by PnP, then its pose is adjusted jointly with the 3D keypoints.
+    """
+    from wildmotion.calibration.from_animal import (
+        pose_difference,
+        recover_cameras,
+        write_calibration,
+    )
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.trial import load_trial
+
+    if out.suffix.lower() not in (".toml", ".json"):
+        raise typer.BadParameter(
+            f"--out must be a .toml (Anipose) or .json (AcinoSet scene) file, got {out}"
+        )
+    if loss not in ("soft_l1", "huber", "cauchy", "linear"):
+        raise typer.BadParameter(f"--loss must be soft_l1, huber, cauchy or linear, got {loss!r}")
+    if not 0 <= likelihood_threshold < 1:
+        raise typer.BadParameter(
+            f"--likelihood-threshold must be in [0, 1), got {likelihood_threshold}"
+        )
+    names = [c.strip() for c in cameras.split(",") if c.strip()]
+    if not names:
+        raise typer.BadParameter("--cameras needs at least one camera name, e.g. cam3,cam4")
+    try:
+        skeleton = load_skeleton(model)
+        trial = load_trial(trial_dir, skeleton.marker_names, likelihood_threshold)
+        with console.status("recovering " + ", ".join(names), spinner="dots"):
+            rig, summary = recover_cameras(
+                trial.rig,
+                trial.keypoints.to_numpy(),
+                trial.likelihood.to_numpy(),
+                names,
+                estimate_focal=estimate_focal,
+                straight_line_prior=straight_line,
+                threshold=likelihood_threshold,
+                loss=loss,
+                f_scale=f_scale,
+                max_rotation_sd_deg=max_rotation_sd,
+            )
+        write_calibration(rig, out)
+    except WildmotionError as err:
+        _fail(err)
+    for line in summary.lines():
+        console.print(line)
+    table = Table(title=f"recovered cameras: difference from the calibration of {trial.name}")
+    columns = ["camera", "rotation (deg)", "position (m)"]
+    columns += ["fx (px)", "given fx (px)"] if estimate_focal else []
+    columns += ["inliers", "median (px)", "RMS (px)"]
+    for col in columns:
+        table.add_column(col, justify="left" if col == "camera" else "right")
+    for name in names:
+        rec = summary.cameras[name]
+        angle, dist = pose_difference(rig[name], trial.rig[name])
+        row = [name, f"{angle:.3f}", f"{dist:.3f}"]
+        if estimate_focal:
+            row += [f"{rec.focal_px:.1f}", f"{trial.rig[name].matrix[0, 0]:.1f}"]
+        row += [f"{rec.inliers}/{rec.observations}", f"{rec.median_px:.2f}", f"{rec.rms_px:.2f}"]
+        table.add_row(*row)
+    console.print(table)
+    console.print(f"wrote [bold]{out}[/] (all {len(rig)} cameras, {len(names)} recovered)")

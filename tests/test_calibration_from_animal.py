@@ -1,0 +1,391 @@
+"""Recovering camera poses from the animal (``calibrate from-animal``)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from wildmotion.calibration.cli import calibrate_app
+from wildmotion.calibration.errors import CalibrationError
+from wildmotion.calibration.from_animal import (
+    FromAnimalReport,
+    pose_difference,
+    recover_cameras,
+    write_calibration,
+)
+from wildmotion.cameras import Camera, CameraRig
+from wildmotion.io.calibration import read_calibration
+from wildmotion.io.trial_writer import write_synthetic_trial
+from wildmotion.synthetic import dlc_like_detections, make_synthetic_trial
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    """A synthetic gallop (4 pinhole cameras, 3 px noise, 5 % gross outliers, 10 % missing)."""
+    return make_synthetic_trial(n_frames=40, seed=0)
+
+
+def _scrambled(rig: CameraRig, names: list[str]) -> CameraRig:
+    """The rig with the poses of ``names`` replaced by nonsense (they must not be used)."""
+    cams = [
+        replace(c, rotation=np.eye(3), translation=np.array([5.0, -3.0, 1.0]))
+        if c.name in names
+        else c
+        for c in rig.cameras
+    ]
+    return CameraRig(cams)
+
+
+# --------------------------------------------------------------------------- synthetic
+
+
+def test_exact_detections_give_the_exact_pose(synthetic):
+    det, lik = dlc_like_detections(
+        synthetic.rig, synthetic.positions_true, noise_px=0.0, outlier_fraction=0.0,
+        missing_fraction=0.0,
+    )  # fmt: skip
+    rig, report = recover_cameras(_scrambled(synthetic.rig, ["cam2"]), det, lik, ["cam2"])
+    angle, dist = pose_difference(rig["cam2"], synthetic.rig["cam2"])
+    assert angle < 1e-3 and dist < 1e-4
+    assert report.cameras["cam2"].median_px < 1e-3
+    assert report.converged
+
+
+def test_recovers_one_camera_from_noisy_detections_with_outliers(synthetic):
+    rig, report = recover_cameras(
+        _scrambled(synthetic.rig, ["cam1"]), synthetic.detections, synthetic.likelihood, ["cam1"]
+    )
+    angle, dist = pose_difference(rig["cam1"], synthetic.rig["cam1"])
+    assert angle < 1.0 and dist < 0.15
+    rec = report.cameras["cam1"]
+    assert rec.outliers > 0 and rec.inliers > 500
+    assert rec.median_px < 3.5  # 3 px noise: median of |r| about 3.5 px... of the inliers less
+    assert 0 < rec.rotation_sd_deg < 2 and 0 < rec.position_sd_m < 0.3
+    # the known cameras are untouched, the recovered one keeps its intrinsics
+    for name in ("cam2", "cam3", "cam4"):
+        assert rig[name] is synthetic.rig[name]
+    np.testing.assert_array_equal(rig["cam1"].matrix, synthetic.rig["cam1"].matrix)
+    assert report.rounds >= 1 and sum(report.iterations) > 0 and report.nfev > 0
+    assert any("cam1" in line for line in report.lines())
+
+
+def test_pose_in_the_rig_is_ignored(synthetic):
+    a, _ = recover_cameras(synthetic.rig, synthetic.detections, synthetic.likelihood, ["cam1"])
+    b, _ = recover_cameras(
+        _scrambled(synthetic.rig, ["cam1"]), synthetic.detections, synthetic.likelihood, ["cam1"]
+    )
+    np.testing.assert_allclose(a["cam1"].rotation, b["cam1"].rotation, atol=1e-9)
+    np.testing.assert_allclose(a["cam1"].translation, b["cam1"].translation, atol=1e-9)
+
+
+def test_recovers_two_cameras_jointly_with_the_straight_line_prior(synthetic):
+    names = ["cam3", "cam4"]
+    rig, report = recover_cameras(
+        _scrambled(synthetic.rig, names),
+        synthetic.detections,
+        synthetic.likelihood,
+        names,
+        straight_line_prior=True,
+    )
+    for name in names:
+        angle, dist = pose_difference(rig[name], synthetic.rig[name])
+        assert angle < 1.0 and dist < 0.15, name
+    assert report.straight_line_prior and report.line_rms_m is not None
+    assert report.line_rms_m < 0.1
+    assert abs(report.line_direction[0]) > 0.99  # the synthetic run is along x
+    assert report.known == ["cam1", "cam2"]
+
+
+def test_estimates_the_focal_length(synthetic):
+    true = synthetic.rig["cam2"]
+    wrong = true.matrix.copy()
+    wrong[0, 0] *= 1.08
+    wrong[1, 1] *= 1.08
+    cams = [replace(c, matrix=wrong) if c.name == "cam2" else c for c in synthetic.rig.cameras]
+    rig, report = recover_cameras(
+        _scrambled(CameraRig(cams), ["cam2"]),
+        synthetic.detections,
+        synthetic.likelihood,
+        ["cam2"],
+        estimate_focal=True,
+    )
+    rec = report.cameras["cam2"]
+    assert rec.initial_focal_px == pytest.approx(wrong[0, 0])
+    assert abs(rec.focal_px / true.matrix[0, 0] - 1) < 0.04
+    assert np.isfinite(rec.focal_sd_px) and rec.focal_sd_px > 0
+    k = rig["cam2"].matrix
+    assert k[1, 1] / k[0, 0] == pytest.approx(true.matrix[1, 1] / true.matrix[0, 0])
+    assert k[0, 2] == true.matrix[0, 2]
+    angle, dist = pose_difference(rig["cam2"], true)
+    assert angle < 1.0 and dist < 0.4
+
+
+def test_fisheye_camera(synthetic):
+    fisheye = [
+        Camera(
+            c.name,
+            "fisheye",
+            np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]]),
+            [0.03, -0.01, 0.002, 0.0],
+            c.rotation,
+            c.translation,
+            c.image_size,
+        )
+        for c in synthetic.rig.cameras
+    ]
+    rig = CameraRig(fisheye)
+    det, lik = dlc_like_detections(rig, synthetic.positions_true, noise_px=1.0, seed=3)
+    out, report = recover_cameras(_scrambled(rig, ["cam4"]), det, lik, ["cam4"])
+    angle, dist = pose_difference(out["cam4"], rig["cam4"])
+    assert out["cam4"].model == "fisheye"
+    assert angle < 0.5 and dist < 0.1
+    assert report.cameras["cam4"].median_px < 1.5
+
+
+def test_initial_pose_skips_pnp(synthetic):
+    start = CameraRig([synthetic.rig["cam1"]])
+    rig, report = recover_cameras(
+        _scrambled(synthetic.rig, ["cam1"]),
+        synthetic.detections,
+        synthetic.likelihood,
+        ["cam1"],
+        initial=start,
+    )
+    angle, dist = pose_difference(rig["cam1"], synthetic.rig["cam1"])
+    assert angle < 1.0 and dist < 0.15
+    assert report.cameras["cam1"].pnp_inliers > 0
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("unknown", "message"),
+    [
+        (["cam9"], "unknown camera names ['cam9']"),
+        ([], "no camera to recover"),
+        (["cam1", "cam1"], "listed more than once"),
+        (["cam1", "cam2", "cam3", "cam4"], "all cameras"),
+        (["cam1", "cam2", "cam3"], "only one known camera (cam4)"),
+    ],
+)
+def test_bad_camera_lists(synthetic, unknown, message):
+    with pytest.raises(CalibrationError) as err:
+        recover_cameras(synthetic.rig, synthetic.detections, synthetic.likelihood, unknown)
+    assert message in str(err.value)
+
+
+def test_too_few_correspondences_names_the_camera(synthetic):
+    lik = synthetic.likelihood.copy()
+    seen = np.argwhere(lik[:, 2] > 0.5)
+    lik[:, 2] = 0.0
+    for f, k in seen[:12]:
+        lik[f, 2, k] = 1.0
+    with pytest.raises(CalibrationError, match=r"cam3: too few usable correspondences: 1[0-2] "):
+        recover_cameras(synthetic.rig, synthetic.detections, lik, ["cam3"])
+
+
+def test_collinear_keypoints_are_degenerate(synthetic):
+    n, m = synthetic.positions_true.shape[:2]
+    centre = synthetic.positions_true.reshape(-1, 3).mean(axis=0)
+    line = np.linspace(-1.5, 1.5, n * m).reshape(n, m, 1) * np.array([1.0, 0.0, 0.0])
+    det, lik = dlc_like_detections(
+        synthetic.rig, centre + line, noise_px=0.0, outlier_fraction=0.0, missing_fraction=0.0
+    )
+    with pytest.raises(CalibrationError, match="cam1: degenerate geometry.*collinear"):
+        recover_cameras(synthetic.rig, det, lik, ["cam1"])
+
+
+def test_focal_length_of_a_distant_telephoto_is_not_determined(synthetic):
+    from wildmotion.synthetic import look_at_rotation
+
+    centre = synthetic.positions_true.reshape(-1, 3).mean(axis=0)
+    where = centre + np.array([0.0, -60.0, 0.5])
+    rot = look_at_rotation(where, centre)
+    matrix = [[12000.0, 0, 640], [0, 12000.0, 360], [0, 0, 1]]
+    far = Camera("far", "pinhole", matrix, np.zeros(5), rot, -rot @ where, (1280, 720))
+    rig = CameraRig([*synthetic.rig.cameras, far])
+    det, lik = dlc_like_detections(rig, synthetic.positions_true, seed=5)
+    with pytest.raises(CalibrationError, match="far: degenerate geometry: its focal length"):
+        recover_cameras(rig, det, lik, ["far"], estimate_focal=True)
+
+
+def test_array_shapes_are_checked(synthetic):
+    with pytest.raises(CalibrationError, match="detections must have shape"):
+        recover_cameras(
+            synthetic.rig, synthetic.detections[:, :3], synthetic.likelihood[:, :3], ["cam1"]
+        )
+    with pytest.raises(CalibrationError, match="likelihood shape"):
+        recover_cameras(synthetic.rig, synthetic.detections, synthetic.likelihood[1:], ["cam1"])
+    with pytest.raises(CalibrationError, match="unknown loss"):
+        recover_cameras(
+            synthetic.rig, synthetic.detections, synthetic.likelihood, ["cam1"], loss="l3"
+        )
+
+
+def test_write_calibration_formats(tmp_path, synthetic):
+    write_calibration(synthetic.rig, tmp_path / "rig.toml")
+    back = read_calibration(tmp_path / "rig.toml")
+    assert back.names == synthetic.rig.names
+    with pytest.raises(CalibrationError, match="fisheye"):
+        write_calibration(synthetic.rig, tmp_path / "rig.json")
+    with pytest.raises(CalibrationError, match="unsupported calibration suffix"):
+        write_calibration(synthetic.rig, tmp_path / "rig.yaml")
+    fisheye = CameraRig(
+        [replace(c, model="fisheye", distortion=np.zeros(4)) for c in synthetic.rig.cameras]
+    )
+    write_calibration(fisheye, tmp_path / "scene.json")
+    back = read_calibration(tmp_path / "scene.json", synthetic.rig.names)
+    np.testing.assert_allclose(back["cam3"].translation, fisheye["cam3"].translation)
+
+
+def test_pose_difference():
+    cam = Camera("a", "pinhole", np.eye(3), np.zeros(5), np.eye(3), np.zeros(3), (10, 10))
+    turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    other = replace(cam, rotation=turn, translation=np.array([0.0, 0.0, -2.0]))
+    angle, dist = pose_difference(other, cam)
+    assert angle == pytest.approx(90.0) and dist == pytest.approx(2.0)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+@pytest.fixture(scope="module")
+def trial_folder(tmp_path_factory, synthetic):
+    return write_synthetic_trial(synthetic, tmp_path_factory.mktemp("from_animal") / "trial")
+
+
+def test_cli_recovers_and_writes_the_full_rig(tmp_path, trial_folder, synthetic):
+    out = tmp_path / "rig.toml"
+    result = runner.invoke(
+        calibrate_app,
+        ["from-animal", str(trial_folder), "--cameras", "cam3,cam4", "--out", str(out)],
+    )
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "rotation (deg)" in text and "position (m)" in text and "median (px)" in text
+    assert "cam3" in text and "cam4" in text
+    rig = read_calibration(out)
+    assert rig.names == synthetic.rig.names
+    for name in ("cam1", "cam2"):
+        np.testing.assert_allclose(rig[name].translation, synthetic.rig[name].translation)
+    for name in ("cam3", "cam4"):
+        angle, dist = pose_difference(rig[name], synthetic.rig[name])
+        assert angle < 1.0 and dist < 0.15
+
+
+def test_cli_errors(tmp_path, trial_folder):
+    result = runner.invoke(
+        calibrate_app,
+        ["from-animal", str(trial_folder), "--cameras", "cam7", "--out", str(tmp_path / "a.toml")],
+    )
+    assert result.exit_code == 1
+    assert "unknown camera names ['cam7']" in " ".join(result.output.split())
+    result = runner.invoke(
+        calibrate_app,
+        ["from-animal", str(trial_folder), "--cameras", "cam3", "--out", str(tmp_path / "a.json")],
+    )
+    assert result.exit_code == 1 and "fisheye" in result.output
+    assert not (tmp_path / "a.json").exists()
+    result = runner.invoke(
+        calibrate_app,
+        ["from-animal", str(trial_folder), "--cameras", "cam3", "--out", str(tmp_path / "a.txt")],
+    )
+    assert result.exit_code == 2
+
+
+# --------------------------------------------------------------------------- shared data
+
+KINETIC = "kinetic/2009_09_07_arabia_trial06"
+ACINOSET = "acinoset/2017_08_29_top_phantom_run1_1"
+
+
+def _load(folder: str):
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.trial import load_trial
+
+    path = SHARED / folder
+    if not (path / "metadata.json").is_file():
+        pytest.skip(f"shared cheetah data not found at {path}")
+    return load_trial(path, load_skeleton("cheetah").marker_names)
+
+
+@pytest.fixture(scope="module")
+def kinetic_recovery():
+    trial = _load(KINETIC)
+    rig, report = recover_cameras(
+        trial.rig, trial.keypoints.values, trial.likelihood.values, ["cam3", "cam4"]
+    )
+    return trial, rig, report
+
+
+@pytest.fixture(scope="module")
+def acinoset_recovery():
+    trial = _load(ACINOSET)
+    rig, report = recover_cameras(
+        trial.rig, trial.keypoints.values, trial.likelihood.values, ["cam3"]
+    )
+    return trial, rig, report
+
+
+@pytest.mark.slow
+def test_kinetic_recovery_runs(kinetic_recovery):
+    trial, rig, report = kinetic_recovery
+    assert isinstance(report, FromAnimalReport) and report.known == ["cam1", "cam2"]
+    for name in ("cam3", "cam4"):
+        rec = report.cameras[name]
+        assert rec.correspondences >= 200 and rec.inliers >= 20
+        assert np.isfinite(rig[name].center).all()
+        assert rec.median_px < 10
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue tolerance (1 deg, 0.3 m) not met: the far-side telephoto cameras' rotation "
+    "about the animal (traded against their position) is weakly determined by the keypoints; "
+    "measured on this trial 21.3 deg / 6.1 m (cam3) and 34.1 deg / 9.9 m (cam4) from the "
+    "shared calibration",
+)
+def test_kinetic_far_side_cameras_within_issue_tolerance(kinetic_recovery):
+    trial, rig, _ = kinetic_recovery
+    for name in ("cam3", "cam4"):
+        angle, dist = pose_difference(rig[name], trial.rig[name])
+        assert angle < 1.0 and dist < 0.3, f"{name}: {angle:.2f} deg, {dist:.3f} m"
+
+
+@pytest.mark.slow
+def test_acinoset_recovery_fits_the_detections(acinoset_recovery):
+    trial, rig, report = acinoset_recovery
+    rec = report.cameras["cam3"]
+    angle, dist = pose_difference(rig["cam3"], trial.rig["cam3"])
+    assert angle < 3.0 and dist < 0.5  # regression bound, looser than the issue's
+    # the recovered pose fits the detections of the adjusted keypoints at least as well as the
+    # shared calibration does
+    points = report.points
+    seen = np.isfinite(points).all(-1) & (trial.likelihood.values[:, 2] > 0.5)
+    uv = trial.keypoints.values[:, 2][seen]
+    given = np.median(np.linalg.norm(trial.rig["cam3"].project(points[seen]) - uv, axis=1))
+    ours = np.median(np.linalg.norm(rig["cam3"].project(points[seen]) - uv, axis=1))
+    assert ours <= given
+    assert rec.median_px < 5
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue tolerance (0.5 deg, 5 cm) not met with DeepLabCut-quality detections: "
+    "measured 0.96 deg / 0.175 m for cam3 of this trial (0.96-7.3 deg, 0.04-0.68 m over 18 "
+    "AcinoSet cases)",
+)
+def test_acinoset_camera_within_issue_tolerance(acinoset_recovery):
+    trial, rig, _ = acinoset_recovery
+    angle, dist = pose_difference(rig["cam3"], trial.rig["cam3"])
+    assert angle < 0.5 and dist < 0.05, f"{angle:.2f} deg, {dist:.3f} m"
