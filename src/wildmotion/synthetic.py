@@ -758,6 +758,19 @@ def contact_windows(
     return out
 
 
+def render_trajectory(
+    skeleton: Skeleton, params: SegmentParameters, q: np.ndarray, n_cameras: int, seed: int
+) -> tuple[np.ndarray, CameraRig, np.ndarray, np.ndarray]:
+    """Markers of a trajectory, a virtual rig around them and DeepLabCut-like detections.
+
+    Returns ``(positions, rig, detections, likelihood)``.
+    """
+    positions = marker_positions(skeleton, q, params)
+    rig = virtual_rig(positions.reshape(-1, 3).mean(axis=0), n_cameras=n_cameras, seed=seed)
+    detections, likelihood = dlc_like_detections(rig, positions, seed=seed + 1)
+    return positions, rig, detections, likelihood
+
+
 def make_synthetic_trial(
     n_frames: int = 50,
     fps: float = 200.0,
@@ -800,10 +813,7 @@ def make_synthetic_trial(
     params = skeleton.parameters(subject)
     heading = 0.0 if direction > 0 else np.pi
     q = gallop_trajectory(skeleton, params, n_frames, fps, speed, heading, seed=seed)
-    positions = marker_positions(skeleton, q, params)
-    centre = positions.reshape(-1, 3).mean(axis=0)
-    rig = virtual_rig(centre, n_cameras=n_cameras, seed=seed)
-    detections, likelihood = dlc_like_detections(rig, positions, seed=seed + 1)
+    positions, rig, detections, likelihood = render_trajectory(skeleton, params, q, n_cameras, seed)
     heights = foot_positions(skeleton, q, params)[..., 2]
     return SyntheticTrial(
         skeleton=skeleton.name,

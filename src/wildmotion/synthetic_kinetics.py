@@ -59,8 +59,8 @@ from wildmotion.skeleton.spec import SegmentParameters, Skeleton, load_skeleton
 from wildmotion.synthetic import (
     LIMIT_MARGIN,
     SyntheticTrial,
-    dlc_like_detections,
     gallop_trajectory,
+    render_trajectory,
     virtual_rig,
 )
 from wildmotion.trial import ContactWindow
@@ -937,9 +937,7 @@ def make_kinetic_synthetic_trial(
     )
     index = margin + step * np.arange(n_frames)
     q = sim.q[index]
-    positions = marker_positions(skeleton, q, params)
-    rig = virtual_rig(positions.reshape(-1, 3).mean(axis=0), n_cameras=n_cameras, seed=seed)
-    detections, likelihood = dlc_like_detections(rig, positions, seed=seed + 1)
+    positions, rig, detections, likelihood = render_trajectory(skeleton, params, q, n_cameras, seed)
     weight = params.total_mass * skeleton.gravity
     stride = int(round(sim_fps / 4.0))
     inner = sim.grf[1 : 1 + stride, :, 2]
