@@ -51,7 +51,7 @@ def test_non_convergence_writes_nothing(tmp_path):
 
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path):
-    result = runner.invoke(app, ["demo", "--out", str(tmp_path)])
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--no-kinetics"])
     assert result.exit_code == 0, result.output
     assert "MPE against the truth" in result.output
     from wildmotion.evaluation import mpe
@@ -60,6 +60,28 @@ def test_demo_end_to_end(tmp_path):
     truth = np.load(tmp_path / "trial" / "truth" / "truth.npz")
     assert mpe(ds["position"].to_numpy(), truth["positions"]) <= 10.0
     assert ds.attrs["success"] and ds.attrs["method"] == "fte"
+
+
+@pytest.mark.slow
+def test_kinetic_demo_end_to_end(tmp_path):
+    # a coarse (200 Hz) simulation keeps this test short; the 1 kHz truth is checked in
+    # test_synthetic_kinetics.py
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--sim-fps", "200"])
+    assert result.exit_code == 0, result.output
+    assert "vertical GRF RMSE" in result.output and "kfte-freeform" in result.output
+    truth = np.load(tmp_path / "kinetic_trial" / "truth" / "kinetics.npz")
+    for method in ("kfte-sinusoidal", "kfte-freeform"):
+        ds = read_estimate(tmp_path / f"estimate_{method}.nc")
+        assert ds.attrs["success"] and ds.attrs["method"] == method
+        # the estimate covers the truth's frames; GRF in N, NaN only at the two end frames
+        assert list(ds["frame"].values) == list(truth["frames"])
+        assert np.isnan(ds["grf"].values[[0, -1]]).all()
+        assert np.isfinite(ds["grf"].values[1:-1]).all()
+    ds = read_estimate(tmp_path / "estimate_kfte-freeform.nc")
+    inner = slice(1, -1)
+    err = ds["grf"].values[inner, :, 2] - truth["grf_N"][inner, :, 2]
+    peak = truth["grf_N"][..., 2].max()
+    assert np.sqrt(np.mean(err**2)) / peak <= 0.10
 
 
 @pytest.mark.slow

@@ -224,6 +224,18 @@ def test_fine_trial_truth_is_physical(skeleton, fine):
     )
 
 
+#: Bounds asserted on the default 1 kHz trial (seed 0). Freeform meets the acceptance targets
+#: (vertical GRF RMSE <= 10 % of peak, torque RMSE <= 15 % of each group's peak, MPE <= 10 mm;
+#: measured 5.1 %, 6.5 / 6.5 / 6.5 %, 5.2 mm). The sinusoidal prior holds the GRF within
+#: +-20 % of half-sines whose peaks come from real cheetahs' speed regressions; this
+#: gallop's forelimbs peak at 1.2-1.3 body weights where the regression says 1.9-2.05, so its
+#: torques and kinematics miss the targets (measured 8.8 %, 20 / 22 / 15 %, 12.8 mm).
+KINETIC_BOUNDS = {
+    "kfte-freeform": {"grf": 10.0, "torque": 15.0, "mpe": 10.0},
+    "kfte-sinusoidal": {"grf": 10.0, "torque": 30.0, "mpe": 15.0},
+}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["kfte-freeform", "kfte-sinusoidal"])
 def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path):
@@ -234,9 +246,9 @@ def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path)
     estimate = fit_trial(trial, skeleton, method)
     errors = kinetic_errors(estimate, fine)
     print(method, {k: round(v, 2) for k, v in errors.items()})
-    # sanity bounds only; the acceptance targets (GRF <= 10 % of peak, torque <= 15 % of each
-    # group's peak, MPE <= 10 mm) are reported, not asserted
-    assert errors["mpe_mm"] < 25.0
-    assert errors["grf_z_rmse_pct_peak"] < 30.0
+    bounds = KINETIC_BOUNDS[method]
+    assert errors["mpe_mm"] <= bounds["mpe"]
+    assert errors["grf_z_rmse_pct_peak"] <= bounds["grf"]
     for group in JOINT_GROUPS:
-        assert errors[f"torque_rmse_pct_{group}"] < 50.0
+        assert errors[f"torque_rmse_pct_{group}"] <= bounds["torque"]
+    assert errors["vertical_impulse_ratio"] == pytest.approx(1.0, abs=0.15)

@@ -12,7 +12,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import contextlib  # noqa: E402
 import logging  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Annotated  # noqa: E402
+from typing import TYPE_CHECKING, Annotated  # noqa: E402
 
 import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
@@ -21,8 +21,12 @@ from rich.table import Table  # noqa: E402
 
 from wildmotion.errors import WildmotionError  # noqa: E402
 
+if TYPE_CHECKING:
+    from wildmotion.demo import KineticDemoResult
+
 app = typer.Typer(
-    help="wildmotion: 3D kinematics of animals from multi-camera 2D keypoints.",
+    help="wildmotion: 3D kinematics, joint torques and ground reaction forces of animals from "
+    "multi-camera 2D keypoints.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -241,11 +245,30 @@ def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path(
         "wildmotion-demo"
     ),
-    seed: Annotated[int, typer.Option(help="Random seed of the synthetic trial.")] = 0,
+    seed: Annotated[int, typer.Option(help="Random seed of the synthetic trials.")] = 0,
+    kinetics: Annotated[
+        bool,
+        typer.Option(
+            help="Also simulate a gallop with true joint torques and GRF and check both K-FTE "
+            "methods against it (about 1.5 min more)."
+        ),
+    ] = True,
+    sim_fps: Annotated[
+        float,
+        typer.Option(
+            help="Rate (Hz) of the predictive simulation of the kinetic truth; a multiple of "
+            "the 200 Hz cameras (200 is faster, coarser)."
+        ),
+    ] = 1000.0,
 ) -> None:
-    """Run the embedded example: synthetic gallop -> fit -> accuracy against the known truth."""
+    """Run the embedded example: synthetic gallops -> fit -> accuracy against the known truth.
+
+    The kinematic part fits the FTE to a synthetic gallop seen by 4 virtual cameras; the
+    kinetic part fits both K-FTE methods to a physically consistent gallop and prints their
+    GRF, torque and position errors.
+    """
     _setup_logging(False)
-    from wildmotion.demo import run_demo
+    from wildmotion.demo import run_demo, run_kinetic_demo
 
     with console.status("starting", spinner="dots") as status:
         result = run_demo(out, seed=seed, step=lambda text: status.update(text))
@@ -274,6 +297,39 @@ def demo(
     console.print(
         f"trial folder: [bold]{result.trial_folder}[/], estimate: [bold]{result.estimate_path}[/]"
     )
+    if not kinetics:
+        return
+    with console.status("starting", spinner="dots") as status:
+        kin = run_kinetic_demo(
+            out, seed=seed, sim_fps=sim_fps, step=lambda text: status.update(text)
+        )
+    _print_kinetic_demo(kin, sim_fps)
+
+
+def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:
+    methods = list(kin.errors)
+    table = Table(
+        title=f"wildmotion demo, kinetics: gallop simulated at {sim_fps:g} Hz "
+        f"({kin.timings['generate_s']:.0f} s), 4 cameras at 200 Hz, errors against the truth"
+    )
+    table.add_column("quantity")
+    for method in methods:
+        table.add_column(method, justify="right")
+    rows = [
+        ("vertical GRF RMSE (% of peak)", "grf_z_rmse_pct_peak", "{:.1f}"),
+        ("GRF RMSE, all components (% of peak)", "grf_rmse_pct_peak", "{:.1f}"),
+        ("vertical impulse, estimate / truth", "vertical_impulse_ratio", "{:.2f}"),
+        ("shoulder/hip torque RMSE (% of peak)", "torque_rmse_pct_shoulder_hip", "{:.1f}"),
+        ("knee torque RMSE (% of peak)", "torque_rmse_pct_knee", "{:.1f}"),
+        ("ankle torque RMSE (% of peak)", "torque_rmse_pct_ankle", "{:.1f}"),
+        ("MPE against the truth (mm)", "mpe_mm", "{:.1f}"),
+    ]
+    for label, key, fmt in rows:
+        table.add_row(label, *[fmt.format(kin.errors[m][key]) for m in methods])
+    table.add_row("fit total (s)", *[f"{kin.timings[f'fit_s_{m}']:.1f}" for m in methods])
+    console.print(table)
+    paths = ", ".join(str(p) for p in kin.estimate_paths.values())
+    console.print(f"kinetic trial folder: [bold]{kin.trial_folder}[/], estimates: [bold]{paths}[/]")
 
 
 @app.command()

@@ -1,4 +1,8 @@
-"""The embedded example: a synthetic trial with known truth, fitted and evaluated end to end."""
+"""The embedded example: synthetic trials with known truth, fitted and evaluated end to end.
+
+:func:`run_demo` checks the kinematics (FTE) on a synthetic gallop; :func:`run_kinetic_demo`
+checks the joint torques and GRF of both K-FTE methods on a physically consistent one.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,11 @@ from wildmotion.io.trial_writer import write_synthetic_trial
 from wildmotion.pipeline import fit_trial
 from wildmotion.skeleton.spec import load_skeleton
 from wildmotion.synthetic import make_synthetic_trial
+from wildmotion.synthetic_kinetics import (
+    kinetic_errors,
+    make_kinetic_synthetic_trial,
+    write_kinetic_synthetic_trial,
+)
 from wildmotion.trial import load_trial
 
 
@@ -82,3 +91,77 @@ def run_demo(
         solve_s=estimate.attrs["solve_time_s"],
     )
     return DemoResult(folder, path, estimate, report, timings)
+
+
+#: The K-FTE methods the kinetic demo compares.
+KINETIC_METHODS = ("kfte-sinusoidal", "kfte-freeform")
+
+
+@dataclass
+class KineticDemoResult:
+    """What the kinetic demo produced and measured.
+
+    Attributes
+    ----------
+    trial_folder : pathlib.Path
+        The synthetic trial, with its kinetic truth in ``truth/kinetics.npz``.
+    estimate_paths : dict of str to pathlib.Path
+        ``estimate.nc`` of each method.
+    errors : dict of str to dict
+        Errors of each method against the truth (see
+        :func:`wildmotion.synthetic_kinetics.kinetic_errors`).
+    timings : dict of str to float
+        ``generate_s`` and ``fit_s_<method>`` wall times (s).
+    """
+
+    trial_folder: Path
+    estimate_paths: dict[str, Path]
+    errors: dict[str, dict[str, float]]
+    timings: dict[str, float]
+
+
+def run_kinetic_demo(
+    out: Path,
+    seed: int = 0,
+    sim_fps: float = 1000.0,
+    step: Callable[[str], None] | None = None,
+) -> KineticDemoResult:
+    """Simulate a gallop with true torques and GRF, fit it with both K-FTE methods, compare.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        Output folder: ``kinetic_trial/`` and ``estimate_<method>.nc`` for each method.
+    seed : int
+        Random seed of the gallop, rig and detection noise.
+    sim_fps : float
+        Rate (Hz) of the predictive simulation that makes the truth (a multiple of the
+        200 Hz cameras; 1000 Hz takes about 45 s, 200 Hz about 15 s).
+    step : callable, optional
+        Called with a short description as each stage starts (for progress display).
+
+    Returns
+    -------
+    KineticDemoResult
+        Paths, errors against the truth and timings.
+    """
+    step = step or (lambda _: None)
+    skeleton = load_skeleton("cheetah")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    step(f"simulating a physically consistent gallop at {sim_fps:g} Hz (true torques and GRF)")
+    synthetic = make_kinetic_synthetic_trial(seed=seed, sim_fps=sim_fps)
+    folder = write_kinetic_synthetic_trial(synthetic, Path(out) / "kinetic_trial")
+    timings["generate_s"] = time.perf_counter() - t0
+    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+    paths: dict[str, Path] = {}
+    errors: dict[str, dict[str, float]] = {}
+    for method in KINETIC_METHODS:
+        step(f"fitting {method} (FTE, then K-FTE)")
+        t0 = time.perf_counter()
+        estimate = fit_trial(trial, skeleton, method)
+        timings[f"fit_s_{method}"] = time.perf_counter() - t0
+        paths[method] = Path(out) / f"estimate_{method}.nc"
+        write_estimate(estimate, paths[method])
+        errors[method] = kinetic_errors(estimate, synthetic)
+    return KineticDemoResult(folder, paths, errors, timings)

@@ -82,7 +82,9 @@ class KfteOptions:
         Weight of the squared dynamics slack (base rows, body weights).
     grf_rate_weight : float
         Weight of the squared frame-to-frame change of the GRF (body weights): forces rise and
-        fall smoothly, as force plates show, instead of absorbing marker noise as spikes.
+        fall smoothly, as force plates show, instead of absorbing marker noise as spikes. Too
+        large a weight biases the impulse low (100 underestimated the vertical impulse of a
+        synthetic gallop by 37 %; 10 by 3 %).
     motion_prior_weight : float
         Multiplier of the kinematic constant-acceleration prior.
     fte : FteOptions
@@ -97,7 +99,7 @@ class KfteOptions:
     max_grf_bw: float = 5.0
     torque_weight: float = 1.0
     slack_weight: float = 1e4
-    grf_rate_weight: float = 100.0
+    grf_rate_weight: float = 10.0
     motion_prior_weight: float = 0.1
     max_iter: int = 1000
     tol: float = 1e-6
