@@ -254,6 +254,70 @@ def test_pose_difference():
     assert angle == pytest.approx(90.0) and dist == pytest.approx(2.0)
 
 
+def _skeleton_and_params(synthetic):
+    from wildmotion.skeleton.spec import load_skeleton
+
+    skeleton = load_skeleton(synthetic.skeleton)
+    return skeleton, skeleton.parameters(synthetic.subject)
+
+
+def test_cayley_rotation_is_a_rotation():
+    from wildmotion.calibration.geometry import rotation_angle_deg
+    from wildmotion.calibration.trajectory import cayley_rotation
+
+    a = np.array([0.1, -0.2, 0.3])
+    rot = cayley_rotation(a)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(rot) == pytest.approx(1.0)
+    angle = rotation_angle_deg(rot, np.eye(3))
+    assert angle == pytest.approx(np.degrees(2 * np.arctan(np.linalg.norm(a))))
+    np.testing.assert_allclose(rot @ a, a, atol=1e-12)  # a is the axis
+    np.testing.assert_array_equal(cayley_rotation(np.zeros(3)), np.eye(3))
+
+
+@pytest.mark.slow
+def test_trajectory_refinement_returns_a_perturbed_camera_to_the_truth(synthetic):
+    from wildmotion.calibration.trajectory import cayley_rotation, refine_with_trajectory
+
+    skeleton, params = _skeleton_and_params(synthetic)
+    det, lik = dlc_like_detections(
+        synthetic.rig, synthetic.positions_true, noise_px=0.5, outlier_fraction=0.0,
+        missing_fraction=0.0, seed=2,
+    )  # fmt: skip
+    true = synthetic.rig["cam3"]
+    # within the robust loss's reach (it is flat beyond 20 sigma): start from about 1 deg, 0.1 m
+    rot = cayley_rotation(np.array([0.006, -0.004, 0.003])) @ true.rotation
+    start = replace(true, rotation=rot, translation=-rot @ (true.center + [0.06, -0.06, 0.04]))
+    rig = CameraRig([start if c.name == "cam3" else c for c in synthetic.rig.cameras])
+    assert pose_difference(start, true)[0] > 0.8
+    out, ref = refine_with_trajectory(
+        skeleton, params, rig, det, lik, synthetic.fps, ["cam3"], q0=synthetic.q_true
+    )
+    angle, dist = pose_difference(out["cam3"], true)
+    # measured 0.23 deg, 0.026 m; the motion prior alone leaves 0.13 deg with exact detections
+    # (the synthetic gallop is not exactly constant-acceleration)
+    assert angle < 0.4 and dist < 0.05, (angle, dist)
+    assert ref.median_px["cam3"] < 1.0 < ref.initial_median_px["cam3"]
+    assert ref.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    for name in ("cam1", "cam2", "cam4"):
+        assert out[name] is rig[name]
+    assert ref.positions.shape == synthetic.positions_true.shape
+    assert any("cam3" in line for line in ref.lines())
+
+
+def test_trajectory_refinement_checks_its_arguments(synthetic):
+    from wildmotion.calibration.trajectory import refine_with_trajectory
+
+    skeleton, params = _skeleton_and_params(synthetic)
+    args = (skeleton, params, synthetic.rig, synthetic.detections, synthetic.likelihood, 200.0)
+    with pytest.raises(CalibrationError, match="must be among"):
+        refine_with_trajectory(*args, ["cam9"])
+    with pytest.raises(CalibrationError, match="at least one camera must stay fixed"):
+        refine_with_trajectory(*args, synthetic.rig.names)
+    with pytest.raises(CalibrationError, match="q0 must have shape"):
+        refine_with_trajectory(*args, ["cam1"], q0=np.zeros((3, 3)))
+
+
 # --------------------------------------------------------------------------- command line
 
 
@@ -281,6 +345,23 @@ def test_cli_recovers_and_writes_the_full_rig(tmp_path, trial_folder, synthetic)
         assert angle < 1.0 and dist < 0.15
 
 
+@pytest.mark.slow
+def test_cli_trajectory_method(tmp_path, trial_folder, synthetic):
+    out = tmp_path / "rig.toml"
+    result = runner.invoke(
+        calibrate_app,
+        [
+            "from-animal", str(trial_folder), "--cameras", "cam3", "--out", str(out),
+            "--method", "trajectory",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "trajectory refinement" in text and "median reprojection error" in text
+    angle, dist = pose_difference(read_calibration(out)["cam3"], synthetic.rig["cam3"])
+    assert angle < 1.0 and dist < 0.15
+
+
 def test_cli_errors(tmp_path, trial_folder):
     result = runner.invoke(
         calibrate_app,
@@ -299,6 +380,14 @@ def test_cli_errors(tmp_path, trial_folder):
         ["from-animal", str(trial_folder), "--cameras", "cam3", "--out", str(tmp_path / "a.txt")],
     )
     assert result.exit_code == 2
+    result = runner.invoke(
+        calibrate_app,
+        [
+            "from-animal", str(trial_folder), "--cameras", "cam3", "--out",
+            str(tmp_path / "a.toml"), "--method", "magic",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 2 and "--method" in result.output
 
 
 # --------------------------------------------------------------------------- shared data
@@ -346,16 +435,90 @@ def test_kinetic_recovery_runs(kinetic_recovery):
         assert rec.median_px < 10
 
 
+@pytest.fixture(scope="module")
+def kinetic_trajectory(kinetic_recovery):
+    """The far-side cameras of the kinetic trial refined jointly with the full trajectory."""
+    from wildmotion.calibration.trajectory import refine_with_trajectory
+    from wildmotion.skeleton.spec import load_skeleton
+
+    trial, rig, _ = kinetic_recovery
+    skeleton = load_skeleton("cheetah")
+    out, refinement = refine_with_trajectory(
+        skeleton,
+        skeleton.parameters(trial.subject),
+        rig,
+        trial.keypoints.values,
+        trial.likelihood.values,
+        trial.fps,
+        ["cam3", "cam4"],
+    )
+    return trial, out, refinement
+
+
+def _pooled_median_px(rig, positions, trial) -> float:
+    uv = rig.project(positions).transpose(1, 0, 2, 3)
+    err = np.linalg.norm(uv - trial.keypoints.values, axis=-1)
+    used = (trial.likelihood.values > 0.5) & np.isfinite(err)
+    return float(np.median(err[used]))
+
+
+@pytest.mark.slow
+def test_kinetic_trajectory_refinement_fits_better_and_moves_towards_the_calibration(
+    kinetic_recovery, kinetic_trajectory
+):
+    trial, bundle_rig, _ = kinetic_recovery
+    _, rig, refinement = kinetic_trajectory
+    assert refinement.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    for name in ("cam3", "cam4"):
+        before = pose_difference(bundle_rig[name], trial.rig[name])
+        after = pose_difference(rig[name], trial.rig[name])
+        # measured: cam3 21.3 -> 12.3 deg, 6.1 -> 3.6 m; cam4 34.1 -> 15.5 deg, 9.9 -> 4.8 m
+        assert after[0] < 0.75 * before[0] and after[1] < 0.75 * before[1], name
+        assert refinement.median_px[name] < 30
+    # the recovered far cameras with their trajectory fit the detections better than the
+    # reference FTE does with the shared calibration (measured 10.6 vs 10.9 px)
+    ref = np.load(SHARED / KINETIC / "reference" / "fte.npz")
+    ours = _pooled_median_px(rig, refinement.positions, trial)
+    theirs = _pooled_median_px(trial.rig, ref["positions"], trial)
+    assert ours < theirs
+
+
+@pytest.mark.slow
+def test_shared_far_side_poses_are_not_the_best_fit_of_the_trials_own_detections():
+    """Why the kinetic tolerance is out of reach: even on the reference's own 3D solution
+    (computed with the shared cameras), a robust pose-only fit of a far-side camera to its
+    detections moves it many degrees from the shared pose, so the trial's keypoints do not
+    single out that pose."""
+    from wildmotion.calibration.from_animal import _refine_pose
+    from wildmotion.calibration.geometry import rodrigues, rotation_vector
+
+    trial = _load(KINETIC)
+    ref = np.load(SHARED / KINETIC / "reference" / "fte.npz")
+    for name, least in (("cam3", 5.0), ("cam4", 20.0)):  # measured 11.1 and 37.4 deg
+        c = trial.rig.names.index(name)
+        cam = trial.rig[name]
+        det = trial.keypoints.values[:, c]
+        sel = (trial.likelihood.values[:, c] > 0.5) & np.isfinite(det).all(-1)
+        rvec, tvec, _ = _refine_pose(
+            cam, ref["positions"][sel], det[sel], rotation_vector(cam.rotation),
+            cam.translation, "soft_l1", 7.0, 1e9, 1e9, rounds=1,
+        )  # fmt: skip
+        best = replace(cam, rotation=rodrigues(rvec), translation=tvec)
+        assert pose_difference(best, cam)[0] > least, name
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="issue tolerance (1 deg, 0.3 m) not met: the far-side telephoto cameras' rotation "
-    "about the animal (traded against their position) is weakly determined by the keypoints; "
-    "measured on this trial 21.3 deg / 6.1 m (cam3) and 34.1 deg / 9.9 m (cam4) from the "
-    "shared calibration",
+    reason="issue tolerance (1 deg, 0.3 m) not met, and out of reach from the trial's own "
+    "keypoints: the shared far-side poses are not the best fit of the detections even on the "
+    "reference 3D solution (see test_shared_far_side_poses_are_not_the_best_fit_...). "
+    "Measured on this trial: bundle adjustment 21.3 deg / 6.1 m (cam3), 34.1 deg / 9.9 m "
+    "(cam4); refined with the trajectory 12.3 deg / 3.6 m (cam3), 15.5 deg / 4.8 m (cam4); "
+    "other trials 2.3-19.2 deg, 1.0-6.0 m",
 )
-def test_kinetic_far_side_cameras_within_issue_tolerance(kinetic_recovery):
-    trial, rig, _ = kinetic_recovery
+def test_kinetic_far_side_cameras_within_issue_tolerance(kinetic_trajectory):
+    trial, rig, _ = kinetic_trajectory
     for name in ("cam3", "cam4"):
         angle, dist = pose_difference(rig[name], trial.rig[name])
         assert angle < 1.0 and dist < 0.3, f"{name}: {angle:.2f} deg, {dist:.3f} m"
@@ -382,8 +545,10 @@ def test_acinoset_recovery_fits_the_detections(acinoset_recovery):
 @pytest.mark.xfail(
     strict=True,
     reason="issue tolerance (0.5 deg, 5 cm) not met with DeepLabCut-quality detections: "
-    "measured 0.96 deg / 0.175 m for cam3 of this trial (0.96-7.3 deg, 0.04-0.68 m over 18 "
-    "AcinoSet cases)",
+    "measured 0.96 deg / 0.175 m for cam3 of this trial by bundle adjustment (2.2 deg / 0.31 m "
+    "refined with the trajectory); over 18 AcinoSet cases (3 trials x 6 cameras) 0.96-7.3 deg, "
+    "0.04-0.68 m (median 2.2 deg); a pose-only fit to the reference 3D solution itself lands "
+    "0.3-9 deg from the board calibration",
 )
 def test_acinoset_camera_within_issue_tolerance(acinoset_recovery):
     trial, rig, _ = acinoset_recovery

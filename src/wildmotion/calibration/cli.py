@@ -8,6 +8,8 @@ TOML files; next to each, ``<name>.observations.npz`` keeps the board observatio
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import shutil
 from pathlib import Path
 from typing import Annotated
@@ -27,6 +29,7 @@ calibrate_app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 console = Console()
+log = logging.getLogger(__name__)
 
 #: Failed frames listed in full before the rest are counted.
 MAX_LISTED = 20
@@ -359,11 +362,26 @@ def from_animal(
             help="Refuse a camera whose orientation standard deviation exceeds this (degrees)."
         ),
     ] = 5.0,
+    method: Annotated[
+        str,
+        typer.Option(
+            help="bundle: PnP, then a robust bundle adjustment with free 3D keypoints. "
+            "trajectory: then also refine the poses jointly with the full-trajectory "
+            "estimation (rigid skeleton, smooth motion; FTE cost over all cameras); slower "
+            "(about 10-30 s more) and not better on the shared data (see the README)."
+        ),
+    ] = "bundle",
+    verbose: Annotated[
+        bool,
+        typer.Option("--verbose", "-v", help="Log each step (and the IPOPT log for trajectory)."),
+    ] = False,
 ) -> None:
     """Recover camera poses (and focal lengths) from the animal's 2D detections.
 
     The other cameras stay fixed: the keypoints are triangulated from them, each camera to
-    recover is placed by PnP, then its pose is adjusted jointly with the 3D keypoints.
+    recover is placed by PnP, then its pose is adjusted jointly with the 3D keypoints
+    (--method bundle), and optionally with the skeleton's full trajectory (--method
+    trajectory).
     """
     from wildmotion.calibration.from_animal import (
         pose_difference,
@@ -383,13 +401,30 @@ def from_animal(
         raise typer.BadParameter(
             f"--likelihood-threshold must be in [0, 1), got {likelihood_threshold}"
         )
+    if verbose:
+        from rich.logging import RichHandler
+
+        logging.basicConfig(
+            level=logging.INFO,
+            format="%(message)s",
+            handlers=[RichHandler(console=console, show_path=False)],
+            force=True,
+        )
+    if method not in ("bundle", "trajectory"):
+        raise typer.BadParameter(f"--method must be bundle or trajectory, got {method!r}")
     names = [c.strip() for c in cameras.split(",") if c.strip()]
     if not names:
         raise typer.BadParameter("--cameras needs at least one camera name, e.g. cam3,cam4")
     try:
         skeleton = load_skeleton(model)
         trial = load_trial(trial_dir, skeleton.marker_names, likelihood_threshold)
-        with console.status("recovering " + ", ".join(names), spinner="dots"):
+        status = (
+            console.status("recovering " + ", ".join(names), spinner="dots")
+            if not verbose
+            else contextlib.nullcontext()
+        )
+        with status:
+            log.info("bundle adjustment of %s from the animal's keypoints", ", ".join(names))
             rig, summary = recover_cameras(
                 trial.rig,
                 trial.keypoints.to_numpy(),
@@ -402,15 +437,34 @@ def from_animal(
                 f_scale=f_scale,
                 max_rotation_sd_deg=max_rotation_sd,
             )
+            refinement = None
+            if method == "trajectory":
+                from wildmotion.calibration.trajectory import refine_with_trajectory
+                from wildmotion.estimation.fte import FteOptions
+
+                log.info("refining jointly with the full trajectory")
+                rig, refinement = refine_with_trajectory(
+                    skeleton,
+                    skeleton.parameters(trial.subject),
+                    rig,
+                    trial.keypoints.to_numpy(),
+                    trial.likelihood.to_numpy(),
+                    trial.fps,
+                    names,
+                    options=FteOptions(likelihood_threshold=likelihood_threshold),
+                    estimate_focal=estimate_focal,
+                    verbose=verbose,
+                )
         write_calibration(rig, out)
     except WildmotionError as err:
         _fail(err)
-    for line in summary.lines():
+    for line in summary.lines() + (refinement.lines() if refinement is not None else []):
         console.print(line)
     table = Table(title=f"recovered cameras: difference from the calibration of {trial.name}")
     columns = ["camera", "rotation (deg)", "position (m)"]
     columns += ["fx (px)", "given fx (px)"] if estimate_focal else []
     columns += ["inliers", "median (px)", "RMS (px)"]
+    columns += ["trajectory median (px)"] if refinement is not None else []
     for col in columns:
         table.add_column(col, justify="left" if col == "camera" else "right")
     for name in names:
@@ -419,7 +473,11 @@ def from_animal(
         row = [name, f"{angle:.3f}", f"{dist:.3f}"]
         if estimate_focal:
             row += [f"{rec.focal_px:.1f}", f"{trial.rig[name].matrix[0, 0]:.1f}"]
+        if estimate_focal and refinement is not None:
+            row[3] = f"{refinement.focal_px[name]:.1f}"
         row += [f"{rec.inliers}/{rec.observations}", f"{rec.median_px:.2f}", f"{rec.rms_px:.2f}"]
+        if refinement is not None:
+            row.append(f"{refinement.median_px[name]:.2f}")
         table.add_row(*row)
     console.print(table)
     console.print(f"wrote [bold]{out}[/] (all {len(rig)} cameras, {len(names)} recovered)")

@@ -457,3 +457,58 @@ def fit_fte(
         ik_stats=ik_stats,
         timings=timings,
     )
+
+
+# --------------------------------------------------------------------------- public helpers
+# Pieces of the FTE cost for other trajectory NLPs (e.g. cameras recovered jointly with the
+# trajectory in :mod:`wildmotion.calibration.trajectory`); fit_fte itself is unchanged.
+
+
+def prior_weights(skeleton: Skeleton, options: FteOptions) -> np.ndarray:
+    """Weights of the motion prior then of the pose prior, ``(2 n_dof,)`` (1/sd, 0 if unused).
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Body model (``motion_sd`` and ``pose_sd``).
+    options : FteOptions
+        Its ``motion_prior_weight`` and ``pose_prior_weight`` scale the two priors.
+
+    Returns
+    -------
+    numpy.ndarray
+        The values :func:`fit_fte` uses.
+    """
+    return np.concatenate(
+        [
+            _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),
+            _inverse_sd(skeleton.pose_sd, options.pose_prior_weight),
+        ]
+    )
+
+
+def prior_cost(qmat: ca.MX, weights: np.ndarray, fps: float) -> ca.MX:
+    """FTE motion and pose prior of the coordinates ``qmat`` ``(n_dof, N)``.
+
+    Parameters
+    ----------
+    qmat : casadi.MX
+        Coordinates, one column per frame.
+    weights : numpy.ndarray
+        ``(2 n_dof,)`` from :func:`prior_weights`.
+    fps : float
+        Frame rate (Hz).
+
+    Returns
+    -------
+    casadi.MX
+        The constant-acceleration prior plus the zero-mean pose prior, as in :func:`fit_fte`.
+    """
+    n = qmat.shape[0]
+    w = np.asarray(weights, dtype=float)
+    return _prior_cost(qmat, ca.DM(w[:n]), ca.DM(w[n:]), fps)
+
+
+def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
+    """The IPOPT settings of :func:`fit_fte` (``nlpsol`` options)."""
+    return _ipopt_options(max_iter, tol, verbose)

@@ -1,0 +1,344 @@
+"""Refine recovered cameras jointly with the animal's full trajectory (the paper's approach).
+
+:func:`refine_with_trajectory` solves one CasADi/IPOPT problem whose decision variables are the
+skeleton coordinates of every frame and the pose (and optionally the focal length) of each
+camera to recover, with the kinematic FTE cost: the robust reprojection term over all cameras
+(:func:`wildmotion.estimation.fte.reprojection_cost_function`) plus the FTE motion and pose
+priors. The known cameras are fixed, so the world frame and scale stay theirs. The 3D keypoints
+are thereby tied to a rigid multibody skeleton with constant segment lengths moving smoothly,
+instead of being free per frame as in the bundle adjustment of
+:func:`wildmotion.calibration.from_animal.recover_cameras`, which gives the starting poses.
+
+Each recovered camera's orientation is ``cayley(a) @ R0`` (``a`` a Gibbs vector, 0 at the start,
+smooth everywhere) and its centre is a variable, so that ``t = -R c``; the focal length is
+``f0 exp(s)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+
+from wildmotion.calibration.errors import CalibrationError
+from wildmotion.cameras import CameraRig
+from wildmotion.errors import SolverError
+from wildmotion.estimation.fte import (
+    FteOptions,
+    coordinate_bounds,
+    fit_fte,
+    ipopt_options,
+    prior_cost,
+    prior_weights,
+    reprojection_cost_function,
+    reprojection_weights,
+)
+from wildmotion.skeleton.kinematics import marker_positions
+from wildmotion.skeleton.spec import SegmentParameters, Skeleton
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrajectoryRefinement:
+    """Outcome of :func:`refine_with_trajectory`.
+
+    Attributes
+    ----------
+    q : numpy.ndarray
+        ``(N, n_dof)`` skeleton coordinates at the solution.
+    positions : numpy.ndarray
+        ``(N, M, 3)`` marker positions (m) at the solution.
+    median_px : dict of str to float
+        Per camera, the median reprojection error (px) of its used detections at the solution.
+    initial_median_px : dict of str to float
+        The same at the start (starting cameras, initial trajectory).
+    focal_px : dict of str to float
+        Focal length ``fx`` (px) of each recovered camera.
+    status : str
+        IPOPT's return status.
+    iterations : int
+        IPOPT iterations.
+    objective : float
+        Final cost.
+    timings : dict of str to float
+        Seconds spent: ``initial_fte_s`` (FTE on the known cameras), ``build_s``, ``solve_s``.
+    """
+
+    q: np.ndarray
+    positions: np.ndarray
+    median_px: dict[str, float] = field(default_factory=dict)
+    initial_median_px: dict[str, float] = field(default_factory=dict)
+    focal_px: dict[str, float] = field(default_factory=dict)
+    status: str = ""
+    iterations: int = 0
+    objective: float = float("nan")
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        """A short human-readable summary."""
+        out = [
+            f"trajectory refinement: {self.status} in {self.iterations} IPOPT iterations, "
+            + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items())
+        ]
+        for name, med in self.median_px.items():
+            out.append(
+                f"{name}: median reprojection error {self.initial_median_px[name]:.2f} -> "
+                f"{med:.2f} px"
+            )
+        return out
+
+
+def _skew(a: ca.MX) -> ca.MX:
+    return ca.vertcat(
+        ca.horzcat(0, -a[2], a[1]), ca.horzcat(a[2], 0, -a[0]), ca.horzcat(-a[1], a[0], 0)
+    )
+
+
+def cayley_rotation(a: np.ndarray | ca.MX) -> np.ndarray | ca.MX:
+    """Rotation matrix of a Gibbs vector ``a`` (Cayley map; numpy or CasADi).
+
+    ``R = I + 2 / (1 + a.a) ([a]x + [a]x^2)``: a rotation by ``2 atan(|a|)`` about ``a``.
+    """
+    if isinstance(a, ca.MX | ca.SX):
+        s = _skew(a)
+        return ca.DM.eye(3) + 2.0 / (1 + ca.dot(a, a)) * (s + s @ s)
+    a = np.asarray(a, dtype=float)
+    s = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + 2.0 / (1 + a @ a) * (s + s @ s)
+
+
+def median_errors(
+    rig: CameraRig,
+    positions: np.ndarray,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    threshold: float = 0.5,
+) -> dict[str, float]:
+    """Median reprojection error (px) per camera of the detections above ``threshold``.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        Cameras, in the order of the view axis of ``detections``.
+    positions : numpy.ndarray
+        ``(N, M, 3)`` 3D keypoints (m).
+    detections : numpy.ndarray
+        ``(N, C, M, 2)`` pixels.
+    likelihood : numpy.ndarray
+        ``(N, C, M)`` confidences.
+    threshold : float
+        Detections with a likelihood above it count.
+
+    Returns
+    -------
+    dict of str to float
+        NaN for a camera without such detections.
+    """
+    uv = rig.project(positions).transpose(1, 0, 2, 3)
+    err = np.linalg.norm(uv - detections, axis=-1)
+    used = (likelihood > threshold) & np.isfinite(err)
+    return {
+        name: float(np.median(err[:, c][used[:, c]])) if used[:, c].any() else float("nan")
+        for c, name in enumerate(rig.names)
+    }
+
+
+def refine_with_trajectory(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    fps: float,
+    unknown: Sequence[str],
+    q0: np.ndarray | None = None,
+    options: FteOptions | None = None,
+    estimate_focal: bool = False,
+    max_iter: int = 500,
+    verbose: bool = False,
+) -> tuple[CameraRig, TrajectoryRefinement]:
+    """Refine the poses of ``unknown`` cameras jointly with the FTE of the whole trajectory.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Body model; ``detections`` are in its marker order.
+    params : SegmentParameters
+        The subject's segment dimensions.
+    rig : CameraRig
+        All cameras; the poses of the ``unknown`` ones are the starting point (e.g. from
+        :func:`~wildmotion.calibration.from_animal.recover_cameras`), the others stay fixed.
+    detections : numpy.ndarray
+        ``(N, C, M, 2)`` pixels, NaN where missing, synchronised across cameras.
+    likelihood : numpy.ndarray
+        ``(N, C, M)`` detection confidences.
+    fps : float
+        Frame rate (Hz).
+    unknown : sequence of str
+        Cameras to refine.
+    q0 : numpy.ndarray, optional
+        ``(N, n_dof)`` starting coordinates; default: the FTE of the known cameras alone.
+    options : FteOptions, optional
+        FTE cost options (loss thresholds, sigmas, camera weights, priors).
+    estimate_focal : bool
+        Also refine each unknown camera's focal length (aspect ratio kept).
+    max_iter : int
+        IPOPT iteration limit.
+    verbose : bool
+        Print IPOPT's per-iteration log.
+
+    Returns
+    -------
+    rig : CameraRig
+        The rig with the refined cameras.
+    refinement : TrajectoryRefinement
+        Trajectory, per-camera errors and solver statistics.
+
+    Raises
+    ------
+    CalibrationError
+        If a name is not a camera of the rig, no camera is fixed, or the shapes disagree.
+    SolverError
+        If IPOPT fails (neither converged nor stopped at an acceptable point).
+    """
+    options = options or FteOptions()
+    names = rig.names
+    unknown = list(unknown)
+    missing = [n for n in unknown if n not in names]
+    if missing or not unknown:
+        raise CalibrationError(f"cameras to refine {unknown} must be among the rig's {names}")
+    moving = [names.index(n) for n in unknown]
+    known = [i for i in range(len(names)) if i not in moving]
+    if not known:
+        raise CalibrationError("at least one camera must stay fixed to define the world frame")
+    detections = np.asarray(detections, dtype=float)
+    likelihood = np.asarray(likelihood, dtype=float)
+    n_frames, n_cam, n_mk, _ = detections.shape
+    if n_cam != len(rig) or likelihood.shape != detections.shape[:3]:
+        raise CalibrationError(
+            f"detections {detections.shape} and likelihood {likelihood.shape} do not match the "
+            f"{len(rig)} cameras"
+        )
+    timings: dict[str, float] = {}
+    if q0 is None:
+        t0 = time.perf_counter()
+        known_rig = CameraRig([rig[i] for i in known])
+        log.info("FTE of the known cameras %s", ", ".join(names[i] for i in known))
+        first = fit_fte(
+            skeleton,
+            params,
+            known_rig,
+            detections[:, known],
+            likelihood[:, known],
+            fps,
+            options,
+        )
+        q0 = first.q
+        timings["initial_fte_s"] = time.perf_counter() - t0
+    q0 = np.asarray(q0, dtype=float)
+    if q0.shape != (n_frames, skeleton.n_dof):
+        raise CalibrationError(f"q0 must have shape ({n_frames}, {skeleton.n_dof}), got {q0.shape}")
+
+    n_dof, n_mov = skeleton.n_dof, len(moving)
+    qmat = ca.MX.sym("Q", n_dof, n_frames)
+    gibbs = ca.MX.sym("a", 3, n_mov)
+    centre = ca.MX.sym("c", 3, n_mov)
+    log_focal = ca.MX.sym("s", 1, n_mov)
+    base = rig.params().T  # (N_CAMERA_PARAMS, C)
+    columns = []
+    for c in range(n_cam):
+        if c not in moving:
+            columns.append(ca.DM(base[:, c]))
+            continue
+        j = moving.index(c)
+        rot = cayley_rotation(gibbs[:, j]) @ ca.DM(rig[c].rotation)
+        head = ca.DM(base[:9, c])
+        if estimate_focal:
+            scale = ca.exp(log_focal[0, j])
+            head = ca.vertcat(head[0] * scale, head[1] * scale, head[2:])
+        columns.append(ca.vertcat(head, ca.reshape(rot.T, 9, 1), -rot @ centre[:, j]))
+    cams = ca.horzcat(*columns)
+    weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
+    y = np.where(weights[..., None] > 0, detections, 0.0).reshape(-1, 2).T
+    per_frame = reprojection_cost_function(skeleton, rig.models, options.loss_thresholds)
+    reproj = per_frame.map(n_frames, "serial")(
+        qmat,
+        cams,
+        ca.DM(y),
+        ca.DM(weights.reshape(1, -1)),
+        ca.DM(params.length),
+        ca.DM(params.radius),
+    )
+    cost = ca.sum2(reproj) + prior_cost(qmat, prior_weights(skeleton, options), fps)
+    parts = [ca.vec(qmat), ca.vec(gibbs), ca.vec(centre)]
+    if estimate_focal:
+        parts.append(ca.vec(log_focal))
+    n_extra = (7 if estimate_focal else 6) * n_mov
+    lbq, ubq = coordinate_bounds(skeleton, n_frames)
+    lbx = np.concatenate([lbq, np.full(n_extra, -1e20)])
+    ubx = np.concatenate([ubq, np.full(n_extra, 1e20)])
+    centres = np.stack([rig[c].center for c in moving], axis=1)
+    x0 = np.concatenate(
+        [q0.ravel(), np.zeros(3 * n_mov), centres.ravel("F")]
+        + ([np.zeros(n_mov)] if estimate_focal else [])
+    )
+    t0 = time.perf_counter()
+    solver = ca.nlpsol(
+        "camera_trajectory",
+        "ipopt",
+        {"x": ca.vertcat(*parts), "f": cost},
+        ipopt_options(max_iter, options.tol, verbose),
+    )
+    timings["build_s"] = time.perf_counter() - t0
+    log.info("joint trajectory and camera NLP: %d variables", x0.size)
+    t0 = time.perf_counter()
+    sol = solver(x0=x0, lbx=lbx, ubx=ubx)
+    timings["solve_s"] = time.perf_counter() - t0
+    stats = solver.stats()
+    status = str(stats.get("return_status", "unknown"))
+    if not (stats.get("success", False) or status == "Solved_To_Acceptable_Level"):
+        raise SolverError(
+            f"camera and trajectory refinement did not converge: IPOPT returned {status} after "
+            f"{stats.get('iter_count', -1)} iterations"
+        )
+    x = np.asarray(sol["x"]).ravel()
+    q = x[: n_dof * n_frames].reshape(n_frames, n_dof)
+    rest = x[n_dof * n_frames :]
+    a = rest[: 3 * n_mov].reshape(n_mov, 3)
+    c_out = rest[3 * n_mov : 6 * n_mov].reshape(n_mov, 3)
+    out = list(rig.cameras)
+    focal: dict[str, float] = {}
+    for j, c in enumerate(moving):
+        rot = cayley_rotation(a[j]) @ rig[c].rotation
+        matrix = rig[c].matrix.copy()
+        if estimate_focal:
+            scale = float(np.exp(rest[6 * n_mov + j]))
+            matrix[0, 0] *= scale
+            matrix[1, 1] *= scale
+        out[c] = replace(rig[c], rotation=rot, translation=-rot @ c_out[j], matrix=matrix)
+        focal[names[c]] = float(matrix[0, 0])
+    new_rig = CameraRig(out)
+    positions = marker_positions(skeleton, q, params)
+    threshold = options.likelihood_threshold
+    before = median_errors(
+        rig, marker_positions(skeleton, q0, params), detections, likelihood, threshold
+    )
+    after = median_errors(new_rig, positions, detections, likelihood, threshold)
+    result = TrajectoryRefinement(
+        q=q,
+        positions=positions,
+        median_px={n: after[n] for n in unknown},
+        initial_median_px={n: before[n] for n in unknown},
+        focal_px=focal,
+        status=status,
+        iterations=int(stats.get("iter_count", -1)),
+        objective=float(sol["f"]),
+        timings=timings,
+    )
+    log.info("refinement: %s in %d iterations", status, result.iterations)
+    return new_rig, result
