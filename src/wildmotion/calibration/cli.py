@@ -367,8 +367,9 @@ def from_animal(
         typer.Option(
             help="bundle: PnP, then a robust bundle adjustment with free 3D keypoints. "
             "trajectory: then also refine the poses jointly with the full-trajectory "
-            "estimation (rigid skeleton, smooth motion; FTE cost over all cameras); slower "
-            "(about 10-30 s more) and not better on the shared data (see the README)."
+            "estimation (rigid skeleton, smooth motion; FTE cost over all cameras), about 15 s "
+            "more. On the shared data it helped with only two fixed cameras (kinetic far side) "
+            "and hurt with five (AcinoSet); neither meets 1 deg there (see the README)."
         ),
     ] = "bundle",
     verbose: Annotated[
@@ -463,7 +464,8 @@ def from_animal(
     table = Table(title=f"recovered cameras: difference from the calibration of {trial.name}")
     columns = ["camera", "rotation (deg)", "position (m)"]
     columns += ["fx (px)", "given fx (px)"] if estimate_focal else []
-    columns += ["inliers", "median (px)", "RMS (px)"]
+    bundle = "" if refinement is None else "bundle "
+    columns += [f"{bundle}inliers", f"{bundle}median (px)", f"{bundle}RMS (px)"]
     columns += ["trajectory median (px)"] if refinement is not None else []
     for col in columns:
         table.add_column(col, justify="left" if col == "camera" else "right")
