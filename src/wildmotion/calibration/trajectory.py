@@ -31,6 +31,7 @@ from wildmotion.estimation.fte import (
     FteOptions,
     coordinate_bounds,
     fit_fte,
+    frame_map,
     ipopt_options,
     prior_cost,
     prior_weights,
@@ -266,7 +267,7 @@ def refine_with_trajectory(
     weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
     y = np.where(weights[..., None] > 0, detections, 0.0).reshape(-1, 2).T
     per_frame = reprojection_cost_function(skeleton, rig.models, options.loss_thresholds)
-    reproj = per_frame.map(n_frames, "serial")(
+    reproj = frame_map(per_frame, n_frames)(
         qmat,
         cams,
         ca.DM(y),

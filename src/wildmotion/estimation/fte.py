@@ -10,6 +10,7 @@ detections, weights, segment dimensions and the frame rate are NLP parameters.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -98,7 +99,8 @@ class FteResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
+def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
+    """The IPOPT settings of the project's NLPs (``nlpsol`` options): MUMPS, adaptive mu."""
     return {
         "expand": False,
         "print_time": False,
@@ -113,6 +115,19 @@ def _ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
             "sb": "yes",
         },
     }
+
+
+#: Threads over which per-frame functions are evaluated (the CPU cores this process may use).
+N_THREADS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
+
+
+def frame_map(fn: ca.Function, n_frames: int) -> ca.Function:
+    """``fn`` mapped over ``n_frames`` columns, evaluated on :data:`N_THREADS` threads.
+
+    The per-frame costs and their derivatives dominate the solve time (their Hessians most),
+    so spreading frames over the cores about halves it on two.
+    """
+    return fn.map(n_frames, "thread", N_THREADS) if N_THREADS > 1 else fn.map(n_frames)
 
 
 class _CachedSolver:
@@ -220,7 +235,7 @@ def reprojection_term(
     p_w = ca.MX.sym("W", 1, n_cols)
     p_len = ca.MX.sym("length", n_links)
     p_rad = ca.MX.sym("radius", n_links)
-    per_frame = reprojection_cost_function(skeleton, models, thresholds).map(n_frames, "serial")
+    per_frame = frame_map(reprojection_cost_function(skeleton, models, thresholds), n_frames)
     cost = ca.sum2(per_frame(qmat, p_cams, p_y, p_w, p_len, p_rad))
     return ReprojectionSymbols([p_cams, p_y, p_w, p_len, p_rad], cost)
 
@@ -288,7 +303,7 @@ def _ik_solver(
     p_prior = ca.MX.sym("prior", n_dof)
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
-    data = ca.sum2(per_frame.map(n_frames, "serial")(qmat, p_t, p_w, p_len, p_rad))
+    data = ca.sum2(frame_map(per_frame, n_frames)(qmat, p_t, p_w, p_len, p_rad))
     f = data + _prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
     return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
@@ -374,7 +389,7 @@ def fit_fte(
     options = options or FteOptions()
     n_frames, n_cam, n_mk, _ = detections.shape
     timings: dict[str, float] = {}
-    ipopt = _ipopt_options(options.max_iter, options.tol, verbose)
+    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
 
     t0 = time.perf_counter()
     points = triangulate(
@@ -384,12 +399,7 @@ def fit_fte(
     timings["triangulation_s"] = time.perf_counter() - t0
 
     lbx, ubx = coordinate_bounds(skeleton, n_frames)
-    prior_w = np.concatenate(
-        [
-            _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),
-            _inverse_sd(skeleton.pose_sd, options.pose_prior_weight),
-        ]
-    )
+    prior_w = prior_weights(skeleton, options)
 
     ik_key = (
         "ik",
@@ -507,8 +517,3 @@ def prior_cost(qmat: ca.MX, weights: np.ndarray, fps: float) -> ca.MX:
     n = qmat.shape[0]
     w = np.asarray(weights, dtype=float)
     return _prior_cost(qmat, ca.DM(w[:n]), ca.DM(w[n:]), fps)
-
-
-def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
-    """The IPOPT settings of :func:`fit_fte` (``nlpsol`` options)."""
-    return _ipopt_options(max_iter, tol, verbose)

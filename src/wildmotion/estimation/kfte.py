@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 import casadi as ca
@@ -35,10 +35,11 @@ from wildmotion.estimation.fte import (
     FteOptions,
     SolveStats,
     _cached,
-    _inverse_sd,
-    _ipopt_options,
     _prior_cost,
     coordinate_bounds,
+    frame_map,
+    ipopt_options,
+    prior_weights,
     reprojection_cost_function,
     reprojection_parameters,
     reprojection_term,
@@ -220,14 +221,14 @@ def _kfte_solver(
     dyn_h, r, c = triu_hessian_function(frame_cost, 4)
     f_index = n_q + np.arange(3 * n_feet * inner).reshape(inner, 3 * n_feet).T
     idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
-    vals = dyn_h.map(inner, "serial")(
+    vals = frame_map(dyn_h, inner)(
         qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w[:2]
     )
     asm.add(lam_f * vals, *block_indices(r, c, idx))
 
     rep_fn = reprojection_cost_function(skeleton, models, thresholds)
     rep_h, r, c = triu_hessian_function(rep_fn, 1)
-    vals = rep_h.map(n_frames, "serial")(qmat, *reproj.params)
+    vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
     asm.add(lam_f * vals, *block_indices(r, c, q_index))
 
     q_sx = ca.SX.sym("Q", n_dof, n_frames)
@@ -405,7 +406,7 @@ def fit_kfte(
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
     lo_f, hi_f = _grf_bounds(mask, profile, options)
 
-    ipopt = _ipopt_options(options.max_iter, options.tol, verbose)
+    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
     key = (
         "kfte",
         skeleton.name,
@@ -428,11 +429,8 @@ def fit_kfte(
     timings["grf_init_s"] = time.perf_counter() - t0
 
     inner = slice(1, n_frames - 1)
-    prior_w = np.concatenate(
-        [
-            _inverse_sd(skeleton.motion_sd, options.motion_prior_weight),
-            _inverse_sd(skeleton.pose_sd, options.fte.pose_prior_weight),
-        ]
+    prior_w = prior_weights(
+        skeleton, replace(options.fte, motion_prior_weight=options.motion_prior_weight)
     )
     p = np.concatenate(
         [
