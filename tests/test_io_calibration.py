@@ -11,7 +11,13 @@ import pytest
 
 from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
-from wildmotion.io.calibration import read_calibration, write_acinoset_json, write_anipose_toml
+from wildmotion.io.calibration import (
+    read_calibration,
+    read_opencv_yaml,
+    write_acinoset_json,
+    write_anipose_toml,
+    write_opencv_yaml,
+)
 
 
 def make_rig(model: str, n: int = 3, seed: int = 0) -> CameraRig:
@@ -212,8 +218,8 @@ def test_toml_wrong_shapes(tmp_path: Path, key: str, value: str, message: str) -
 
 
 def test_unsupported_suffix(tmp_path: Path) -> None:
-    with pytest.raises(TrialError, match=r"calib\.yaml: unsupported calibration file type"):
-        read_calibration(tmp_path / "calib.yaml")
+    with pytest.raises(TrialError, match=r"calib\.xml: unsupported calibration file type"):
+        read_calibration(tmp_path / "calib.xml")
 
 
 def test_shared_calibrations(trial_dir: Path) -> None:
@@ -235,3 +241,199 @@ def test_shared_calibration_round_trip(shared_data: Path, tmp_path: Path) -> Non
     rig = read_calibration(kinetic)
     write_anipose_toml(rig, tmp_path / "calibration.toml")
     assert_rigs_equal(read_calibration(tmp_path / "calibration.toml"), rig)
+
+
+# --- OpenCV YAML (JARVIS) ---------------------------------------------------------------
+
+
+def scene_points(n: int = 50, seed: int = 3) -> np.ndarray:
+    """World points (m) in front of the cameras of ``make_rig``."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(scale=0.3, size=(n, 3))
+
+
+def write_jarvis_file(path: Path, camera: Camera, mm: bool = True, **replace: object) -> None:
+    """Write one camera as JARVIS does, with cv2.FileStorage: K^T, R^T, T in mm.
+
+    ``replace`` overrides a node's value; ``None`` leaves the node out.
+    """
+    nodes: dict[str, object] = {
+        "intrinsicMatrix": camera.matrix.T.copy(),
+        "distortionCoefficients": camera.distortion.reshape(1, -1),
+        "R": camera.rotation.T.copy(),
+        "T": camera.translation.reshape(3, 1) * (1000.0 if mm else 1.0),
+    }
+    nodes.update(replace)
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in nodes.items():
+        if value is not None:
+            fs.write(key, value)
+    fs.release()
+
+
+def pinhole_front_rig(n: int = 3) -> CameraRig:
+    """Pinhole cameras about 3 m from the origin, looking at it."""
+    cameras = []
+    for i in range(n):
+        angle = 2 * np.pi * i / n
+        centre = np.array([3 * np.cos(angle), 3 * np.sin(angle), 1.0])
+        forward = -centre / np.linalg.norm(centre)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        rot = np.stack([right, down, forward])
+        cameras.append(
+            Camera(
+                f"Camera_{i}",
+                "pinhole",
+                [[1200.0 + i, 0, 640.5], [0, 1199.0, 512.25], [0, 0, 1]],
+                [-0.1, 0.05, 0.001, -0.002, 0.01],
+                rot,
+                -rot @ centre,
+                (1280, 1024),
+            )
+        )
+    return CameraRig(cameras)
+
+
+def test_opencv_yaml_round_trip(tmp_path: Path) -> None:
+    rig = pinhole_front_rig()
+    folder = tmp_path / "calib"
+    paths = write_opencv_yaml(rig, folder)
+    assert [p.name for p in paths] == ["Camera_0.yaml", "Camera_1.yaml", "Camera_2.yaml"]
+    assert paths[0].read_text().startswith("%YAML")
+    fs = cv2.FileStorage(str(paths[1]), cv2.FILE_STORAGE_READ)
+    # JARVIS layout: K and R transposed, T in millimetres
+    np.testing.assert_allclose(fs.getNode("intrinsicMatrix").mat()[2, :2], [640.5, 512.25])
+    np.testing.assert_allclose(fs.getNode("R").mat(), rig[1].rotation.T, atol=1e-15)
+    np.testing.assert_allclose(fs.getNode("T").mat().ravel(), rig[1].translation * 1000)
+    assert fs.getNode("distortionCoefficients").mat().shape == (1, 5)
+    fs.release()
+    back = read_calibration(folder)
+    assert back.names == rig.names
+    assert back.models == ("pinhole",) * 3
+    assert [c.image_size for c in back.cameras] == [(1280, 1024)] * 3
+    for a, b in zip(back.cameras, rig.cameras, strict=True):
+        np.testing.assert_allclose(a.center, b.center, rtol=0, atol=1e-12)
+    pts = scene_points()
+    np.testing.assert_allclose(back.project(pts), rig.project(pts), rtol=0, atol=1e-6)
+
+
+def test_opencv_yaml_units(tmp_path: Path) -> None:
+    rig = pinhole_front_rig(2)
+    write_opencv_yaml(rig, tmp_path / "m", units="m")
+    write_opencv_yaml(rig, tmp_path / "cm", units=0.01)
+    pts = scene_points()
+    for folder, units in (("m", "m"), ("cm", "cm"), ("cm", 0.01)):
+        back = read_calibration(tmp_path / folder, units=units)
+        np.testing.assert_allclose(back.project(pts), rig.project(pts), rtol=0, atol=1e-6)
+    wrong = read_calibration(tmp_path / "m")  # default mm: 1000 times too close
+    np.testing.assert_allclose(wrong[0].center, rig[0].center / 1000, rtol=1e-12)
+    with pytest.raises(TrialError, match="unknown length unit 'inch'"):
+        read_calibration(tmp_path / "m", units="inch")
+    with pytest.raises(TrialError, match="positive number"):
+        read_opencv_yaml(tmp_path / "m", units=-1.0)
+
+
+def test_jarvis_file_convention(tmp_path: Path) -> None:
+    """A file written the JARVIS way projects as JARVIS' row-vector formula does."""
+    cam = pinhole_front_rig(1)[0]
+    cam = Camera(
+        cam.name, "pinhole", cam.matrix, np.zeros(5), cam.rotation, cam.translation, (1, 1)
+    )
+    path = tmp_path / "Camera_T.yaml"
+    write_jarvis_file(path, cam)
+    rig = read_opencv_yaml(path)
+    assert rig.names == ["Camera_T"]
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    k_file, r_file, t_file = (fs.getNode(k).mat() for k in ("intrinsicMatrix", "R", "T"))
+    fs.release()
+    pts_mm = scene_points() * 1000
+    # JARVIS: [X, 1] @ [R_file; T^T] @ K_file, then divide by the third column
+    h = np.hstack([pts_mm, np.ones((len(pts_mm), 1))]) @ np.vstack([r_file, t_file.T]) @ k_file
+    expected = h[:, :2] / h[:, 2:]
+    np.testing.assert_allclose(rig.project(pts_mm / 1000)[0], expected, rtol=0, atol=1e-6)
+
+
+def test_opencv_yaml_image_size(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cam = pinhole_front_rig(1)[0]
+    path = tmp_path / "cam.yaml"
+    write_jarvis_file(path, cam)
+    assert read_opencv_yaml(path, image_size=(1280, 1024))[0].image_size == (1280, 1024)
+    with caplog.at_level("WARNING"):
+        # twice the principal point (640.5, 512.25), rounded
+        assert read_opencv_yaml(path)[0].image_size == (1281, 1024)
+    assert "twice the principal point" in caplog.text
+
+
+def test_opencv_yaml_select_cameras(tmp_path: Path) -> None:
+    rig = pinhole_front_rig()
+    folder = tmp_path / "calib"
+    write_opencv_yaml(rig, folder)
+    (folder / "Extrinsics").mkdir()  # JARVIS' sub-folders are ignored
+    (folder / "notes.txt").write_text("not a calibration")
+    out = read_calibration(folder, camera_names=["Camera_2", "Camera_0"])
+    assert out.names == ["Camera_2", "Camera_0"]
+    np.testing.assert_allclose(out["Camera_2"].translation, rig["Camera_2"].translation)
+    with pytest.raises(TrialError, match=r"calib: no calibration file for cameras \['cam9'\]"):
+        read_calibration(folder, camera_names=["Camera_0", "cam9"])
+
+
+def test_opencv_yaml_writer_rejects_fisheye(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="pinhole cameras only"):
+        write_opencv_yaml(make_rig("fisheye", n=1), tmp_path)
+
+
+def not_orthonormal(cam: Camera) -> np.ndarray:
+    return cam.rotation.T * 1.01
+
+
+@pytest.mark.parametrize(
+    ("replace", "message"),
+    [
+        ({"R": None}, r"cam\.yaml: missing field 'R'"),
+        ({"T": None}, r"cam\.yaml: missing field 'T'"),
+        ({"intrinsicMatrix": None}, r"cam\.yaml: missing field 'intrinsicMatrix'"),
+        ({"distortionCoefficients": None}, r"cam\.yaml: missing field 'distortionCoefficients'"),
+        ({"T": np.ones((2, 1))}, r"cam\.yaml: field 'T': expected 3 values, got shape \(2, 1\)"),
+        ({"R": np.eye(2)}, r"cam\.yaml: field 'R': expected 3x3, got shape \(2, 2\)"),
+        ({"R": "not_orthonormal"}, r"cam\.yaml: field 'R': not a rotation matrix"),
+        ({"R": np.diag([1.0, 1.0, -1.0])}, r"cam\.yaml: field 'R': not a rotation matrix"),
+        ({"distortionCoefficients": np.zeros((1, 8))}, r"'distortionCoefficients': expected 1x5"),
+        ({"intrinsicMatrix": "untransposed"}, r"'intrinsicMatrix': expected K transposed"),
+        ({"T": "a string"}, r"cam\.yaml: field 'T': expected an !!opencv-matrix"),
+        ({"image_width": 1280}, r"image_width and image_height must be given together"),
+        ({"image_width": -5, "image_height": 5}, r"'image_width': expected a positive whole"),
+    ],
+)
+def test_opencv_yaml_errors(tmp_path: Path, replace: dict, message: str) -> None:
+    cam = pinhole_front_rig(1)[0]
+    derived = {"not_orthonormal": not_orthonormal(cam), "untransposed": cam.matrix}
+    replace = {k: derived.get(v, v) if isinstance(v, str) else v for k, v in replace.items()}
+    path = tmp_path / "cam.yaml"
+    write_jarvis_file(path, cam, **replace)
+    with pytest.raises(TrialError, match=message):
+        read_calibration(tmp_path)
+
+
+def test_opencv_yaml_bad_files(tmp_path: Path) -> None:
+    with pytest.raises(TrialError, match=r"empty: no OpenCV calibration files \(\*\.yaml"):
+        (tmp_path / "empty").mkdir()
+        read_calibration(tmp_path / "empty")
+    bad = tmp_path / "bad" / "cam1.yaml"
+    bad.parent.mkdir()
+    bad.write_text("%YAML:1.0\n---\nR: [1, 2\n")
+    with pytest.raises(TrialError, match=r"cam1\.yaml: not an OpenCV FileStorage YAML file"):
+        read_calibration(bad.parent)
+    bad.write_text("")
+    with pytest.raises(TrialError, match=r"cam1\.yaml: not an OpenCV FileStorage YAML file"):
+        read_calibration(bad)
+    plain = tmp_path / "plain.yaml"
+    fs = cv2.FileStorage(str(plain), cv2.FILE_STORAGE_WRITE)
+    fs.write("camera_matrix", np.eye(3))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.release()
+    with pytest.raises(TrialError, match=r"plain\.yaml: .*plain OpenCV intrinsics file"):
+        read_calibration(plain)
+    with pytest.raises(TrialError, match=r"nowhere\.yaml: calibration file not found"):
+        read_calibration(tmp_path / "nowhere.yaml")

@@ -15,11 +15,16 @@ Two formats are supported, both with the world-to-camera convention
   ``distortions`` (``[k1, k2, p1, p2, k3]``; four fisheye coefficients where
   ``fisheye = true``), ``rotation`` (Rodrigues vector) and ``translation``. A
   ``[metadata]`` table is ignored.
+- OpenCV FileStorage YAML as used by JARVIS (JARVIS-HybridNet / JARVIS AnnotationTool): a
+  folder with one ``<camera>.yaml`` per camera, see :func:`read_opencv_yaml`. Its
+  translations are in the unit of the calibration board (millimetres in JARVIS), converted
+  to metres on reading (``units``, default ``"mm"``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import tomllib
 from collections.abc import Sequence
@@ -34,20 +39,33 @@ from wildmotion.errors import TrialError
 
 #: Tolerance on ``R R^T = I`` for a calibration's rotation matrices.
 ROTATION_TOLERANCE = 1e-6
+#: File suffixes read as OpenCV YAML calibrations (one camera per file).
+YAML_SUFFIXES = (".yaml", ".yml")
+#: Length units understood by the YAML reader and writer, in metres.
+LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+log = logging.getLogger(__name__)
 
 
-def read_calibration(path: Path, camera_names: list[str] | None = None) -> CameraRig:
-    """Read a calibration file, choosing the format by its suffix.
+def read_calibration(
+    path: Path, camera_names: list[str] | None = None, units: str | float = "mm"
+) -> CameraRig:
+    """Read a calibration file or folder, choosing the format by its suffix.
 
     Parameters
     ----------
     path : pathlib.Path
-        AcinoSet scene file (``.json``) or Anipose calibration (``.toml``).
+        AcinoSet scene file (``.json``), Anipose calibration (``.toml``), or OpenCV YAML
+        as used by JARVIS: a folder of ``<camera>.yaml`` files or a single such file.
     camera_names : list of str, optional
         Camera names in the order wanted for the rig (e.g. the trial metadata order).
         For JSON files they name the cameras in file order (default ``cam1``, ``cam2``,
         ...); for TOML files they are matched to the ``name`` fields and the rig is
-        reordered accordingly (default: file order).
+        reordered accordingly (default: file order); for YAML they select and order the
+        files by stem (default: all files, sorted by name).
+    units : str or float
+        YAML only: unit of the file's translations, ``"m"``, ``"cm"``, ``"mm"`` (default,
+        as JARVIS writes) or metres per file unit. JSON and TOML files are in metres.
 
     Returns
     -------
@@ -63,13 +81,15 @@ def read_calibration(path: Path, camera_names: list[str] | None = None) -> Camer
     """
     path = Path(path)
     suffix = path.suffix.lower()
+    if path.is_dir() or suffix in YAML_SUFFIXES:
+        return read_opencv_yaml(path, camera_names, units=units)
     if suffix == ".json":
         return read_acinoset_json(path, camera_names)
     if suffix == ".toml":
         return read_anipose_toml(path, camera_names)
     raise TrialError(
         f"{path}: unsupported calibration file type {path.suffix!r}; expected an AcinoSet "
-        "scene '.json' or an Anipose '.toml' file"
+        "scene '.json', an Anipose '.toml' file, or OpenCV '.yaml' file(s) (JARVIS)"
     )
 
 
@@ -280,6 +300,267 @@ def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None
         for c in rig.cameras
     ]
     Path(path).write_text(json.dumps(data), encoding="utf-8")
+
+
+def read_opencv_yaml(
+    path: Path,
+    camera_names: list[str] | None = None,
+    units: str | float = "mm",
+    image_size: tuple[int, int] | None = None,
+) -> CameraRig:
+    """Read OpenCV FileStorage YAML calibrations in the JARVIS layout as pinhole cameras.
+
+    One file per camera, named ``<camera>.yaml``, with ``!!opencv-matrix`` nodes:
+
+    - ``intrinsicMatrix``: 3x3, the *transpose* of the usual ``K``, i.e.
+      ``[[fx, 0, 0], [0, fy, 0], [cx, cy, 1]]`` (MATLAB convention);
+    - ``distortionCoefficients``: 1x5 ``[k1, k2, p1, p2, k3]`` (4 values accepted);
+    - ``R``: 3x3, the *transpose* of the world-to-camera rotation, so that
+      ``x_cam = R_file^T X + T`` (row-vector convention ``x_cam^T = X^T R_file + T^T``);
+    - ``T``: 3x1 world-to-camera translation in the unit of the calibration board.
+
+    Confirmed from public JARVIS sources: the AnnotationTool's calibration
+    (``JARVIS-MoCap/JARVIS-AnnotationTool``, ``src/calibrationtool/extrinsicscalibrator.cpp``)
+    writes ``intrinsicMatrix`` as ``K.t()`` and ``R`` as ``R.t()`` with ``cv::FileStorage``;
+    JARVIS-HybridNet (``jarvis/utils/reprojection.py``) reads the four keys with
+    ``cv2.FileStorage`` and projects row vectors with ``[R_file; T^T] @ K_file``, taking
+    ``cx, cy`` from row 3 of ``intrinsicMatrix``; its example calibration
+    (``datasets/Example_Dataset/calib_params/12Cam_Ralph/Camera_B.yaml``) has ``T`` of
+    about 1150, i.e. millimetres. ``dattalab-6-cam/multicam-calibration``
+    (``multicam_calibration/io.py``, format ``"jarvis"``) writes the same keys and
+    transposes to ``<camera>.yaml`` files. OpenCV stores no image size in these files:
+    ``image_width`` and ``image_height`` integer nodes are read where present (as
+    :func:`write_opencv_yaml` writes them; JARVIS ignores them), else ``image_size``, else
+    it is taken as twice the principal point (logged as a warning).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Folder of ``*.yaml`` / ``*.yml`` files (sub-folders such as JARVIS' ``Intrinsics/``
+        and ``Extrinsics/`` are ignored), or a single file.
+    camera_names : list of str, optional
+        Cameras wanted, by file stem, in rig order; a subset of the files is allowed.
+        Default: every file, sorted by name.
+    units : str or float
+        Unit of ``T``: ``"m"``, ``"cm"``, ``"mm"`` (default, as JARVIS writes) or a positive
+        number of metres per file unit. The rig is in metres.
+    image_size : tuple of int, optional
+        ``(width, height)`` for files without ``image_width`` / ``image_height``.
+
+    Returns
+    -------
+    CameraRig
+        Pinhole cameras named after their files.
+
+    Raises
+    ------
+    TrialError
+        If the folder holds no YAML file, a camera of ``camera_names`` has no file, a file
+        cannot be parsed, or a field is missing, of the wrong shape, not transposed as
+        expected, or ``R`` is not a rotation.
+
+    """
+    path = Path(path)
+    scale = _length_scale(units)
+    files = _yaml_files(path)
+    by_name = {f.stem: f for f in files}
+    if len(by_name) != len(files):
+        stems = [f.stem for f in files]
+        twice = sorted({s for s in stems if stems.count(s) > 1})
+        raise TrialError(f"{path}: cameras {twice} have more than one file (.yaml and .yml)")
+    if camera_names is None:
+        camera_names = sorted(by_name)
+    missing = [n for n in camera_names if n not in by_name]
+    if missing:
+        raise TrialError(
+            f"{path}: no calibration file for cameras {missing}; files found: "
+            f"{sorted(f.name for f in files)}"
+        )
+    if len(set(camera_names)) != len(camera_names):
+        raise TrialError(f"{path}: camera names {list(camera_names)} repeat a camera")
+    return CameraRig([_read_yaml_camera(by_name[n], n, scale, image_size) for n in camera_names])
+
+
+def write_opencv_yaml(rig: CameraRig, folder: Path, units: str | float = "mm") -> list[Path]:
+    """Write a rig as OpenCV FileStorage YAML files in the JARVIS layout.
+
+    Each camera goes to ``<folder>/<camera>.yaml`` with ``intrinsicMatrix`` (``K``
+    transposed), ``distortionCoefficients`` (1x5), ``R`` (world-to-camera rotation
+    transposed), ``T`` (3x1, in ``units``) and the image size as ``image_width`` and
+    ``image_height``; see :func:`read_opencv_yaml`.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        Pinhole cameras to write.
+    folder : pathlib.Path
+        Output folder, created if needed.
+    units : str or float
+        Unit of ``T``: ``"m"``, ``"cm"``, ``"mm"`` (default, as JARVIS expects) or metres
+        per file unit.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in rig order.
+
+    Raises
+    ------
+    ValueError
+        If a camera is fisheye (the format has the pinhole model only) or its name is not
+        usable as a file name.
+
+    """
+    scale = _length_scale(units, error=ValueError)
+    fisheye = [c.name for c in rig.cameras if c.model != "pinhole"]
+    if fisheye:
+        raise ValueError(f"OpenCV YAML (JARVIS) holds pinhole cameras only; not pinhole: {fisheye}")
+    bad = [c.name for c in rig.cameras if not c.name or Path(c.name).name != c.name]
+    if bad or any(c.name.startswith(".") for c in rig.cameras):
+        raise ValueError(f"camera names must be plain file names, got {rig.names}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for cam in rig.cameras:
+        out = folder / f"{cam.name}.yaml"
+        fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_WRITE)
+        try:
+            fs.write("intrinsicMatrix", np.ascontiguousarray(cam.matrix.T))
+            fs.write("distortionCoefficients", cam.distortion.reshape(1, 5))
+            fs.write("R", np.ascontiguousarray(cam.rotation.T))
+            fs.write("T", (cam.translation / scale).reshape(3, 1))
+            fs.write("image_width", int(cam.image_size[0]))
+            fs.write("image_height", int(cam.image_size[1]))
+        finally:
+            fs.release()
+        paths.append(out)
+    return paths
+
+
+def _length_scale(units: str | float, error: type[Exception] = TrialError) -> float:
+    """Metres per unit of ``units`` (a name of :data:`LENGTH_UNITS` or a positive number)."""
+    if isinstance(units, str):
+        if units.lower() not in LENGTH_UNITS:
+            raise error(
+                f"unknown length unit {units!r}; expected one of {sorted(LENGTH_UNITS)} or "
+                "metres per unit"
+            )
+        return LENGTH_UNITS[units.lower()]
+    if isinstance(units, bool) or not isinstance(units, int | float):
+        raise error(f"units: expected a unit name or a number, got {units!r}")
+    if not math.isfinite(units) or units <= 0:
+        raise error(f"units: expected a positive number of metres per unit, got {units!r}")
+    return float(units)
+
+
+def _yaml_files(path: Path) -> list[Path]:
+    if path.is_dir():
+        files = sorted(
+            p
+            for p in path.iterdir()
+            if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in YAML_SUFFIXES
+        )
+        if not files:
+            raise TrialError(
+                f"{path}: no OpenCV calibration files (*.yaml, one per camera) in this folder"
+            )
+        return files
+    if not path.is_file():
+        raise TrialError(f"{path}: calibration file not found")
+    return [path]
+
+
+def _open_storage(path: Path) -> Any:
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as err:
+        cause = err.__cause__ if isinstance(err, SystemError) and err.__cause__ else err
+        detail = str(cause).strip().splitlines()[-1] if str(cause).strip() else "empty file"
+        raise TrialError(f"{path}: not an OpenCV FileStorage YAML file: {detail}") from err
+    if not fs.isOpened():
+        raise TrialError(f"{path}: cannot open as an OpenCV FileStorage YAML file")
+    if not fs.root().isMap():
+        fs.release()
+        raise TrialError(f"{path}: expected a map of named matrices at the top level")
+    return fs
+
+
+def _yaml_matrix(fs: Any, key: str, path: Path) -> np.ndarray:
+    node = fs.getNode(key)
+    if node.isNone():
+        raise TrialError(f"{path}: missing field '{key}'")
+    if node.isSeq():
+        values = [node.at(i) for i in range(node.size())]
+        if all(v.isReal() or v.isInt() for v in values):
+            return np.array([v.real() for v in values], dtype=float)
+    elif node.isMap():
+        try:
+            mat = node.mat()
+        except cv2.error:
+            mat = None
+        if mat is not None:
+            return np.asarray(mat, dtype=float)
+    raise TrialError(
+        f"{path}: field '{key}': expected an !!opencv-matrix (rows, cols, dt, data) or a "
+        "list of numbers"
+    )
+
+
+def _yaml_int(fs: Any, key: str, path: Path) -> int | None:
+    node = fs.getNode(key)
+    if node.isNone():
+        return None
+    value = node.real() if node.isInt() or node.isReal() else float("nan")
+    if not (math.isfinite(value) and value.is_integer() and value > 0):
+        raise TrialError(f"{path}: field '{key}': expected a positive whole number of pixels")
+    return int(value)
+
+
+def _read_yaml_camera(
+    path: Path, name: str, scale: float, image_size: tuple[int, int] | None
+) -> Camera:
+    fs = _open_storage(path)
+    try:
+        keys = set(fs.root().keys())
+        if "intrinsicMatrix" not in keys and keys & {"camera_matrix", "K"}:
+            raise TrialError(
+                f"{path}: missing field 'intrinsicMatrix'; this looks like a plain OpenCV "
+                "intrinsics file (camera_matrix / K), which holds no JARVIS camera pose"
+            )
+        k_file = _array(_yaml_matrix(fs, "intrinsicMatrix", path), path, "intrinsicMatrix", (3, 3))
+        if np.allclose(k_file[2], [0.0, 0.0, 1.0]) and (k_file[0, 2] != 0 or k_file[1, 2] != 0):
+            raise TrialError(
+                f"{path}: field 'intrinsicMatrix': expected K transposed (MATLAB convention, "
+                f"[[fx, 0, 0], [0, fy, 0], [cx, cy, 1]]), got the untransposed {k_file.tolist()}"
+            )
+        matrix = _intrinsics(k_file.T, path, "intrinsicMatrix (transposed)")
+        dist = _array(
+            _yaml_matrix(fs, "distortionCoefficients", path), path, "distortionCoefficients"
+        ).ravel()
+        if dist.size not in (4, 5):
+            raise TrialError(
+                f"{path}: field 'distortionCoefficients': expected 1x5 [k1, k2, p1, p2, k3], "
+                f"got {dist.size} values"
+            )
+        rotation = _rotation(_yaml_matrix(fs, "R", path), path, "R").T
+        translation = _array(_yaml_matrix(fs, "T", path), path, "T", (3,)) * scale
+        width, height = _yaml_int(fs, "image_width", path), _yaml_int(fs, "image_height", path)
+    finally:
+        fs.release()
+    if (width is None) != (height is None):
+        raise TrialError(f"{path}: image_width and image_height must be given together")
+    if width is not None and height is not None:
+        size = (width, height)
+    elif image_size is not None:
+        size = (int(image_size[0]), int(image_size[1]))
+    else:
+        size = (max(1, round(2 * matrix[0, 2])), max(1, round(2 * matrix[1, 2])))
+        log.warning(
+            "%s: no image_width/image_height; image size taken as twice the principal point, %dx%d",
+            path,
+            *size,
+        )
+    return Camera(name, "pinhole", matrix, dist, rotation, translation, size)
 
 
 def _load_json(path: Path) -> Any:
