@@ -16,7 +16,8 @@ from wildmotion.calibration.render import (
     synthetic_rig,
 )
 from wildmotion.cameras import Camera, CameraRig
-from wildmotion.io.calibration import read_calibration, write_anipose_toml
+from wildmotion.io.calibration import read_calibration, write_anipose_toml, write_opencv_yaml
+from wildmotion.io.estimate import write_estimate
 
 runner = CliRunner()
 BOARD_SPEC = "checkerboard:9x6:0.05"
@@ -189,6 +190,7 @@ def test_extrinsics_world_report(rig_scene, tmp_path):
     for name in rig.names:
         assert (tmp_path / "report" / f"{name}_reprojection.png").is_file()
     assert (tmp_path / "report" / "summary.csv").read_text().startswith("camera,points")
+    assert (tmp_path / "report" / "camera_layout.png").stat().st_size > 1000
 
 
 @pytest.mark.parametrize(
@@ -255,3 +257,30 @@ def test_extrinsics_missing_camera_folder(rig_scene, tmp_path):
     )
     assert result.exit_code == 1
     assert "no frames for camera 'cam1'" in text
+
+
+def test_report_layout_only_from_jarvis_yaml(tmp_path):
+    import xarray as xr
+
+    rig = synthetic_rig(3, spread_deg=70, rng=np.random.default_rng(5))
+    write_opencv_yaml(rig, tmp_path / "jarvis", units="mm")
+    position = np.zeros((4, 2, 3))
+    position[:, :, 0] = np.arange(4)[:, None] * 0.1
+    ds = xr.Dataset(
+        {"position": (("frame", "keypoint", "space"), position)},
+        coords={"frame": np.arange(4), "keypoint": ["a", "b"], "space": ["x", "y", "z"]},
+    )
+    write_estimate(ds, tmp_path / "estimate.nc")
+    out = tmp_path / "report"
+    result, text = invoke(
+        "report", tmp_path / "jarvis", "--out", out, "--estimate", tmp_path / "estimate.nc"
+    )
+    assert result.exit_code == 0, text
+    assert "camera layout only" in text
+    assert sorted(p.name for p in out.iterdir()) == ["camera_layout.png"]
+    result, text = invoke("report", tmp_path / "jarvis", "--out", out, "--units", "inch")
+    assert result.exit_code == 1 and "unknown length unit 'inch'" in text
+    result, text = invoke(
+        "report", tmp_path / "jarvis", "--out", out, "--estimate", tmp_path / "none.nc"
+    )
+    assert result.exit_code == 1 and "none.nc: cannot read the estimate" in text

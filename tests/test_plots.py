@@ -5,6 +5,11 @@ import pytest
 import xarray as xr
 from matplotlib.figure import Figure
 
+from wildmotion.calibration.report import (
+    keypoint_centroid_track,
+    plot_camera_layout,
+    write_camera_layout,
+)
 from wildmotion.cameras import Camera, CameraRig
 from wildmotion.io.estimate import read_estimate, rig_to_attr
 from wildmotion.plots import (
@@ -304,3 +309,110 @@ def test_real_estimate(tmp_path: Path) -> None:
     ds = read_estimate(REAL_ESTIMATE)
     paths = write_report(ds, tmp_path, formats=("png",))
     assert paths and all(p.stat().st_size > 1000 for p in paths)
+
+
+# --- camera layout (top view) ------------------------------------------------------------
+
+
+def looking_camera(name: str, centre: tuple[float, float, float], forward: np.ndarray) -> Camera:
+    """A pinhole camera at ``centre`` with its optical axis along ``forward`` (x right, y down)."""
+    f = np.asarray(forward, dtype=float)
+    f /= np.linalg.norm(f)
+    up = np.array([0.0, 0.0, 1.0]) if abs(f[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(f, up)
+    right /= np.linalg.norm(right)
+    rotation = np.stack([right, np.cross(f, right), f])
+    c = np.asarray(centre, dtype=float)
+    k = [[1000.0, 0.0, 640.0], [0.0, 1000.0, 360.0], [0.0, 0.0, 1.0]]
+    return Camera(name, "pinhole", k, np.zeros(5), rotation, -rotation @ c, (1280, 720))
+
+
+def layout_rig() -> CameraRig:
+    return CameraRig(
+        [
+            side_camera("north", 1.0),  # at y = +5, looks along -y
+            side_camera("south", -1.0),  # at y = -5, looks along +y
+            looking_camera("west_tilted", (-6.0, 0.0, 3.0), np.array([1.0, 0.0, -1.0])),
+            looking_camera("overhead", (0.0, 0.0, 8.0), np.array([0.0, 0.0, -1.0])),
+        ]
+    )
+
+
+def layout_quiver(fig: Figure):
+    (ax,) = fig.axes
+    (quiver,) = [c for c in ax.collections if c.get_gid() == "viewing_direction"]
+    return ax, quiver
+
+
+def test_camera_layout_arrows_point_along_optical_axes() -> None:
+    rig = layout_rig()
+    fig = plot_camera_layout(rig)
+    ax, quiver = layout_quiver(fig)
+    np.testing.assert_allclose(quiver.get_offsets(), [[0, 5], [0, -5], [-6, 0], [0, 0]], atol=1e-9)
+    uv = np.column_stack([quiver.U, quiver.V])
+    length = np.linalg.norm(uv[0])
+    assert length > 0
+    np.testing.assert_allclose(uv[0] / length, [0.0, -1.0], atol=1e-9)  # north looks south
+    np.testing.assert_allclose(uv[1] / length, [0.0, 1.0], atol=1e-9)  # south looks north
+    # 45 deg down along +x: the projected arrow is cos(45 deg) as long
+    np.testing.assert_allclose(uv[2] / length, [np.sqrt(0.5), 0.0], atol=1e-9)
+    np.testing.assert_allclose(uv[3], [0.0, 0.0], atol=1e-9)  # looking straight down
+    assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"
+    assert ax.get_aspect() == 1.0
+    assert "top view" in ax.get_title()
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("viewing direction" in t for t in labels)
+    names = [t.get_text().split("\n")[0] for t in ax.texts]
+    assert names == rig.names
+
+
+def test_camera_layout_fov_wedges() -> None:
+    rig = layout_rig()
+    ax, _ = layout_quiver(plot_camera_layout(rig))
+    wedges = [p for p in ax.patches if p.get_xy().shape[0] > 3]
+    assert len(wedges) == 3  # none for the overhead camera
+    north = wedges[0].get_xy()
+    apex, rim = north[0], north[1:-1]
+    np.testing.assert_allclose(apex, [0.0, 5.0], atol=1e-9)
+    assert np.all(rim[:, 1] < 5.0)  # the wedge opens towards -y
+    angles = np.degrees(np.arctan2(rim[:, 0] - apex[0], -(rim[:, 1] - apex[1])))
+    # horizontal field of view of side_camera: 2 atan(640 / 1500)
+    assert np.ptp(angles) == pytest.approx(2 * np.degrees(np.arctan(640 / 1500)), abs=1e-6)
+    ax2, _ = layout_quiver(plot_camera_layout(rig, fov=False))
+    assert not [p for p in ax2.patches if p.get_xy().shape[0] > 3]
+
+
+def test_camera_layout_path_and_origin(kinematic: xr.Dataset) -> None:
+    path = keypoint_centroid_track(kinematic)
+    assert path.shape == (N_FRAMES, 3)
+    expected = kinematic["position"].mean("keypoint").to_numpy()
+    np.testing.assert_allclose(path, expected, atol=1e-12)
+    path[3] = np.nan
+    fig = Figure()
+    ax = fig.add_subplot()
+    assert plot_camera_layout(layout_rig(), ax=ax, path_xyz=path) is fig
+    lines = [ln for ln in ax.lines if len(ln.get_xdata()) > 1]
+    (track,) = lines
+    assert len(track.get_xdata()) == N_FRAMES - 1  # the NaN row is skipped
+    np.testing.assert_allclose(track.get_xdata()[0], path[0, 0])
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "animal path (keypoint centroid)" in labels and "world origin" in labels
+    origin = [ln for ln in ax.lines if ln.get_marker() == "+"]
+    assert len(origin) == 1 and origin[0].get_xdata()[0] == 0.0
+
+
+def test_keypoint_centroid_track_nan() -> None:
+    pos = np.ones((3, 2, 3))
+    pos[0, 0] = np.nan
+    pos[1] = np.nan
+    pos[2, 1] = 3.0
+    ds = xr.Dataset({"position": (("frame", "keypoint", "space"), pos)})
+    np.testing.assert_allclose(
+        keypoint_centroid_track(ds), [[1, 1, 1], [np.nan] * 3, [2, 2, 2]], equal_nan=True
+    )
+
+
+def test_write_camera_layout(tmp_path: Path) -> None:
+    out = write_camera_layout(layout_rig(), tmp_path / "rep")
+    assert out == tmp_path / "rep" / "camera_layout.png"
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000

@@ -4,7 +4,7 @@
 - :mod:`~wildmotion.calibration.render`: synthetic calibration images with known truth.
 - :mod:`~wildmotion.calibration.intrinsics`: detection and OpenCV intrinsic calibration.
 - :mod:`~wildmotion.calibration.extrinsics`: bundle adjustment of a rig; world frame.
-- :mod:`~wildmotion.calibration.report`: reprojection-error figures.
+- :mod:`~wildmotion.calibration.report`: camera layout (top view) and reprojection-error figures.
 - :mod:`~wildmotion.calibration.cli`: the ``wildmotion calibrate`` commands.
 """
 

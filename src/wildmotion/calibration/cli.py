@@ -286,22 +286,55 @@ def world(
 
 @calibrate_app.command()
 def report(
-    rig_file: Annotated[Path, typer.Argument(help="Calibration (.toml/.json).")],
+    rig_file: Annotated[
+        Path,
+        typer.Argument(help="Calibration (.toml/.json, or a folder of JARVIS <camera>.yaml)."),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder for the report.")],
     observations: Annotated[
         Path | None,
-        typer.Option(help="Board observations (default: <rig>.observations.npz next to it)."),
+        typer.Option(
+            help="Board observations (default: <rig>.observations.npz next to it; without "
+            "it only the camera layout is written)."
+        ),
     ] = None,
+    estimate: Annotated[
+        Path | None,
+        typer.Option(help="estimate.nc whose keypoint centroid is drawn in the camera layout."),
+    ] = None,
+    units: Annotated[
+        str,
+        typer.Option(help="Unit of the translations of YAML calibrations: m, cm or mm (JARVIS)."),
+    ] = "mm",
 ) -> None:
-    """Write per-camera reprojection-error figures and tables of a calibration."""
+    """Write the camera layout (top view) and per-camera reprojection-error figures and tables."""
     from wildmotion.calibration.observations import Observations, observations_path
-    from wildmotion.calibration.report import write_report
+    from wildmotion.calibration.report import (
+        keypoint_centroid_track,
+        write_camera_layout,
+        write_report,
+    )
     from wildmotion.io.calibration import read_calibration
+    from wildmotion.io.estimate import read_estimate
 
     try:
-        rig = read_calibration(rig_file)
-        obs = Observations.load(observations or observations_path(rig_file))
-        summary = write_report(rig, obs, out)
+        rig = read_calibration(rig_file, units=units)
+        path_xyz = None
+        if estimate is not None:
+            try:
+                ds = read_estimate(estimate)
+            except (OSError, ValueError) as err:
+                raise WildmotionError(f"{estimate}: cannot read the estimate: {err}") from err
+            path_xyz = keypoint_centroid_track(ds)
+        obs_file = observations or observations_path(rig_file)
+        if observations is None and not obs_file.is_file():
+            layout = write_camera_layout(rig, out, path_xyz)
+            console.print(
+                f"no board observations ({obs_file.name}): wrote the camera layout only, "
+                f"[bold]{layout}[/]"
+            )
+            return
+        summary = write_report(rig, Observations.load(obs_file), out, path_xyz)
     except WildmotionError as err:
         _fail(err)
     table = Table(title=f"reprojection error of {rig_file.name} (px)")

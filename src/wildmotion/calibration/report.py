@@ -1,8 +1,9 @@
-"""Reprojection-error report of a calibrated rig: per-camera figures and tables.
+"""Report of a calibrated rig: camera layout, per-camera reprojection figures and tables.
 
 The board observations kept next to the rig (:mod:`wildmotion.calibration.observations`)
 are reprojected with the rig, each frame's board pose re-fitted to all cameras at once, so
-the errors show how well the cameras agree. Figures are drawn without pyplot.
+the errors show how well the cameras agree. The camera layout (:func:`plot_camera_layout`)
+needs the rig only. Figures are drawn without pyplot.
 """
 
 from __future__ import annotations
@@ -11,12 +12,22 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Polygon
 
 from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.extrinsics import reprojection_residuals
 from wildmotion.calibration.observations import Observations
-from wildmotion.cameras import CameraRig
+from wildmotion.cameras import Camera, CameraRig, undistort_pixels
+
+#: File name of the camera layout figure in a report folder.
+LAYOUT_FILE = "camera_layout.png"
+#: Cameras whose optical axis is steeper than this (deg below or above the horizon) get no
+#: field-of-view wedge in the top view: their horizontal field of view is meaningless there.
+MAX_WEDGE_TILT_DEG = 75.0
 
 
 def camera_stats(norms: np.ndarray) -> dict[str, float]:
@@ -112,10 +123,222 @@ def camera_figure(
     return fig
 
 
+def optical_axis(camera: Camera) -> np.ndarray:
+    """Unit viewing direction (optical axis, camera +z) of a camera in world coordinates."""
+    return camera.rotation[2] / np.linalg.norm(camera.rotation[2])
+
+
+def horizontal_fov_rays(camera: Camera, n: int = 25) -> np.ndarray:
+    """World directions ``(n, 3)`` through the middle image row, left edge to right edge.
+
+    Pixels are undistorted with the camera's lens model, so fisheye cameras get their wide
+    field of view.
+    """
+    w, h = camera.image_size
+    uv = np.stack([np.linspace(0.0, w, n), np.full(n, h / 2.0)], axis=1)
+    xy = undistort_pixels(camera, uv)
+    rays_cam = np.column_stack([xy, np.ones(n)])
+    rays = rays_cam @ camera.rotation  # R^T applied to each row
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def keypoint_centroid_track(ds: xr.Dataset) -> np.ndarray:
+    """Mean of the finite keypoint positions per frame, ``(n_frames, 3)`` (m); NaN if none.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``position`` (frame, keypoint, space).
+
+    Returns
+    -------
+    numpy.ndarray
+        The animal's path.
+
+    Raises
+    ------
+    CalibrationError
+        If the dataset has no ``position`` variable.
+    """
+    if "position" not in ds.data_vars:
+        raise CalibrationError("the estimate has no 'position' variable (frame, keypoint, space)")
+    pos = ds["position"].transpose("frame", "keypoint", "space").to_numpy().astype(float)
+    ok = np.all(np.isfinite(pos), axis=2)
+    count = ok.sum(axis=1)
+    total = np.where(ok[..., None], pos, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count[:, None] > 0, total / count[:, None], np.nan)
+
+
+def plot_camera_layout(
+    rig: CameraRig,
+    ax: Axes | None = None,
+    path_xyz: np.ndarray | None = None,
+    fov: bool = True,
+    origin: bool = True,
+) -> Figure:
+    """Top view of a rig: camera centres, viewing directions and fields of view (m).
+
+    Each camera is a dot at its centre, labelled with its name and height, and an arrow
+    along its optical axis projected onto the ground (x-y) plane: the arrow is shorter the
+    more steeply the camera looks down or up. The wedge spans the horizontal field of view
+    (rays through the middle image row), drawn out to the scene centre; cameras steeper than
+    :data:`MAX_WEDGE_TILT_DEG` get none.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        The cameras (world frame, z up, metres).
+    ax : matplotlib.axes.Axes, optional
+        Axes to draw on; default a new figure.
+    path_xyz : numpy.ndarray, optional
+        ``(n, 3)`` path of the animal (e.g. :func:`keypoint_centroid_track`), drawn with its
+        start; rows with NaN are skipped.
+    fov : bool
+        Draw the field-of-view wedges.
+    origin : bool
+        Mark the world origin.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure holding ``ax``. The arrows are one quiver with gid ``"viewing_direction"``
+        (offsets: centres; ``U, V``: x-y of the optical axis times the arrow length).
+    """
+    if ax is None:
+        fig = Figure(figsize=(8, 7), layout="constrained")
+        ax = fig.add_subplot()
+    fig = ax.get_figure()
+    centres = np.array([c.center for c in rig.cameras]).reshape(-1, 3)
+    axes3 = np.array([optical_axis(c) for c in rig.cameras]).reshape(-1, 3)
+    path = None
+    if path_xyz is not None:
+        path = np.asarray(path_xyz, dtype=float).reshape(-1, 3)
+        path = path[np.all(np.isfinite(path), axis=1)]
+        if len(path) == 0:
+            path = None
+    extent_pts = [centres[:, :2]]
+    if path is not None:
+        extent_pts.append(path[:, :2])
+    if origin:
+        extent_pts.append(np.zeros((1, 2)))
+    pts = np.concatenate(extent_pts)
+    span = float(max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]), 1e-3)) if len(pts) else 1.0
+    arrow = 0.15 * span
+    scene = path[:, :2].mean(axis=0) if path is not None else centres[:, :2].mean(axis=0)
+    colours = [f"C{i % 10}" for i in range(len(rig))]
+    handles: list = [
+        Line2D([], [], ls="", marker="o", color="0.3", label="camera centre (name, height z)"),
+        Line2D(
+            [],
+            [],
+            ls="",
+            marker=r"$\rightarrow$",
+            ms=14,
+            color="0.3",
+            label="viewing direction (optical axis, top view)",
+        ),
+    ]
+    if fov:
+        wedge_drawn = False
+        for cam, centre, axis, colour in zip(rig.cameras, centres, axes3, colours, strict=True):
+            tilt = np.degrees(np.arcsin(np.clip(abs(axis[2]), 0.0, 1.0)))
+            if tilt > MAX_WEDGE_TILT_DEG:
+                continue
+            rays = horizontal_fov_rays(cam)[:, :2]
+            norms = np.linalg.norm(rays, axis=1)
+            rays = rays[norms > 1e-6] / norms[norms > 1e-6, None]
+            reach = max(float(np.linalg.norm(scene - centre[:2])), arrow)
+            corners = np.vstack([centre[:2], centre[:2] + reach * rays])
+            ax.add_patch(
+                Polygon(
+                    corners, closed=True, facecolor=colour, edgecolor=colour, alpha=0.12, lw=0.8
+                )
+            )
+            wedge_drawn = True
+        if wedge_drawn:
+            handles.append(Patch(facecolor="0.5", alpha=0.25, label="horizontal field of view"))
+    ax.scatter(centres[:, 0], centres[:, 1], c=colours, s=40, zorder=4, edgecolors="k", lw=0.5)
+    quiver = ax.quiver(
+        centres[:, 0],
+        centres[:, 1],
+        arrow * axes3[:, 0],
+        arrow * axes3[:, 1],
+        color=colours,
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        width=0.004,
+        zorder=5,
+    )
+    quiver.set_gid("viewing_direction")
+    for i, (cam, centre, colour) in enumerate(zip(rig.cameras, centres, colours, strict=True)):
+        # a camera with a close neighbour to its right is labelled on its left
+        gaps = centres[:, :2] - centre[:2]
+        near = (np.linalg.norm(gaps, axis=1) < 0.08 * span) & (np.arange(len(rig)) != i)
+        left = bool(np.any(near & (gaps[:, 0] > 0)))
+        ax.annotate(
+            f"{cam.name}\nz {centre[2]:.2f} m",
+            centre[:2],
+            xytext=(-6 if left else 6, 6),
+            textcoords="offset points",
+            ha="right" if left else "left",
+            fontsize=8,
+            color=colour,
+            zorder=6,
+        )
+    if path is not None:
+        ax.plot(path[:, 0], path[:, 1], color="k", lw=1.5, zorder=3)
+        ax.plot(*path[0, :2], ls="", marker="o", mfc="w", mec="k", zorder=3)
+        handles.append(Line2D([], [], color="k", lw=1.5, label="animal path (keypoint centroid)"))
+        handles.append(Line2D([], [], ls="", marker="o", mfc="w", mec="k", label="path start"))
+    if origin:
+        ax.plot(0.0, 0.0, ls="", marker="+", ms=12, mew=1.5, color="k", zorder=3)
+        handles.append(
+            Line2D([], [], ls="", marker="+", ms=10, mew=1.5, color="k", label="world origin")
+        )
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.08)
+    ax.grid(True, color="0.9", lw=0.6)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"Camera layout, top view ({len(rig)} cameras)")
+    ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
+    return fig
+
+
+def write_camera_layout(rig: CameraRig, out_dir: Path, path_xyz: np.ndarray | None = None) -> Path:
+    """Write :func:`plot_camera_layout` as ``<out_dir>/camera_layout.png``.
+
+    Parameters
+    ----------
+    rig : CameraRig
+        The rig.
+    out_dir : pathlib.Path
+        Output folder (created).
+    path_xyz : numpy.ndarray, optional
+        ``(n, 3)`` path of the animal (m).
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = out_dir / LAYOUT_FILE
+    plot_camera_layout(rig, path_xyz=path_xyz).savefig(out, dpi=130)
+    return out
+
+
 def write_report(
-    rig: CameraRig, observations: Observations, out_dir: Path
+    rig: CameraRig,
+    observations: Observations,
+    out_dir: Path,
+    path_xyz: np.ndarray | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Write per-camera reprojection figures and tables of a calibration.
+    """Write the camera layout and per-camera reprojection figures and tables of a calibration.
 
     Parameters
     ----------
@@ -124,8 +347,11 @@ def write_report(
     observations : Observations
         Board observations of its calibration.
     out_dir : pathlib.Path
-        Output folder (created): ``<camera>_reprojection.png`` for each camera,
-        ``summary.csv`` (per-camera statistics) and ``residuals.csv`` (every point).
+        Output folder (created): ``camera_layout.png`` (:func:`plot_camera_layout`),
+        ``<camera>_reprojection.png`` for each camera, ``summary.csv`` (per-camera
+        statistics) and ``residuals.csv`` (every point).
+    path_xyz : numpy.ndarray, optional
+        ``(n, 3)`` path of the animal (m), drawn in the camera layout.
 
     Returns
     -------
@@ -145,6 +371,7 @@ def write_report(
             f"of which is in the rig {rig.names}"
         )
     out_dir.mkdir(parents=True, exist_ok=True)
+    write_camera_layout(rig, out_dir, path_xyz)
     residuals = reprojection_residuals(rig, observations)
     norms = np.linalg.norm(residuals, axis=1)
     summary: dict[str, dict[str, float]] = {}
