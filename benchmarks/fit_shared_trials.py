@@ -24,6 +24,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import shutil  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -82,7 +83,7 @@ def main() -> None:
     parser.add_argument("--warm", action="store_true", help="reuse solvers across trials")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
-    console = Console()
+    console = Console(width=max(180, shutil.get_terminal_size().columns))
     index = args.data / "index.json"
     if not index.is_file():
         console.print(f"shared data not found at {args.data}: nothing to benchmark")
