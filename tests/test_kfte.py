@@ -13,6 +13,7 @@ from wildmotion.estimation.contact import (
     contact_mask,
     infer_limb_roles,
     peak_vertical_force,
+    retime_stance,
     sinusoidal_profile,
 )
 
@@ -85,6 +86,50 @@ def test_contact_mask():
     mask = contact_mask([Stance("HFL", 2, 4), Stance("HBR", 8, 12)], ["HFL", "HBR"], 10)
     assert mask[:, 0].tolist() == [0, 0, 1, 1, 1, 0, 0, 0, 0, 0]
     assert mask[:, 1].tolist() == [0] * 8 + [1, 1]
+
+
+def test_retime_stance_moves_a_window_to_where_the_foot_is_down():
+    height = np.full(20, 0.2)
+    height[9:14] = [0.01, -0.01, 0.0, 0.02, 0.0]  # the foot is down at frames 9..13
+    # a window 3 frames early moves onto the stance, keeping its length
+    assert retime_stance(Stance("HFL", 6, 10, "leading"), height, 3) == Stance(
+        "HFL", 9, 13, "leading"
+    )
+    # no further than max_shift
+    assert retime_stance(Stance("HFL", 3, 7), height, 2) == Stance("HFL", 5, 9)
+    # a window that already fits stays; ties keep the smallest shift
+    assert retime_stance(Stance("HFL", 9, 13), height, 3) == Stance("HFL", 9, 13)
+    assert retime_stance(Stance("HFL", 5, 9), np.zeros(20), 3) == Stance("HFL", 5, 9)
+    # never beyond the trial
+    assert retime_stance(Stance("HFL", 15, 19), height, 4).end <= 19
+
+
+def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
+    from wildmotion.io.trial_writer import write_synthetic_trial
+    from wildmotion.pipeline import trial_stances
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.synthetic import make_synthetic_trial
+    from wildmotion.trial import load_trial
+
+    cheetah = load_skeleton("cheetah")
+    synthetic = make_synthetic_trial(n_frames=30, seed=1)
+    folder = write_synthetic_trial(synthetic, tmp_path / "t")
+    meta = json.loads((folder / "metadata.json").read_text())
+    trial0 = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    params = cheetah.parameters(trial0.subject)
+    foot, windows = next((f, w) for f, w in meta["contacts"].items() if w)
+    true = windows[0]
+    early = dict(true, start=true["start"] - 2, end=true["end"] - 2)
+    for source, expected_start in (
+        ("auto_detected", true["start"]),
+        ("force_plate", early["start"]),
+    ):
+        meta["contacts"] = {foot: [dict(early, source=source)]}
+        (folder / "metadata.json").write_text(json.dumps(meta))
+        trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+        (stance,) = trial_stances(trial, (cheetah, params, synthetic.q_true))
+        assert stance.start + trial.start_frame == expected_start
+        assert stance.end - stance.start == true["end"] - true["start"]
 
 
 @pytest.mark.slow

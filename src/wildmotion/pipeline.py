@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import platform
 import time
 from dataclasses import replace
@@ -11,12 +12,15 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from wildmotion.estimation.contact import Stance
+from wildmotion.estimation.contact import Stance, retime_stance
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
 from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte
 from wildmotion.io.estimate import rig_to_attr
+from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 from wildmotion.trial import Trial
+
+log = logging.getLogger(__name__)
 
 METHODS = ("fte", "kfte-sinusoidal", "kfte-freeform")
 
@@ -32,13 +36,42 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def trial_stances(trial: Trial) -> list[Stance]:
-    """Contact windows of a trial as frame indices (roles kept where given)."""
-    return [
-        Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
-        for windows in trial.contacts.values()
-        for w in windows
-    ]
+def trial_stances(
+    trial: Trial,
+    retime_with: tuple[Skeleton, SegmentParameters, np.ndarray] | None = None,
+) -> list[Stance]:
+    """Contact windows of a trial as frame indices (roles kept where given).
+
+    With ``retime_with = (skeleton, params, q)``, a kinematic solution, windows whose source
+    is ``auto_detected`` are shifted by up to half their length to where that solution has
+    the foot down (:func:`~wildmotion.estimation.contact.retime_stance`).
+    """
+    heights = None
+    if retime_with is not None:
+        skeleton, params, q = retime_with
+        heights = foot_positions(skeleton, q, params)[..., 2] - trial.ground_height
+    out = []
+    for windows in trial.contacts.values():
+        for w in windows:
+            stance = Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
+            if (
+                heights is not None
+                and w.source == "auto_detected"
+                and w.foot in skeleton.foot_names
+            ):
+                foot = heights[:, skeleton.foot_names.index(w.foot)]
+                moved = retime_stance(stance, foot, max(1, w.n_frames // 2))
+                if moved != stance:
+                    log.info(
+                        "%s contact %d-%d re-timed by %+d frames to the kinematic solution",
+                        w.foot,
+                        w.start,
+                        w.end,
+                        moved.start - stance.start,
+                    )
+                stance = moved
+            out.append(stance)
+    return out
 
 
 def fit_trial(
@@ -92,7 +125,8 @@ def fit_trial(
     )
     kinetics = None
     if kinetic:
-        stances = trial_stances(trial)
+        retime = (skeleton, params, result.q) if kopts.retime_auto_contacts else None
+        stances = trial_stances(trial, retime)
         if not stances:
             raise ValueError(
                 f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows; "

@@ -40,6 +40,41 @@ def contact_mask(stances: Sequence[Stance], feet: Sequence[str], n_frames: int) 
     return mask
 
 
+def retime_stance(stance: Stance, foot_height: np.ndarray, max_shift: int) -> Stance:
+    """Shift a contact window, keeping its length, to where a kinematic solution has the foot down.
+
+    For windows detected automatically on another solution (e.g. AcinoSet's, found on a
+    monocular reconstruction), which can be a few frames off the multi-view kinematics.
+
+    Parameters
+    ----------
+    stance : Stance
+        The window (frame indices).
+    foot_height : numpy.ndarray
+        ``(n_frames,)`` height of this foot above the ground (m) in the kinematic solution.
+    max_shift : int
+        Largest shift (frames) either way.
+
+    Returns
+    -------
+    Stance
+        The window shifted by the ``|shift| <= max_shift`` (kept inside the trial) that
+        minimises the summed height of the foot above the ground over the window; the
+        smallest such shift on ties, so a window that fits is left where it is.
+    """
+    n = foot_height.size
+    above = np.maximum(np.nan_to_num(foot_height, nan=0.0), 0.0)
+    best, best_cost = 0, np.inf
+    for shift in sorted(range(-max_shift, max_shift + 1), key=abs):
+        lo, hi = stance.start + shift, stance.end + shift
+        if lo < 0 or hi > n - 1:
+            continue
+        cost = float(above[lo : hi + 1].sum())
+        if cost < best_cost - 1e-9:
+            best, best_cost = shift, cost
+    return Stance(stance.foot, stance.start + best, stance.end + best, stance.role)
+
+
 def infer_limb_roles(
     stances: Sequence[Stance], pairs: Mapping[str, tuple[str, str]]
 ) -> list[Stance]:

@@ -93,6 +93,11 @@ class KfteOptions:
         synthetic gallop by 37 %; 10 by 3 %).
     motion_prior_weight : float
         Multiplier of the kinematic constant-acceleration prior.
+    retime_auto_contacts : bool
+        Shift contact windows whose source is ``auto_detected`` (found on another
+        reconstruction) by up to half their length to where the kinematic FTE has the foot
+        down (:func:`~wildmotion.estimation.contact.retime_stance`); measured windows (e.g.
+        ``force_plate``) are never moved.
     fte : FteOptions
         Options of the kinematic part (reprojection cost, pose prior, initial FTE).
     """
@@ -108,6 +113,7 @@ class KfteOptions:
     initial_slack_weight: float | None = 1e2
     grf_rate_weight: float = 10.0
     motion_prior_weight: float = 0.1
+    retime_auto_contacts: bool = True
     max_iter: int = 1000
     tol: float = 1e-6
     fte: FteOptions = field(default_factory=FteOptions)
