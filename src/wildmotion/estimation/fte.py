@@ -470,8 +470,8 @@ def fit_fte(
 
 
 # --------------------------------------------------------------------------- public helpers
-# Pieces of the FTE cost for other trajectory NLPs (e.g. cameras recovered jointly with the
-# trajectory in :mod:`wildmotion.calibration.trajectory`); fit_fte itself is unchanged.
+# Pieces of the FTE cost shared with the other trajectory NLPs (the K-FTE, and the cameras
+# recovered jointly with the trajectory in :mod:`wildmotion.calibration.trajectory`).
 
 
 def prior_weights(skeleton: Skeleton, options: FteOptions) -> np.ndarray:
