@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from wildmotion.estimation import fte  # noqa: E402
+from wildmotion.estimation.nlp import clear_solver_cache  # noqa: E402
 from wildmotion.evaluation import align_grf, grf_errors, mpe  # noqa: E402
 from wildmotion.pipeline import fit_trial  # noqa: E402
 from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
@@ -43,7 +43,7 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheeta
 
 def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
     if not warm:
-        fte._SOLVERS.clear()
+        clear_solver_cache()
     t0 = time.perf_counter()
     trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
     ds = fit_trial(trial, skeleton, method)

@@ -31,13 +31,12 @@ from wildmotion.estimation.fte import (
     FteOptions,
     coordinate_bounds,
     fit_fte,
-    frame_map,
-    ipopt_options,
     prior_cost,
     prior_weights,
     reprojection_cost_function,
     reprojection_weights,
 )
+from wildmotion.estimation.nlp import frame_map, ipopt_options
 from wildmotion.skeleton.kinematics import marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
@@ -275,7 +274,7 @@ def refine_with_trajectory(
         ca.DM(params.length),
         ca.DM(params.radius),
     )
-    cost = ca.sum2(reproj) + prior_cost(qmat, prior_weights(skeleton, options), fps)
+    cost = ca.sum2(reproj) + prior_cost(qmat, *np.split(prior_weights(skeleton, options), 2), fps)
     parts = [ca.vec(qmat), ca.vec(gibbs), ca.vec(centre)]
     if estimate_focal:
         parts.append(ca.vec(log_focal))

@@ -10,7 +10,6 @@ detections, weights, segment dimensions and the frame rate are NLP parameters.
 from __future__ import annotations
 
 import logging
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -22,6 +21,12 @@ from wildmotion.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
 from wildmotion.errors import SolverError
 from wildmotion.estimation.costs import robust_loss, third_difference
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
+from wildmotion.estimation.nlp import (
+    SolveStats,
+    cached_solver,
+    frame_map,
+    ipopt_options,
+)
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
@@ -76,18 +81,6 @@ class FteOptions:
 
 
 @dataclass
-class SolveStats:
-    """What one IPOPT run reported."""
-
-    status: str
-    success: bool
-    iterations: int
-    objective: float
-    build_time_s: float
-    solve_time_s: float
-
-
-@dataclass
 class FteResult:
     """Result of :func:`fit_fte`."""
 
@@ -99,82 +92,21 @@ class FteResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
-    """The IPOPT settings of the project's NLPs (``nlpsol`` options): MUMPS, adaptive mu."""
-    return {
-        "expand": False,
-        "print_time": False,
-        "ipopt": {
-            "print_level": 5 if verbose else 0,
-            "max_iter": max_iter,
-            "tol": tol,
-            "acceptable_tol": 1e-4,
-            "acceptable_iter": 10,
-            "linear_solver": "mumps",
-            "mu_strategy": "adaptive",
-            "sb": "yes",
-        },
-    }
+def prior_cost(qmat: Any, motion_w: Any, pose_w: Any, fps: Any) -> Any:
+    """Constant-acceleration motion prior plus the zero-mean pose prior (CasADi).
 
-
-#: Threads over which per-frame functions are evaluated (the CPU cores this process may use).
-N_THREADS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
-
-
-def frame_map(fn: ca.Function, n_frames: int) -> ca.Function:
-    """``fn`` mapped over ``n_frames`` columns, evaluated on :data:`N_THREADS` threads.
-
-    The per-frame costs and their derivatives dominate the solve time (their Hessians most),
-    so spreading frames over the cores about halves it on two.
+    Parameters
+    ----------
+    qmat : casadi.SX or casadi.MX
+        Coordinates ``(n_dof, N)``, one column per frame.
+    motion_w, pose_w : casadi.SX, casadi.MX or numpy.ndarray
+        ``(n_dof,)`` weights (1/sd, 0 for none) of the two priors (see :func:`prior_weights`).
+    fps : casadi symbol or float
+        Frame rate (Hz).
     """
-    return fn.map(n_frames, "thread", N_THREADS) if N_THREADS > 1 else fn.map(n_frames)
-
-
-class _CachedSolver:
-    """An IPOPT solver of one problem structure, with its parameter layout."""
-
-    def __init__(self, solver: ca.Function, build_time_s: float) -> None:
-        self.solver = solver
-        self.build_time_s = build_time_s
-        self.uses = 0
-
-    def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, **bounds):
-        """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``."""
-        t0 = time.perf_counter()
-        sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, **bounds)
-        elapsed = time.perf_counter() - t0
-        st = self.solver.stats()
-        status = str(st.get("return_status", "unknown"))
-        stats = SolveStats(
-            status=status,
-            success=bool(st.get("success", False))
-            or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level"),
-            iterations=int(st.get("iter_count", -1)),
-            objective=float(sol["f"]),
-            build_time_s=self.build_time_s if self.uses == 0 else 0.0,
-            solve_time_s=elapsed,
-        )
-        self.uses += 1
-        return np.asarray(sol["x"]).ravel(), stats
-
-
-_SOLVERS: dict[tuple, tuple[Skeleton, _CachedSolver]] = {}
-
-
-def _cached(key: tuple, skeleton: Skeleton, build) -> _CachedSolver:
-    entry = _SOLVERS.get(key)
-    if entry is None or entry[0] is not skeleton:
-        t0 = time.perf_counter()
-        solver = build()
-        entry = (skeleton, _CachedSolver(solver, time.perf_counter() - t0))
-        _SOLVERS[key] = entry
-    return entry[1]
-
-
-def _prior_cost(qmat: ca.MX, prior_w: ca.MX, pose_w: ca.MX, fps: ca.MX) -> ca.MX:
-    """Constant-acceleration motion prior plus the zero-mean pose prior."""
+    motion_w, pose_w = (ca.DM(w) if isinstance(w, np.ndarray) else w for w in (motion_w, pose_w))
     acc = third_difference(qmat, fps)
-    motion = ca.sumsqr(acc * ca.repmat(prior_w, 1, acc.shape[1]))
+    motion = ca.sumsqr(acc * ca.repmat(motion_w, 1, acc.shape[1]))
     return motion + ca.sumsqr(qmat * ca.repmat(pose_w, 1, qmat.shape[1]))
 
 
@@ -275,7 +207,7 @@ def _reprojection_solver(
     p_prior = ca.MX.sym("prior", n_dof)
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
-    f = reproj.cost + _prior_cost(qmat, p_prior, p_pose, p_fps)
+    f = reproj.cost + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
     return ca.nlpsol("fte", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
@@ -304,7 +236,7 @@ def _ik_solver(
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
     data = ca.sum2(frame_map(per_frame, n_frames)(qmat, p_t, p_w, p_len, p_rad))
-    f = data + _prior_cost(qmat, p_prior, p_pose, p_fps)
+    f = data + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
     return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
 
@@ -410,7 +342,7 @@ def fit_fte(
         options.tol,
         verbose,
     )
-    ik = _cached(
+    ik = cached_solver(
         ik_key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt)
     )
     finite = np.isfinite(points).all(axis=-1)
@@ -441,7 +373,7 @@ def fit_fte(
         options.tol,
         verbose,
     )
-    fte = _cached(
+    fte = cached_solver(
         key,
         skeleton,
         lambda: _reprojection_solver(
@@ -469,11 +401,6 @@ def fit_fte(
     )
 
 
-# --------------------------------------------------------------------------- public helpers
-# Pieces of the FTE cost shared with the other trajectory NLPs (the K-FTE, and the cameras
-# recovered jointly with the trajectory in :mod:`wildmotion.calibration.trajectory`).
-
-
 def prior_weights(skeleton: Skeleton, options: FteOptions) -> np.ndarray:
     """Weights of the motion prior then of the pose prior, ``(2 n_dof,)`` (1/sd, 0 if unused).
 
@@ -495,25 +422,3 @@ def prior_weights(skeleton: Skeleton, options: FteOptions) -> np.ndarray:
             _inverse_sd(skeleton.pose_sd, options.pose_prior_weight),
         ]
     )
-
-
-def prior_cost(qmat: ca.MX, weights: np.ndarray, fps: float) -> ca.MX:
-    """FTE motion and pose prior of the coordinates ``qmat`` ``(n_dof, N)``.
-
-    Parameters
-    ----------
-    qmat : casadi.MX
-        Coordinates, one column per frame.
-    weights : numpy.ndarray
-        ``(2 n_dof,)`` from :func:`prior_weights`.
-    fps : float
-        Frame rate (Hz).
-
-    Returns
-    -------
-    casadi.MX
-        The constant-acceleration prior plus the zero-mean pose prior, as in :func:`fit_fte`.
-    """
-    n = qmat.shape[0]
-    w = np.asarray(weights, dtype=float)
-    return _prior_cost(qmat, ca.DM(w[:n]), ca.DM(w[n:]), fps)

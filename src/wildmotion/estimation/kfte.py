@@ -33,12 +33,8 @@ from wildmotion.estimation.contact import (
 )
 from wildmotion.estimation.fte import (
     FteOptions,
-    SolveStats,
-    _cached,
-    _prior_cost,
     coordinate_bounds,
-    frame_map,
-    ipopt_options,
+    prior_cost,
     prior_weights,
     reprojection_cost_function,
     reprojection_parameters,
@@ -49,6 +45,7 @@ from wildmotion.estimation.hessian import (
     block_indices,
     triu_hessian_function,
 )
+from wildmotion.estimation.nlp import SolveStats, cached_solver, frame_map, ipopt_options
 from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
@@ -205,7 +202,7 @@ def _kfte_solver(
     )
     cost = (
         reproj.cost
-        + _prior_cost(qmat, p_prior, p_pose, p_fps)
+        + prior_cost(qmat, p_prior, p_pose, p_fps)
         + ca.sum2(dyn_cost)
         + _grf_rate_cost(fmat, p_w[2])
     )
@@ -247,7 +244,7 @@ def _kfte_solver(
     prior_sx = [ca.SX.sym(n, n_dof) for n in ("prior", "pose")]
     fps_sx = ca.SX.sym("fps")
     prior_fn = ca.Function(
-        "prior", [q_sx, *prior_sx, fps_sx], [_prior_cost(q_sx, *prior_sx, fps_sx)]
+        "prior", [q_sx, *prior_sx, fps_sx], [prior_cost(q_sx, *prior_sx, fps_sx)]
     )
     prior_h, r, c = triu_hessian_function(prior_fn, 1)
     asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
@@ -429,7 +426,7 @@ def fit_kfte(
         options.tol,
         verbose,
     )
-    solver = _cached(
+    solver = cached_solver(
         key,
         skeleton,
         lambda: _kfte_solver(skeleton, n_frames, rig.models, options.fte.loss_thresholds, ipopt),
