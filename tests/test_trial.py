@@ -11,7 +11,12 @@ import pytest
 
 from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
-from wildmotion.io.calibration import write_acinoset_json, write_anipose_toml
+from wildmotion.io.calibration import (
+    read_anipose_toml,
+    write_acinoset_json,
+    write_anipose_toml,
+    write_opencv_yaml,
+)
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.keypoints import read_deeplabcut
 from wildmotion.trial import ContactWindow, load_trial
@@ -209,6 +214,33 @@ def test_synthetic_trial(tmp_path: Path, pose_format: str, calibration: str) -> 
     assert trial.calibration_file.suffix == f".{calibration}"
     assert trial.force_plate_file is not None
     assert trial.force_plates.dims == ("frame", "foot", "space")
+
+
+@pytest.mark.parametrize(("units", "scale"), [(None, 1000.0), ("m", 1.0)])
+def test_jarvis_yaml_calibration_folder(synthetic: Path, units: str | None, scale: float) -> None:
+    import cv2
+
+    toml = synthetic / "calibration" / "calibration.toml"
+    rig = read_anipose_toml(toml)
+    toml.unlink()
+    write_opencv_yaml(rig, synthetic / "calibration", units=units or "mm")
+    if units is not None:
+        edit_metadata(synthetic, calibration_units=units)
+    trial = load_trial(synthetic, keypoint_names=BODYPARTS)
+    assert trial.calibration_file == synthetic / "calibration"
+    points = np.array([[0.1, -0.2, 1.0], [0.3, 0.1, 0.5]])
+    np.testing.assert_allclose(trial.rig.project(points), rig.project(points), atol=1e-6)
+    # the files hold mm by default (JARVIS), metres when the metadata says so
+    storage = cv2.FileStorage(str(synthetic / "calibration" / "cam1.yaml"), cv2.FILE_STORAGE_READ)
+    t_file = storage.getNode("T").mat().ravel()
+    storage.release()
+    np.testing.assert_allclose(t_file, rig["cam1"].translation * scale, rtol=1e-9)
+
+
+def test_jarvis_calibration_units_must_be_a_unit(synthetic: Path) -> None:
+    edit_metadata(synthetic, calibration_units=["mm"])
+    with pytest.raises(TrialError, match=r"metadata.json: field 'calibration_units'"):
+        load_trial(synthetic)
 
 
 def test_default_keypoints_first_file_order(synthetic: Path) -> None:

@@ -4,7 +4,9 @@ A trial folder holds::
 
     metadata.json            fps, start_frame, end_frame, cameras, cam_sync, subject, ...
     pose_2d/<cam>*.h5|.csv   one DeepLabCut file per camera, named after the camera
-    calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file
+    calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file, or
+                              a JARVIS folder of OpenCV <camera>.yaml files (translations in
+                              metadata 'calibration_units', default mm)
     force_plates/grf.csv     optional ground reaction forces per foot
 
 Frames are camera-1 video frame numbers; ``start_frame`` and ``end_frame`` are both
@@ -28,7 +30,7 @@ import xarray as xr
 
 from wildmotion.cameras import CameraRig
 from wildmotion.errors import TrialError
-from wildmotion.io.calibration import read_calibration
+from wildmotion.io.calibration import YAML_SUFFIXES, read_calibration
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.keypoints import (
     deeplabcut_bodyparts,
@@ -112,7 +114,7 @@ class Trial:
     pose_files : dict of str to pathlib.Path
         Pose file of each camera.
     calibration_file : pathlib.Path
-        Calibration file.
+        Calibration file (or the folder of OpenCV YAML camera files).
     force_plate_file : pathlib.Path or None
         ``force_plates/grf.csv`` where present.
     force_plates : xarray.DataArray or None
@@ -241,7 +243,13 @@ def load_trial(
 
     pose_files = _pose_files(path / "pose_2d", cameras)
     calibration_file = _calibration_file(path / "calibration")
-    rig = read_calibration(calibration_file, camera_names=cameras)
+    units = meta.get("calibration_units", "mm")
+    if not isinstance(units, str | int | float) or isinstance(units, bool):
+        raise TrialError(
+            f"{meta_path}: field 'calibration_units' must be 'm', 'cm', 'mm' or metres per "
+            f"unit, got {units!r}"
+        )
+    rig = read_calibration(calibration_file, camera_names=cameras, units=units)
 
     frames = np.arange(start, end + 1, dtype=np.int64)
     tables = {cam: read_deeplabcut(pose_files[cam]) for cam in cameras}
@@ -514,17 +522,17 @@ def _pose_files(pose_dir: Path, cameras: list[str]) -> dict[str, Path]:
 
 
 def _calibration_file(calib_dir: Path) -> Path:
+    """The calibration file in ``calib_dir``, or the folder itself if it holds YAML cameras."""
     if not calib_dir.is_dir():
         raise TrialError(f"{calib_dir}: calibration folder not found in the trial folder")
-    files = sorted(
-        p
-        for p in calib_dir.iterdir()
-        if p.is_file() and not p.name.startswith(".") and p.suffix.lower() in CALIBRATION_SUFFIXES
-    )
+    visible = [p for p in calib_dir.iterdir() if p.is_file() and not p.name.startswith(".")]
+    files = sorted(p for p in visible if p.suffix.lower() in CALIBRATION_SUFFIXES)
+    if not files and any(p.suffix.lower() in YAML_SUFFIXES for p in visible):
+        return calib_dir  # JARVIS: one OpenCV YAML file per camera
     if len(files) != 1:
         raise TrialError(
-            f"{calib_dir}: expected exactly one calibration file (*.json or *.toml), "
-            f"found {len(files)}: {[f.name for f in files]}"
+            f"{calib_dir}: expected exactly one calibration file (*.json or *.toml) or "
+            f"OpenCV <camera>.yaml files, found {len(files)}: {[f.name for f in files]}"
         )
     return files[0]
 
