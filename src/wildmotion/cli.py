@@ -250,7 +250,7 @@ def demo(
         bool,
         typer.Option(
             help="Also simulate a gallop with true joint torques and GRF and check both K-FTE "
-            "methods against it (about 1.5 min more)."
+            "methods against it (about 50 s more)."
         ),
     ] = True,
     sim_fps: Annotated[
