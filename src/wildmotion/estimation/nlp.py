@@ -44,8 +44,26 @@ def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
     }
 
 
-#: Threads over which per-frame functions are evaluated (the CPU cores this process may use).
-N_THREADS = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1)
+def _thread_count() -> int:
+    """Threads for per-frame work: ``WILDMOTION_THREADS`` if set, else the usable CPU cores.
+
+    Set ``WILDMOTION_THREADS=1`` when fitting several trials in parallel processes.
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    text = os.environ.get("WILDMOTION_THREADS", "").strip()
+    if not text:
+        return max(1, cores or 1)
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(
+            f"environment variable WILDMOTION_THREADS must be a whole number, got {text!r}"
+        ) from None
+    return max(1, value)
+
+
+#: Threads over which per-frame functions are evaluated (see :func:`_thread_count`).
+N_THREADS = _thread_count()
 
 
 def frame_map(fn: ca.Function, n_frames: int) -> ca.Function:
