@@ -1100,7 +1100,9 @@ def recover_cameras(
         if not (math.isfinite(rot_sd) and math.isfinite(pos_sd)) or rot_sd > max_rotation_sd_deg:
             raise CalibrationError(
                 f"{name}: degenerate geometry: its orientation is not determined by the "
-                f"keypoints (standard deviation {rot_sd:.2f} deg > {max_rotation_sd_deg:g} deg)"
+                f"keypoints (standard deviation {rot_sd:.2f} deg > {max_rotation_sd_deg:g} deg); "
+                "more frames or detections of it would help, or raise the limit "
+                "(--max-rotation-sd, max_rotation_sd_deg) to accept so uncertain a pose"
             )
         if estimate_focal and not rec.focal_sd_px <= max_focal_sd_fraction * rec.focal_px:
             raise CalibrationError(
