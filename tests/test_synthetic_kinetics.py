@@ -227,8 +227,9 @@ def test_fine_trial_truth_is_physical(skeleton, fine):
 #: Bounds asserted on the default 1 kHz trial (seed 0). Freeform meets the acceptance targets
 #: (vertical GRF RMSE <= 10 % of peak, torque RMSE <= 15 % of each group's peak, MPE <= 10 mm;
 #: measured 5.1 %, 6.5 / 6.5 / 6.5 %, 5.2 mm). The sinusoidal prior holds the GRF within
-#: +-20 % of half-sines whose peaks come from real cheetahs' speed regressions; this
-#: gallop's forelimbs peak at 1.2-1.3 body weights where the regression says 1.9-2.05, so its
+#: +-20 % of half-sines whose peaks come from real cheetahs' speed regressions, with braking
+#: then propulsion under every foot; this gallop's forelimbs peak at 1.2-1.3 body weights
+#: where the regression says 1.9-2.05 and only brake, its hind limbs only propel, so its
 #: torques and kinematics miss the targets (measured 8.8 %, 20 / 22 / 15 %, 12.8 mm).
 KINETIC_BOUNDS = {
     "kfte-freeform": {"grf": 10.0, "torque": 15.0, "mpe": 10.0},
