@@ -106,7 +106,7 @@ def test_retime_stance_moves_a_window_to_where_the_foot_is_down():
 
 def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
     from wildmotion.io.trial_writer import write_synthetic_trial
-    from wildmotion.pipeline import trial_stances
+    from wildmotion.pipeline import kinematic_foot_heights, trial_stances
     from wildmotion.skeleton.spec import load_skeleton
     from wildmotion.synthetic import make_synthetic_trial
     from wildmotion.trial import load_trial
@@ -127,7 +127,9 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
         meta["contacts"] = {foot: [dict(early, source=source)]}
         (folder / "metadata.json").write_text(json.dumps(meta))
         trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
-        (stance,) = trial_stances(trial, (cheetah, params, synthetic.q_true))
+        (stance,) = trial_stances(
+            trial, kinematic_foot_heights(trial, cheetah, params, synthetic.q_true)
+        )
         assert stance.start + trial.start_frame == expected_start
         assert stance.end - stance.start == true["end"] - true["start"]
 

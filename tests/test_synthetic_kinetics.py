@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wildmotion.io.trial_writer import write_kinetic_synthetic_trial
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.skeleton.spec import load_skeleton
@@ -19,7 +20,6 @@ from wildmotion.synthetic_kinetics import (
     make_kinetic_synthetic_trial,
     project_to_dynamics,
     tile_stride,
-    write_kinetic_synthetic_trial,
 )
 from wildmotion.trial import load_trial
 

@@ -15,14 +15,13 @@ import xarray as xr
 
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate
 from wildmotion.io.estimate import read_reference_npz, write_estimate
-from wildmotion.io.trial_writer import write_synthetic_trial
+from wildmotion.io.trial_writer import write_kinetic_synthetic_trial, write_synthetic_trial
 from wildmotion.pipeline import fit_trial
 from wildmotion.skeleton.spec import load_skeleton
 from wildmotion.synthetic import make_synthetic_trial
 from wildmotion.synthetic_kinetics import (
     kinetic_errors,
     make_kinetic_synthetic_trial,
-    write_kinetic_synthetic_trial,
 )
 from wildmotion.trial import load_trial
 

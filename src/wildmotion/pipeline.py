@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import platform
 import time
+from collections.abc import Mapping
 from dataclasses import replace
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -37,30 +38,21 @@ def package_versions() -> dict[str, str]:
 
 
 def trial_stances(
-    trial: Trial,
-    retime_with: tuple[Skeleton, SegmentParameters, np.ndarray] | None = None,
+    trial: Trial, foot_heights: Mapping[str, np.ndarray] | None = None
 ) -> list[Stance]:
     """Contact windows of a trial as frame indices (roles kept where given).
 
-    With ``retime_with = (skeleton, params, q)``, a kinematic solution, windows whose source
-    is ``auto_detected`` are shifted by up to half their length to where that solution has
-    the foot down (:func:`~wildmotion.estimation.contact.retime_stance`).
+    With ``foot_heights`` (foot name to ``(n_frames,)`` height above the ground in a
+    kinematic solution, m), windows whose source is ``auto_detected`` are shifted by up to
+    half their length to where that solution has the foot down
+    (:func:`~wildmotion.estimation.contact.retime_stance`).
     """
-    heights = None
-    if retime_with is not None:
-        skeleton, params, q = retime_with
-        heights = foot_positions(skeleton, q, params)[..., 2] - trial.ground_height
     out = []
     for windows in trial.contacts.values():
         for w in windows:
             stance = Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
-            if (
-                heights is not None
-                and w.source == "auto_detected"
-                and w.foot in skeleton.foot_names
-            ):
-                foot = heights[:, skeleton.foot_names.index(w.foot)]
-                moved = retime_stance(stance, foot, max(1, w.n_frames // 2))
+            if foot_heights is not None and w.source == "auto_detected" and w.foot in foot_heights:
+                moved = retime_stance(stance, foot_heights[w.foot], max(1, w.n_frames // 2))
                 if moved != stance:
                     log.info(
                         "%s contact %d-%d re-timed by %+d frames to the kinematic solution",
@@ -72,6 +64,14 @@ def trial_stances(
                 stance = moved
             out.append(stance)
     return out
+
+
+def kinematic_foot_heights(
+    trial: Trial, skeleton: Skeleton, params: SegmentParameters, q: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Height above the trial's ground of every foot, ``(n_frames,)`` per foot name (m)."""
+    heights = foot_positions(skeleton, q, params)[..., 2] - trial.ground_height
+    return {foot: heights[:, j] for j, foot in enumerate(skeleton.foot_names)}
 
 
 def fit_trial(
@@ -125,8 +125,10 @@ def fit_trial(
     )
     kinetics = None
     if kinetic:
-        retime = (skeleton, params, result.q) if kopts.retime_auto_contacts else None
-        stances = trial_stances(trial, retime)
+        heights = None
+        if kopts.retime_auto_contacts:
+            heights = kinematic_foot_heights(trial, skeleton, params, result.q)
+        stances = trial_stances(trial, heights)
         if not stances:
             raise ValueError(
                 f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows; "

@@ -23,12 +23,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
 
 from wildmotion.cameras import Camera, CameraRig
+from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.skeleton.kinematics import foot_positions, link_frames, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton, load_skeleton
 from wildmotion.trial import ContactWindow
@@ -747,14 +749,21 @@ def contact_windows(
     dict of str to list of ContactWindow
         Per foot, the contact windows (inclusive frame numbers), in time order.
     """
-    out: dict[str, list[ContactWindow]] = {}
-    for i, foot in enumerate(foot_names):
-        down = np.concatenate([[False], heights[:, i] < threshold, [False]])
-        edges = np.flatnonzero(np.diff(down.astype(int)))
-        out[foot] = [
-            ContactWindow(foot, start_frame + int(a), start_frame + int(b) - 1, None, source)
-            for a, b in zip(edges[::2], edges[1::2], strict=True)
-        ]
+    return windows_from_mask(heights < threshold, foot_names, start_frame, source)
+
+
+def windows_from_mask(
+    mask: np.ndarray, foot_names: list[str], start_frame: int, source: str
+) -> dict[str, list[ContactWindow]]:
+    """Contact windows (frame numbers from ``start_frame``, inclusive) of a contact mask.
+
+    ``mask`` is ``(n_frames, n_feet)``; every foot gets an entry, possibly empty.
+    """
+    out: dict[str, list[ContactWindow]] = {foot: [] for foot in foot_names}
+    for s in stances_from_mask(mask, foot_names):
+        out[s.foot].append(
+            ContactWindow(s.foot, start_frame + s.start, start_frame + s.end, None, source)
+        )
     return out
 
 
@@ -769,6 +778,45 @@ def render_trajectory(
     rig = virtual_rig(positions.reshape(-1, 3).mean(axis=0), n_cameras=n_cameras, seed=seed)
     detections, likelihood = dlc_like_detections(rig, positions, seed=seed + 1)
     return positions, rig, detections, likelihood
+
+
+def rendered_trial(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    q: np.ndarray,
+    fps: float,
+    start_frame: int,
+    n_cameras: int,
+    seed: int,
+    contacts: dict[str, list[ContactWindow]],
+    name: str,
+    trial_type: type[SyntheticTrial] | None = None,
+    **extra: Any,
+) -> SyntheticTrial:
+    """A synthetic trial of the true coordinates ``q``, rendered by :func:`render_trajectory`.
+
+    ``trial_type`` (default :class:`SyntheticTrial`) may be a subclass, whose further fields
+    are given as ``extra``.
+    """
+    positions, rig, detections, likelihood = render_trajectory(skeleton, params, q, n_cameras, seed)
+    return (trial_type or SyntheticTrial)(
+        skeleton=skeleton.name,
+        subject=params.subject,
+        fps=float(fps),
+        start_frame=int(start_frame),
+        rig=rig,
+        q_true=q,
+        positions_true=positions,
+        detections=detections,
+        likelihood=likelihood,
+        keypoint_names=skeleton.marker_names,
+        contacts=contacts,
+        q_names=skeleton.dof_names,
+        body_mass_kg=params.total_mass,
+        gravity=skeleton.gravity,
+        name=name,
+        **extra,
+    )
 
 
 def make_synthetic_trial(
@@ -813,22 +861,7 @@ def make_synthetic_trial(
     params = skeleton.parameters(subject)
     heading = 0.0 if direction > 0 else np.pi
     q = gallop_trajectory(skeleton, params, n_frames, fps, speed, heading, seed=seed)
-    positions, rig, detections, likelihood = render_trajectory(skeleton, params, q, n_cameras, seed)
     heights = foot_positions(skeleton, q, params)[..., 2]
-    return SyntheticTrial(
-        skeleton=skeleton.name,
-        subject=params.subject,
-        fps=float(fps),
-        start_frame=int(start_frame),
-        rig=rig,
-        q_true=q,
-        positions_true=positions,
-        detections=detections,
-        likelihood=likelihood,
-        keypoint_names=skeleton.marker_names,
-        contacts=contact_windows(heights, skeleton.foot_names, start_frame),
-        q_names=skeleton.dof_names,
-        body_mass_kg=params.total_mass,
-        gravity=skeleton.gravity,
-        name=f"synthetic_{params.subject}_seed{seed}",
-    )
+    contacts = contact_windows(heights, skeleton.foot_names, start_frame)
+    name = f"synthetic_{params.subject}_seed{seed}"
+    return rendered_trial(skeleton, params, q, fps, start_frame, n_cameras, seed, contacts, name)

@@ -27,8 +27,8 @@ and GRF:
    simulation rate gives zero base forces (to rounding) with the GRF, and the joint torques.
 3. **Rendering** (:func:`make_kinetic_synthetic_trial`): the simulation is sampled at the
    camera rate, seen by a virtual rig and detected with DeepLabCut-like noise, outliers and
-   missing detections; :func:`write_kinetic_synthetic_trial` writes it as a trial folder with
-   the kinetic truth in ``truth/kinetics.npz``.
+   missing detections; :func:`wildmotion.io.trial_writer.write_kinetic_synthetic_trial`
+   writes it as a trial folder with the kinetic truth in ``truth/kinetics.npz``.
 
 Nothing is cached on disk. A one-stride trial at 1 kHz takes about 45 s to generate on one
 core (most of it the K-FTE solve); :attr:`KineticSyntheticTrial.sim_stats` reports the
@@ -37,22 +37,19 @@ times.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import xarray as xr
 from scipy import sparse
 
-from wildmotion.estimation.contact import Stance
+from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.estimation.fte import FteOptions
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
-from wildmotion.evaluation import mpe
-from wildmotion.io.trial_writer import write_synthetic_trial
+from wildmotion.evaluation import grf_errors, mpe
 from wildmotion.skeleton.dynamics import dynamics_functions, inverse_dynamics
 from wildmotion.skeleton.kinematics import link_frames, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton, load_skeleton
@@ -60,10 +57,10 @@ from wildmotion.synthetic import (
     LIMIT_MARGIN,
     SyntheticTrial,
     gallop_trajectory,
-    render_trajectory,
+    rendered_trial,
     virtual_rig,
+    windows_from_mask,
 )
-from wildmotion.trial import ContactWindow
 
 #: Paw height (m) under which a paw of the kinematic gallop is in stance (its stance paws lie
 #: exactly on the ground, its swinging paws rise at once).
@@ -711,16 +708,6 @@ def tile_stride(stride: BalancedStride, n_frames: int) -> tuple[np.ndarray, np.n
     return q, stride.stance[row - 1]
 
 
-def _stances(mask: np.ndarray, foot_names: list[str]) -> list[Stance]:
-    """Runs of True of a ``(n, n_feet)`` mask as :class:`Stance` windows (frame indices)."""
-    out = []
-    for j, foot in enumerate(foot_names):
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], mask[:, j].astype(int), [0]])))
-        runs = zip(edges[::2], edges[1::2], strict=True)
-        out += [Stance(foot, int(a), int(b) - 1) for a, b in runs]
-    return out
-
-
 def simulate_gallop(
     skeleton: Skeleton,
     params: SegmentParameters,
@@ -797,7 +784,7 @@ def simulate_gallop(
     detections = np.moveaxis(rig.project(positions), 0, 1)
     likelihood = np.where(np.isfinite(detections).all(axis=-1), 1.0, 0.0)
     options = options or simulation_options()
-    stances = _stances(stance, skeleton.foot_names)
+    stances = stances_from_mask(stance, skeleton.foot_names)
     q, solve_s, iterations = target, 0.0, 0
     for weight_k in slack_weights:
         result = fit_kfte(
@@ -845,18 +832,6 @@ def simulate_gallop(
         target_q=target,
         stats=stats,
     )
-
-
-def _windows(
-    mask: np.ndarray, foot_names: list[str], start_frame: int
-) -> dict[str, list[ContactWindow]]:
-    """Contact windows (camera-1 frames, inclusive) of a ``(n, n_feet)`` stance mask."""
-    out: dict[str, list[ContactWindow]] = {}
-    for s in _stances(mask, foot_names):
-        out.setdefault(s.foot, []).append(
-            ContactWindow(s.foot, start_frame + s.start, start_frame + s.end, None, "simulation")
-        )
-    return {foot: out.get(foot, []) for foot in foot_names}
 
 
 def make_kinetic_synthetic_trial(
@@ -936,30 +911,24 @@ def make_kinetic_synthetic_trial(
         slack_weights=slack_weights,
     )
     index = margin + step * np.arange(n_frames)
-    q = sim.q[index]
-    positions, rig, detections, likelihood = render_trajectory(skeleton, params, q, n_cameras, seed)
     weight = params.total_mass * skeleton.gravity
     stride = int(round(sim_fps / 4.0))
     inner = sim.grf[1 : 1 + stride, :, 2]
     stats = dict(sim.stats)
     stats["vertical_impulse_ratio"] = float(inner.sum() / stride / weight)
     stats["generation_s"] = time.perf_counter() - t0
-    return KineticSyntheticTrial(
-        skeleton=skeleton.name,
-        subject=params.subject,
-        fps=float(camera_fps),
-        start_frame=int(start_frame),
-        rig=rig,
-        q_true=q,
-        positions_true=positions,
-        detections=detections,
-        likelihood=likelihood,
-        keypoint_names=skeleton.marker_names,
-        contacts=_windows(sim.stance[index], skeleton.foot_names, start_frame),
-        q_names=skeleton.dof_names,
-        body_mass_kg=params.total_mass,
-        gravity=skeleton.gravity,
-        name=f"synthetic_kinetic_{params.subject}_seed{seed}",
+    contacts = windows_from_mask(sim.stance[index], skeleton.foot_names, start_frame, "simulation")
+    return rendered_trial(
+        skeleton,
+        params,
+        sim.q[index],
+        camera_fps,
+        start_frame,
+        n_cameras,
+        seed,
+        contacts,
+        f"synthetic_kinetic_{params.subject}_seed{seed}",
+        trial_type=KineticSyntheticTrial,
         grf_true=sim.grf[index],
         torque_true=sim.torque[index],
         joint_names=skeleton.joint_angle_names,
@@ -968,59 +937,6 @@ def make_kinetic_synthetic_trial(
         sim_offset=int(margin),
         sim_stats=stats,
     )
-
-
-def write_kinetic_synthetic_trial(trial: KineticSyntheticTrial, folder: Path) -> Path:
-    """Write a kinetic synthetic trial as a trial folder.
-
-    Writes everything :func:`~wildmotion.io.trial_writer.write_synthetic_trial` writes (its
-    ``metadata.json`` contacts are the trial's camera-rate stance windows, which the K-FTE
-    reads), notes on the kinetic truth in ``metadata.json``, and ``truth/kinetics.npz`` with
-    ``grf_N (frame, foot, xyz)``, ``torque_Nm (frame, joint)``, ``joint_names``,
-    ``foot_names``, ``frames`` (camera-1 frame numbers), ``body_weight_N``, ``sim_fps`` and
-    the simulation statistics (``stat_names``, ``stat_values``).
-
-    Parameters
-    ----------
-    trial : KineticSyntheticTrial
-        The trial (see :func:`make_kinetic_synthetic_trial`).
-    folder : pathlib.Path
-        Trial folder, created if needed.
-
-    Returns
-    -------
-    pathlib.Path
-        The trial folder.
-    """
-    folder = write_synthetic_trial(trial, Path(folder))
-    meta_path = folder / "metadata.json"
-    meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    meta["notes"] = [
-        note
-        for note in meta.get("notes", [])
-        if not str(note).startswith("Contacts: frames where the true paw height")
-    ] + [
-        f"Kinetic truth simulated at {trial.sim_fps:g} Hz by wildmotion.synthetic_kinetics "
-        "(balanced gallop tracked by the K-FTE under the equations of motion); GRF and joint "
-        "torques in truth/kinetics.npz.",
-        "Contacts: the camera frames at which a paw is in stance in the simulation (its true "
-        "GRF may be non-zero there and is zero elsewhere).",
-    ]
-    meta_path.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-    names = sorted(trial.sim_stats)
-    np.savez(
-        folder / "truth" / "kinetics.npz",
-        grf_N=np.asarray(trial.grf_true, dtype=float),
-        torque_Nm=np.asarray(trial.torque_true, dtype=float),
-        joint_names=np.array(list(trial.joint_names)),
-        foot_names=np.array(list(trial.foot_names)),
-        frames=np.asarray(trial.frames, dtype=np.int64),
-        body_weight_N=np.float64(trial.body_weight_N),
-        sim_fps=np.float64(trial.sim_fps),
-        stat_names=np.array(names),
-        stat_values=np.array([float(trial.sim_stats[k]) for k in names]),
-    )
-    return folder
 
 
 def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[str, float]:
@@ -1060,10 +976,11 @@ def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[s
     def rmse(d: np.ndarray) -> float:
         return float(np.sqrt(np.mean(d**2)))
 
+    pooled = grf_errors(grf[ok], true_grf[ok], trial.fps).loc["all"]
     out = {
-        "grf_z_rmse_pct_peak": 100 * rmse(grf[ok][..., 2] - true_grf[ok][..., 2]) / peak,
+        "grf_z_rmse_pct_peak": float(pooled["rmse_z_pct_peak"]),
         "grf_rmse_pct_peak": 100 * rmse(grf[ok] - true_grf[ok]) / peak,
-        "vertical_impulse_ratio": float(grf[ok][..., 2].sum() / true_grf[ok][..., 2].sum()),
+        "vertical_impulse_ratio": float(pooled["impulse_z_est_Ns"] / pooled["impulse_z_meas_Ns"]),
     }
     joints = [str(j) for j in estimate["joint"].values]
     for group, names in JOINT_GROUPS.items():

@@ -40,6 +40,22 @@ def contact_mask(stances: Sequence[Stance], feet: Sequence[str], n_frames: int) 
     return mask
 
 
+def stances_from_mask(mask: np.ndarray, feet: Sequence[str]) -> list[Stance]:
+    """Contact windows of a ``(n_frames, n_feet)`` contact mask: each run of True, per foot.
+
+    The inverse of :func:`contact_mask`; windows are in foot order, then time order.
+    """
+    out = []
+    for j, foot in enumerate(feet):
+        edges = np.flatnonzero(
+            np.diff(np.concatenate([[0], np.asarray(mask)[:, j].astype(int), [0]]))
+        )
+        out += [
+            Stance(foot, int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)
+        ]
+    return out
+
+
 def retime_stance(stance: Stance, foot_height: np.ndarray, max_shift: int) -> Stance:
     """Shift a contact window, keeping its length, to where a kinematic solution has the foot down.
 

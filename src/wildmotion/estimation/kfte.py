@@ -441,16 +441,17 @@ def fit_kfte(
     prior_w = prior_weights(
         skeleton, replace(options.fte, motion_prior_weight=options.motion_prior_weight)
     )
-    p = np.concatenate(
-        [
-            reprojection_parameters(skeleton, params, rig, detections, likelihood, options.fte),
-            params.mass,
-            prior_w,
-            [fps],
-            [options.torque_weight, options.slack_weight, options.grf_rate_weight],
-            [options.friction],
-        ]
-    )
+    fixed = [
+        reprojection_parameters(skeleton, params, rig, detections, likelihood, options.fte),
+        params.mass,
+        prior_w,
+        [fps],
+    ]
+
+    def parameters(slack_weight: float) -> np.ndarray:
+        weights = [options.torque_weight, slack_weight, options.grf_rate_weight]
+        return np.concatenate([*fixed, weights, [options.friction]])
+
     lbq, ubq = coordinate_bounds(skeleton, n_frames)
     lbx = np.concatenate([lbq, lo_f[inner].ravel()])
     ubx = np.concatenate([ubq, hi_f[inner].ravel()])
@@ -469,25 +470,29 @@ def fit_kfte(
     lbg = np.concatenate([lb_h, lb_v, lb_v, np.zeros(n_fric)])
     ubg = np.concatenate([ub_h, ub_v, ub_v, np.full(n_fric, inf)])
 
+    # the kinematic start is far from dynamically consistent: reach the final slack weight
+    # from the optimum of a smaller one
+    slack_weights = [options.slack_weight]
     first = options.initial_slack_weight
     if first is not None and first < options.slack_weight:
-        p_first = p.copy()
-        p_first[-3] = first  # the slack weight (layout above)
-        x0, stats_first = solver.solve(x0, p_first, lbx, ubx, lbg=lbg, ubg=ubg)
+        slack_weights.insert(0, first)
+    stages = []
+    x = x0
+    for weight_k in slack_weights:
+        x, stage = solver.solve(x, parameters(weight_k), lbx, ubx, lbg=lbg, ubg=ubg)
         log.info(
             "K-FTE with slack weight %g: %s in %d iterations",
-            first,
-            stats_first.status,
-            stats_first.iterations,
+            weight_k,
+            stage.status,
+            stage.iterations,
         )
-    x, stats = solver.solve(x0, p, lbx, ubx, lbg=lbg, ubg=ubg)
-    if first is not None and first < options.slack_weight:
-        stats = replace(
-            stats,
-            iterations=stats.iterations + stats_first.iterations,
-            solve_time_s=stats.solve_time_s + stats_first.solve_time_s,
-            build_time_s=stats.build_time_s + stats_first.build_time_s,
-        )
+        stages.append(stage)
+    stats = replace(
+        stages[-1],
+        iterations=sum(st.iterations for st in stages),
+        solve_time_s=sum(st.solve_time_s for st in stages),
+        build_time_s=sum(st.build_time_s for st in stages),
+    )
     timings.update(build_s=stats.build_time_s, solve_s=stats.solve_time_s)
     if not stats.success:
         raise SolverError(

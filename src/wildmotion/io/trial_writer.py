@@ -15,12 +15,15 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wildmotion.io.calibration import write_anipose_toml
 from wildmotion.synthetic import SyntheticTrial
+
+if TYPE_CHECKING:
+    from wildmotion.synthetic_kinetics import KineticSyntheticTrial
 
 #: Body parts in the output order of the cheetah DeepLabCut network of the shared data.
 DLC_BODYPARTS = (
@@ -223,5 +226,58 @@ def write_synthetic_trial(trial: SyntheticTrial, folder: Path) -> Path:
         start_frame=np.int64(trial.start_frame),
         fps=np.float64(trial.fps),
         source=np.array(f"wildmotion.synthetic {trial.name}"),
+    )
+    return folder
+
+
+def write_kinetic_synthetic_trial(trial: KineticSyntheticTrial, folder: Path) -> Path:
+    """Write a kinetic synthetic trial as a trial folder.
+
+    Writes everything :func:`write_synthetic_trial` writes (its
+    ``metadata.json`` contacts are the trial's camera-rate stance windows, which the K-FTE
+    reads), notes on the kinetic truth in ``metadata.json``, and ``truth/kinetics.npz`` with
+    ``grf_N (frame, foot, xyz)``, ``torque_Nm (frame, joint)``, ``joint_names``,
+    ``foot_names``, ``frames`` (camera-1 frame numbers), ``body_weight_N``, ``sim_fps`` and
+    the simulation statistics (``stat_names``, ``stat_values``).
+
+    Parameters
+    ----------
+    trial : KineticSyntheticTrial
+        The trial (see :func:`wildmotion.synthetic_kinetics.make_kinetic_synthetic_trial`).
+    folder : pathlib.Path
+        Trial folder, created if needed.
+
+    Returns
+    -------
+    pathlib.Path
+        The trial folder.
+    """
+    folder = write_synthetic_trial(trial, Path(folder))
+    meta_path = folder / "metadata.json"
+    meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    meta["notes"] = [
+        note
+        for note in meta.get("notes", [])
+        if not str(note).startswith("Contacts: frames where the true paw height")
+    ] + [
+        f"Kinetic truth simulated at {trial.sim_fps:g} Hz by wildmotion.synthetic_kinetics "
+        "(balanced gallop tracked by the K-FTE under the equations of motion); GRF and joint "
+        "torques in truth/kinetics.npz.",
+        "Contacts: the camera frames at which a paw is in stance in the simulation (its true "
+        "GRF may be non-zero there and is zero elsewhere).",
+    ]
+    meta_path.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+    names = sorted(trial.sim_stats)
+    np.savez(
+        folder / "truth" / "kinetics.npz",
+        grf_N=np.asarray(trial.grf_true, dtype=float),
+        torque_Nm=np.asarray(trial.torque_true, dtype=float),
+        joint_names=np.array(list(trial.joint_names)),
+        foot_names=np.array(list(trial.foot_names)),
+        frames=np.asarray(trial.frames, dtype=np.int64),
+        body_weight_N=np.float64(trial.body_weight_N),
+        sim_fps=np.float64(trial.sim_fps),
+        stat_names=np.array(names),
+        stat_values=np.array([float(trial.sim_stats[k]) for k in names]),
     )
     return folder
