@@ -193,3 +193,43 @@ def test_sinusoidal_bounds_are_well_posed_band():
     np.testing.assert_allclose(lo[..., 2][inside], 0.8 * profile[..., 2][inside])
     np.testing.assert_allclose(hi[..., 2][inside], 1.2 * profile[..., 2][inside])
     assert np.all(lo[~inside] == 0) and np.all(hi[~inside] == 0)
+
+
+def test_prior_impulse_check_follows_newtons_law():
+    """Flight needs no GRF impulse, standing needs body weight x time, acceleration needs m dv."""
+    from wildmotion.estimation.kfte import prior_impulse_check
+
+    fps, n, g = 100.0, 30, 9.81
+    t = np.arange(n) / fps
+    zero, ones = np.zeros((n, 4, 3)), np.ones((n, 4, 3))
+    flight = np.stack([3 * t, 0.2 * t, 1 + 2 * t - g * t**2 / 2], axis=1)
+    for needed, lowest, highest in prior_impulse_check(zero, zero, flight, fps, g).values():
+        assert needed == pytest.approx(0.0, abs=1e-12)
+        assert lowest == highest == 0.0
+    # width of the velocity windows at 100 fps: 5 frames, so the impulse spans frames 2..27
+    duration = (n - 5) / fps
+    accelerating = np.stack([3 * t + 0.5 * t**2, 0 * t, 1 + 0 * t], axis=1)
+    check = prior_impulse_check(zero, ones, accelerating, fps, g)
+    assert check["fore_aft"][0] == pytest.approx(1.0 * duration / g, rel=1e-9)
+    assert check["lateral"][0] == pytest.approx(0.0, abs=1e-12)
+    assert check["vertical"][0] == pytest.approx(duration, rel=1e-9)
+    assert check["vertical"][1:] == pytest.approx((0.0, 4 * duration), rel=1e-9)
+
+
+def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
+    """Over several strides each stance gets its half-sine (the reference profiled the first)."""
+    from wildmotion.estimation.kfte import grf_profile
+    from wildmotion.skeleton.spec import load_skeleton
+
+    cheetah = load_skeleton("cheetah")
+    stances = [
+        Stance("HFL", 2, 9, "leading"),
+        Stance("HFL", 30, 37, "leading"),
+        Stance("HFR", 5, 12, "trailing"),
+    ]
+    profile = grf_profile(cheetah, stances, 45, 12.0, 1.0)
+    hfl = profile[:, cheetah.foot_names.index("HFL"), 2]
+    one, _ = sinusoidal_profile(2, 9, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
+    two, _ = sinusoidal_profile(30, 37, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
+    np.testing.assert_allclose(hfl, one + two)
+    assert hfl[30:38].max() > 1.5

@@ -268,6 +268,10 @@ def estimate_dataset(
         attrs.update(
             body_weight_N=float(kinetics.body_weight),
             running_speed_m_s=float(kinetics.speed),
+            grf_impulse_check_bw_s={
+                axis: dict(zip(("needed", "lowest", "highest"), values, strict=True))
+                for axis, values in kinetics.impulse_check.items()
+            },
             grf_prior=method.removeprefix("kfte-"),
             contacts=[
                 {

@@ -134,6 +134,7 @@ class KfteResult:
     stances: list[Stance]
     body_weight: float
     speed: float
+    impulse_check: dict[str, tuple[float, float, float]]
     stats: SolveStats
     timings: dict[str, float]
 
@@ -285,13 +286,14 @@ def grf_profile(
     speed: float,
     braking_sign: float,
 ) -> np.ndarray:
-    """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights (first stance per foot)."""
+    """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights, one profile per stance.
+
+    The reference implementation profiles only the first stance of each foot; on a single
+    stride that is the same, but over several strides it would leave the later stances without
+    force, which no motion can satisfy.
+    """
     out = np.zeros((n_frames, len(skeleton.feet), 3))
-    seen: set[str] = set()
-    for s in sorted(stances, key=lambda s: s.start):
-        if s.foot in seen:
-            continue
-        seen.add(s.foot)
+    for s in stances:
         if s.role not in ("leading", "trailing"):
             raise ValueError(
                 f"contact of {s.foot} has no limb role (leading/trailing) and none could be "
@@ -301,8 +303,8 @@ def grf_profile(
         peak = peak_vertical_force(speed, s.role, limb)
         fz, fx = sinusoidal_profile(s.start, s.end, n_frames, peak, braking_sign)
         j = skeleton.foot_names.index(s.foot)
-        out[:, j, 2] = fz
-        out[:, j, 0] = fx
+        out[:, j, 2] += fz
+        out[:, j, 0] += fx
     return out
 
 
@@ -320,6 +322,53 @@ def _grf_bounds(
         side = band * np.abs(profile[..., 2])
         lo[..., 1], hi[..., 1] = -side, side
     return lo, hi
+
+
+def prior_impulse_check(
+    lo: np.ndarray, hi: np.ndarray, com: np.ndarray, fps: float, gravity: float
+) -> dict[str, tuple[float, float, float]]:
+    """GRF impulse the kinematic motion needs against the range the GRF bounds allow.
+
+    Newton's law for the centre of mass gives the impulse of the summed GRF between two
+    instants: body weight times the time between them, plus the mass times the change of
+    velocity. The velocities are the slopes of straight lines fitted to the first and to the
+    last 40 ms (an odd number of frames, at least 3) of the centre of mass, less noisy than end
+    differences; the instants are the centres of those windows, and the bounds are summed
+    between them by the trapezoidal rule.
+
+    Parameters
+    ----------
+    lo, hi : numpy.ndarray
+        ``(n_frames, n_feet, 3)`` GRF bounds (body weights).
+    com : numpy.ndarray
+        ``(n_frames, 3)`` centre of mass of the kinematic solution (m).
+    fps : float
+        Frame rate (Hz).
+    gravity : float
+        Gravitational acceleration (m/s^2).
+
+    Returns
+    -------
+    dict
+        For ``"fore_aft"`` (x), ``"lateral"`` (y) and ``"vertical"`` (z): ``(needed, lowest,
+        highest)`` impulse in body-weight seconds.
+    """
+    n_frames = com.shape[0]
+    width = min(max(3, round(0.04 * fps)) | 1, n_frames - 1 + n_frames % 2)  # odd
+    first, last = (width - 1) // 2, n_frames - 1 - (width - 1) // 2
+    t = np.arange(n_frames) / fps
+    v_start = np.polyfit(t[:width], com[:width], 1)[0]
+    v_end = np.polyfit(t[-width:], com[-width:], 1)[0]
+    needed = (v_end - v_start) / gravity + [0.0, 0.0, (last - first) / fps]
+    trapezoid = np.zeros(n_frames)
+    trapezoid[first : last + 1] = 1.0
+    trapezoid[[first, last]] = 0.5
+    lowest = np.einsum("k,kfa->a", trapezoid, lo) / fps
+    highest = np.einsum("k,kfa->a", trapezoid, hi) / fps
+    return {
+        axis: (float(needed[i]), float(lowest[i]), float(highest[i]))
+        for i, axis in enumerate(("fore_aft", "lateral", "vertical"))
+    }
 
 
 def _initial_grf(
@@ -414,6 +463,19 @@ def fit_kfte(
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
     lo_f, hi_f = _grf_bounds(mask, profile, options)
+    impulse = prior_impulse_check(lo_f, hi_f, com, fps, skeleton.gravity)
+    for axis, (needed, lowest, highest) in impulse.items():
+        if profile is not None and not lowest <= needed <= highest:
+            log.warning(
+                "the %s GRF prior allows a %s impulse of %.3f to %.3f body-weight seconds, but "
+                "the kinematic FTE needs %.3f: the K-FTE will bend the motion to fit the prior "
+                "(kfte-freeform assumes no profile)",
+                options.grf_prior,
+                axis.replace("_", "-"),
+                lowest,
+                highest,
+                needed,
+            )
 
     ipopt = ipopt_options(options.max_iter, options.tol, verbose)
     key = (
@@ -528,6 +590,7 @@ def fit_kfte(
         stances=stances,
         body_weight=weight,
         speed=speed,
+        impulse_check=impulse,
         stats=stats,
         timings=timings,
     )
