@@ -131,11 +131,13 @@ def test_fit_and_evaluate_a_shared_trial(tmp_path, shared_data: Path):
     assert set(metrics["reprojection"]) == {"cam1", "cam2", "cam3", "cam4", "cam5", "cam6", "all"}
 
 
-def test_kfte_without_contacts_is_refused(tmp_path):
+def test_kfte_without_contacts_and_no_foot_down_is_refused(tmp_path):
+    """No contact windows in the metadata, and none to detect: the ground is 1 m below the paws."""
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
     meta_path = folder / "metadata.json"
     meta = json.loads(meta_path.read_text())
     meta["contacts"] = {}
+    meta["ground_plane_height_m"] = -1.0
     meta_path.write_text(json.dumps(meta))
     out = tmp_path / "out"
     result = runner.invoke(
@@ -144,6 +146,7 @@ def test_kfte_without_contacts_is_refused(tmp_path):
     assert result.exit_code == 1
     text = "".join(result.output.split())  # rich wraps long lines anywhere
     assert "metadata.json" in text and "field'contacts'hasnocontactwindows" in text
+    assert "nofootwithin5cmoftheground" in text
     assert not (out / "estimate.nc").exists()
 
 

@@ -177,6 +177,39 @@ def test_kfte_on_force_plate_trial(shared_data: Path):
     assert ds.attrs["body_weight_N"] == pytest.approx(meta["body_weight_N"], rel=1e-6)
 
 
+@pytest.mark.slow
+def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp_path: Path):
+    """Kinetic T1 without its contact windows: found on the FTE within 2 frames of the plates."""
+    from wildmotion.pipeline import fit_trial
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.trial import load_trial
+
+    cheetah = load_skeleton("cheetah")
+    source = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    folder = tmp_path / source.name
+    folder.mkdir()
+    for item in ("pose_2d", "calibration", "force_plates"):
+        (folder / item).symlink_to(source / item)
+    meta = json.loads((source / "metadata.json").read_text())
+    plates = {foot: windows[0] for foot, windows in meta.pop("contacts").items()}
+    (folder / "metadata.json").write_text(json.dumps(meta))
+    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    assert not any(trial.contacts.values())
+    ds = fit_trial(trial, cheetah, "kfte-freeform")
+    assert ds.attrs["success"]
+    assert ds.attrs["contact_source"] == "detected on the kinematic FTE"
+    found = {w["foot"]: w for w in ds.attrs["contacts"]}
+    assert sorted(found) == sorted(plates)
+    for foot, window in plates.items():
+        assert abs(found[foot]["start"] - window["start"]) <= 2
+        assert abs(found[foot]["end"] - window["end"]) <= 2
+    grf = ds["grf"].to_numpy()
+    measured = trial.force_plates.sel(foot=cheetah.foot_names).to_numpy()
+    both = np.isfinite(grf[..., 2]) & np.isfinite(measured[..., 2])
+    rmse = np.sqrt(np.mean((grf[..., 2][both] - measured[..., 2][both]) ** 2))
+    assert rmse <= 300.0  # the freeform target with the plates' own windows
+
+
 def test_sinusoidal_bounds_are_well_posed_band():
     from wildmotion.estimation.kfte import KfteOptions, _grf_bounds
 
@@ -233,3 +266,44 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
     two, _ = sinusoidal_profile(30, 37, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
     np.testing.assert_allclose(hfl, one + two)
     assert hfl[30:38].max() > 1.5
+
+
+def test_stance_frames_follow_the_speed_model():
+    from wildmotion.estimation.contact import stance_frames
+
+    assert stance_frames(9.0, 200.0) == 18  # 0.09 s
+    assert stance_frames(14.0, 200.0) == 12  # 0.06 s
+    assert stance_frames(40.0, 200.0) == 8  # clipped at 0.04 s
+    assert stance_frames(9.0, 10.0) == 2  # at least 2 frames
+
+
+def test_detect_stances_centres_a_speed_based_window_on_the_lowest_frame():
+    from wildmotion.estimation.contact import detect_stances, stance_frames
+
+    n, fps, speed = 60, 200.0, 12.0
+    length = stance_frames(speed, fps)  # 14 frames
+    heights = np.full((n, 2), 0.3)
+    heights[10:30, 0] = 0.02  # a long low run: the window is centred on its lowest frame
+    heights[17, 0] = 0.0
+    heights[40:44, 0] = 0.04  # a second, short touch of the same foot
+    heights[41, 0] = 0.03
+    heights[55:, 1] = 0.01  # down at the end of the trial: cut to the trial
+    heights[58, 1] = 0.0
+    found = detect_stances(heights, ["HFL", "HBL"], speed, fps)
+    half = (length - 1) // 2
+    assert found == [
+        Stance("HFL", 17 - half, 17 - half + length - 1),
+        Stance("HFL", 41 - half, 41 - half + length - 1),
+        Stance("HBL", 58 - half, n - 1),
+    ]
+    assert detect_stances(np.full((n, 2), 0.3), ["HFL", "HBL"], speed, fps) == []
+
+
+def test_detect_stances_keeps_the_lower_of_two_overlapping_windows():
+    from wildmotion.estimation.contact import detect_stances
+
+    heights = np.full((40, 1), 0.3)
+    heights[10, 0], heights[14, 0] = 0.04, 0.01  # two runs, 4 frames apart
+    found = detect_stances(heights, ["HFL"], 12.0, 200.0)
+    assert len(found) == 1 and found[0].start <= 14 <= found[0].end
+    assert (found[0].start + found[0].end) // 2 in (13, 14)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from wildmotion.estimation.contact import Stance, retime_stance
+from wildmotion.estimation.contact import Stance, detect_stances, retime_stance
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
 from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte
 from wildmotion.io.estimate import rig_to_attr
@@ -125,14 +125,27 @@ def fit_trial(
     )
     kinetics = None
     if kinetic:
-        heights = None
-        if kopts.retime_auto_contacts:
-            heights = kinematic_foot_heights(trial, skeleton, params, result.q)
-        stances = trial_stances(trial, heights)
+        heights = kinematic_foot_heights(trial, skeleton, params, result.q)
+        stances = trial_stances(trial, heights if kopts.retime_auto_contacts else None)
+        if not stances:
+            stances = detect_stances(
+                np.stack([heights[foot] for foot in skeleton.foot_names], axis=1),
+                skeleton.foot_names,
+                mean_speed(result.positions, trial.fps),
+                trial.fps,
+            )
+            log.warning(
+                "%s: no contact windows in the metadata; %d detected on the kinematic FTE "
+                "(foot within 5 cm of the ground, speed-based stance duration)",
+                trial.path / "metadata.json",
+                len(stances),
+            )
         if not stances:
             raise ValueError(
-                f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows; "
-                f"{method} needs the stance frames of each foot"
+                f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows and "
+                f"the kinematic FTE has no foot within 5 cm of the ground "
+                f"(ground_plane_height_m {trial.ground_height} m); {method} needs the stance "
+                "frames of each foot"
             )
         kinetics = fit_kfte(
             skeleton,
@@ -273,6 +286,9 @@ def estimate_dataset(
                 for axis, values in kinetics.impulse_check.items()
             },
             grf_prior=method.removeprefix("kfte-"),
+            contact_source="metadata"
+            if any(trial.contacts.values())
+            else "detected on the kinematic FTE",
             contacts=[
                 {
                     "foot": s.foot,

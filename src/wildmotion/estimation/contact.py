@@ -22,6 +22,10 @@ PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 }
 
 
+#: Stance duration (s) against running speed (m/s): a line through two points (reference §3.7).
+STANCE_TIME_MODEL: tuple[tuple[float, float], tuple[float, float]] = ((9.0, 0.09), (14.0, 0.06))
+
+
 @dataclass(frozen=True)
 class Stance:
     """One contact window of one foot, in trial frame indices (0-based, inclusive)."""
@@ -89,6 +93,66 @@ def retime_stance(stance: Stance, foot_height: np.ndarray, max_shift: int) -> St
         if cost < best_cost - 1e-9:
             best, best_cost = shift, cost
     return Stance(stance.foot, stance.start + best, stance.end + best, stance.role)
+
+
+def stance_frames(speed: float, fps: float) -> int:
+    """Expected number of stance frames at a running speed (:data:`STANCE_TIME_MODEL`).
+
+    The duration is clipped to 0.04-0.3 s, so speeds far outside the model's range still give
+    a plausible stance; at least 2 frames.
+    """
+    (v0, t0), (v1, t1) = STANCE_TIME_MODEL
+    duration = float(np.clip(t0 + (t1 - t0) * (speed - v0) / (v1 - v0), 0.04, 0.3))
+    return max(2, round(duration * fps))
+
+
+def detect_stances(
+    foot_heights: np.ndarray,
+    feet: Sequence[str],
+    speed: float,
+    fps: float,
+    threshold: float = 0.05,
+) -> list[Stance]:
+    """Contact windows found on a kinematic solution, for trials whose metadata has none.
+
+    As the reference implementation: each run of frames with the foot below ``threshold`` is a
+    candidate; the stance is the window of :func:`stance_frames` frames centred on the lowest
+    frame of the run, cut to the trial. Of two overlapping windows of a foot the one with the
+    lower foot is kept. Limb roles are left to :func:`infer_limb_roles`.
+
+    Parameters
+    ----------
+    foot_heights : numpy.ndarray
+        ``(n_frames, n_feet)`` height of each foot above the ground (m).
+    feet : sequence of str
+        Foot names, in column order.
+    speed : float
+        Running speed (m/s), for the stance duration.
+    fps : float
+        Frame rate (Hz).
+    threshold : float
+        Height (m) under which a foot may be down (the reference's 5 cm).
+
+    Returns
+    -------
+    list of Stance
+        Windows in foot order, then time order.
+    """
+    heights = np.nan_to_num(np.asarray(foot_heights, dtype=float), nan=np.inf)
+    n_frames = heights.shape[0]
+    length = stance_frames(speed, fps)
+    out: list[tuple[Stance, float]] = []  # each window with the height of its lowest frame
+    for run in stances_from_mask(heights < threshold, feet):
+        j = list(feet).index(run.foot)
+        lowest = run.start + int(np.argmin(heights[run.start : run.end + 1, j]))
+        start = lowest - (length - 1) // 2
+        window = Stance(run.foot, max(start, 0), min(start + length - 1, n_frames - 1))
+        if out and out[-1][0].foot == run.foot and out[-1][0].end >= window.start:
+            if heights[lowest, j] >= out[-1][1]:
+                continue
+            out.pop()
+        out.append((window, float(heights[lowest, j])))
+    return [window for window, _ in out]
 
 
 def infer_limb_roles(

@@ -54,6 +54,11 @@ log = logging.getLogger(__name__)
 
 GrfPrior = Literal["sinusoidal", "freeform"]
 
+#: Mismatch (body-weight seconds) between the GRF impulse the kinematic motion needs and what
+#: the prior allows above which :func:`fit_kfte` warns: about the impulse of a 0.3 m/s error
+#: in the end velocities of the kinematic centre of mass.
+IMPULSE_TOLERANCE_BW_S = 0.03
+
 
 @dataclass(frozen=True)
 class KfteOptions:
@@ -464,18 +469,19 @@ def fit_kfte(
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
     lo_f, hi_f = _grf_bounds(mask, profile, options)
     impulse = prior_impulse_check(lo_f, hi_f, com, fps, skeleton.gravity)
-    for axis, (needed, lowest, highest) in impulse.items():
-        if profile is not None and not lowest <= needed <= highest:
-            log.warning(
-                "the %s GRF prior allows a %s impulse of %.3f to %.3f body-weight seconds, but "
-                "the kinematic FTE needs %.3f: the K-FTE will bend the motion to fit the prior "
-                "(kfte-freeform assumes no profile)",
-                options.grf_prior,
-                axis.replace("_", "-"),
-                lowest,
-                highest,
-                needed,
-            )
+    misfits = [
+        f"{axis.replace('_', '-')} {needed:.3f} (allowed {lowest:.3f} to {highest:.3f})"
+        for axis, (needed, lowest, highest) in impulse.items()
+        if max(lowest - needed, needed - highest) > IMPULSE_TOLERANCE_BW_S
+    ]
+    if profile is not None and misfits:
+        log.warning(
+            "the %s GRF prior cannot carry the kinematic motion; GRF impulse needed, in "
+            "body-weight seconds: %s. The K-FTE will bend the motion to fit the prior "
+            "(kfte-freeform assumes no force profile)",
+            options.grf_prior,
+            "; ".join(misfits),
+        )
 
     ipopt = ipopt_options(options.max_iter, options.tol, verbose)
     key = (
