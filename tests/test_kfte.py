@@ -66,9 +66,29 @@ def test_sinusoidal_profile_matches_the_reference_sample():
     assert window[: samples // 2].mean() < 0 < window[samples // 2 + 1 :].mean()
 
 
-def test_sinusoidal_profile_is_clipped_to_the_trial():
-    fz, _ = sinusoidal_profile(0, 6, 10, 2.0, 1.0)
-    assert fz.shape == (10,) and fz[0] == 0.0 and np.all(fz[8:] == 0.0)
+def test_sinusoidal_profile_is_cut_to_the_trial():
+    """A window past the trial is profiled whole, then cut (not squeezed into the trial)."""
+    whole, _ = sinusoidal_profile(5, 11, 20, 2.0, 1.0)
+    cut, _ = sinusoidal_profile(-5, 1, 10, 2.0, 1.0)
+    assert cut.shape == (10,)
+    np.testing.assert_allclose(cut[:2], whole[10:12])
+    assert np.all(cut[2:] == 0.0)
+
+
+def test_sinusoidal_prior_continues_stances_cut_by_the_trial():
+    """A stance cut by the trial end gets the start of a full-length half-sine."""
+    from wildmotion.estimation.contact import stance_frames
+    from wildmotion.estimation.kfte import grf_profile
+    from wildmotion.skeleton.spec import load_skeleton
+
+    cheetah = load_skeleton("cheetah")
+    n, fps, speed = 40, 200.0, 12.0
+    length = stance_frames(speed, fps)
+    profile = grf_profile(cheetah, [Stance("HBL", 36, 39, "leading")], n, speed, 1.0, fps)
+    peak = peak_vertical_force(speed, "leading", "hind")
+    full, _ = sinusoidal_profile(36, 36 + length - 1, n + length, peak, 1.0)
+    np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HBL"), 2], full[:n])
+    assert profile[:, cheetah.foot_names.index("HBL"), 2].max() < 0.8 * peak
 
 
 def test_limb_roles_inferred_from_contact_order():
@@ -260,7 +280,7 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
         Stance("HFL", 30, 37, "leading"),
         Stance("HFR", 5, 12, "trailing"),
     ]
-    profile = grf_profile(cheetah, stances, 45, 12.0, 1.0)
+    profile = grf_profile(cheetah, stances, 45, 12.0, 1.0, 200.0)
     hfl = profile[:, cheetah.foot_names.index("HFL"), 2]
     one, _ = sinusoidal_profile(2, 9, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
     two, _ = sinusoidal_profile(30, 37, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)

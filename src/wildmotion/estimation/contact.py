@@ -206,15 +206,17 @@ def sinusoidal_profile(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Half-sine vertical and spline fore-aft GRF of one stance (body weights).
 
-    The window is ``start - 1 .. end + 1`` clipped to the trial; with ``S`` its number of samples
-    and ``t = linspace(0, S, S)``: ``Fz = peak sin(pi t / S)``, and ``Fx`` a quadratic spline
+    The window is ``start - 1 .. end + 1``; with ``S`` its number of samples and
+    ``t = linspace(0, S, S)``: ``Fz = peak sin(pi t / S)``, and ``Fx`` a quadratic spline
     through ``(0, 0), (p//2, d), (p, 0), (p + (S-p)//2, -d/2), (S, 0)`` with ``p = S // 2`` and
-    ``d = braking_sign * peak / 2`` (braking first, then propulsion).
+    ``d = braking_sign * peak / 2`` (braking first, then propulsion). A window reaching past the
+    trial is profiled whole and then cut to the trial (the reference clipped the window first,
+    squeezing a whole half-sine into the frames inside).
 
     Parameters
     ----------
     start, end : int
-        First and last contact frame index (inclusive).
+        First and last contact frame index (inclusive; may lie outside ``0 .. n_frames - 1``).
     n_frames : int
         Number of frames of the trial.
     peak : float
@@ -227,18 +229,20 @@ def sinusoidal_profile(
     fz, fx : numpy.ndarray
         ``(n_frames,)`` profiles, zero outside the window.
     """
-    lo, hi = max(start - 1, 0), min(end + 1, n_frames - 1)
-    samples = hi - lo
+    lo = start - 1
+    samples = end + 1 - lo
     t = np.linspace(0.0, samples, samples)
-    fz_w = peak * np.sin(np.pi * t / samples)
+    fz_w = np.maximum(peak * np.sin(np.pi * t / samples), 0.0)
     p = samples // 2
     dec = braking_sign * 0.5 * peak
     knots_t = [0, p // 2, p, p + (samples - p) // 2, samples]
     knots_f = [0.0, dec, 0.0, -0.5 * dec, 0.0]
     fx_w = InterpolatedUnivariateSpline(knots_t, knots_f, k=2)(t)
     fz, fx = np.zeros(n_frames), np.zeros(n_frames)
-    fz[lo : lo + samples] = np.maximum(fz_w, 0.0)
-    fx[lo : lo + samples] = fx_w
+    frames = np.arange(lo, lo + samples)
+    inside = (frames >= 0) & (frames < n_frames)
+    fz[frames[inside]] = fz_w[inside]
+    fx[frames[inside]] = fx_w[inside]
     tiny = 1e-12 * max(abs(peak), 1.0)
     fz[np.abs(fz) < tiny] = 0.0  # sin(pi) round-off
     fx[np.abs(fx) < tiny] = 0.0

@@ -30,6 +30,7 @@ from wildmotion.estimation.contact import (
     infer_limb_roles,
     peak_vertical_force,
     sinusoidal_profile,
+    stance_frames,
 )
 from wildmotion.estimation.fte import (
     FteOptions,
@@ -290,23 +291,34 @@ def grf_profile(
     n_frames: int,
     speed: float,
     braking_sign: float,
+    fps: float,
 ) -> np.ndarray:
     """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights, one profile per stance.
 
     The reference implementation profiles only the first stance of each foot; on a single
     stride that is the same, but over several strides it would leave the later stances without
-    force, which no motion can satisfy.
+    force, which no motion can satisfy. A window cut by the start or the end of the trial and
+    shorter than the speed-based stance duration (:func:`stance_frames`) is taken to continue
+    outside the trial to that duration, so the frames inside get their part of the half-sine
+    rather than a whole one.
     """
     out = np.zeros((n_frames, len(skeleton.feet), 3))
+    expected = stance_frames(speed, fps)
     for s in stances:
         if s.role not in ("leading", "trailing"):
             raise ValueError(
                 f"contact of {s.foot} has no limb role (leading/trailing) and none could be "
                 "inferred from the contact order; the sinusoidal prior needs one"
             )
+        start, end = s.start, s.end
+        if end - start + 1 < expected and (start <= 0) != (end >= n_frames - 1):
+            if start <= 0:
+                start = end - expected + 1
+            else:
+                end = start + expected - 1
         limb = "fore" if s.foot[1] == "F" else "hind"
         peak = peak_vertical_force(speed, s.role, limb)
-        fz, fx = sinusoidal_profile(s.start, s.end, n_frames, peak, braking_sign)
+        fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign)
         j = skeleton.foot_names.index(s.foot)
         out[:, j, 2] += fz
         out[:, j, 0] += fx
@@ -463,7 +475,7 @@ def fit_kfte(
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
     if options.grf_prior == "sinusoidal":
-        profile = grf_profile(skeleton, stances, n_frames, speed, braking_sign)
+        profile = grf_profile(skeleton, stances, n_frames, speed, braking_sign, fps)
         mask = mask & (profile[..., 2] > 0)
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
