@@ -248,25 +248,13 @@ def test_sinusoidal_bounds_are_well_posed_band():
     assert np.all(lo[~inside] == 0) and np.all(hi[~inside] == 0)
 
 
-def test_prior_impulse_check_follows_newtons_law():
-    """Flight needs no GRF impulse, standing needs body weight x time, acceleration needs m dv."""
-    from wildmotion.estimation.kfte import prior_impulse_check
+def test_weight_support_is_the_mean_summed_vertical_bound():
+    from wildmotion.estimation.kfte import weight_support
 
-    fps, n, g = 100.0, 30, 9.81
-    t = np.arange(n) / fps
-    zero, ones = np.zeros((n, 4, 3)), np.ones((n, 4, 3))
-    flight = np.stack([3 * t, 0.2 * t, 1 + 2 * t - g * t**2 / 2], axis=1)
-    for needed, lowest, highest in prior_impulse_check(zero, zero, flight, fps, g).values():
-        assert needed == pytest.approx(0.0, abs=1e-12)
-        assert lowest == highest == 0.0
-    # width of the velocity windows at 100 fps: 5 frames, so the impulse spans frames 2..27
-    duration = (n - 5) / fps
-    accelerating = np.stack([3 * t + 0.5 * t**2, 0 * t, 1 + 0 * t], axis=1)
-    check = prior_impulse_check(zero, ones, accelerating, fps, g)
-    assert check["fore_aft"][0] == pytest.approx(1.0 * duration / g, rel=1e-9)
-    assert check["lateral"][0] == pytest.approx(0.0, abs=1e-12)
-    assert check["vertical"][0] == pytest.approx(duration, rel=1e-9)
-    assert check["vertical"][1:] == pytest.approx((0.0, 4 * duration), rel=1e-9)
+    lo, hi = np.zeros((12, 4, 3)), np.zeros((12, 4, 3))
+    lo[1:-1, :2, 2], hi[1:-1, :2, 2] = 0.4, 0.6  # two feet down on every interior frame
+    hi[0], hi[-1] = 9.0, 9.0  # the end frames carry no GRF variables and do not count
+    assert weight_support(lo, hi) == pytest.approx((0.8, 1.2))
 
 
 def test_sinusoidal_prior_profiles_every_stance_of_a_foot():

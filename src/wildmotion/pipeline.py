@@ -281,10 +281,7 @@ def estimate_dataset(
         attrs.update(
             body_weight_N=float(kinetics.body_weight),
             running_speed_m_s=float(kinetics.speed),
-            grf_impulse_check_bw_s={
-                axis: dict(zip(("needed", "lowest", "highest"), values, strict=True))
-                for axis, values in kinetics.impulse_check.items()
-            },
+            grf_weight_support_bw=list(kinetics.weight_support),
             grf_prior=method.removeprefix("kfte-"),
             contact_source="metadata"
             if any(trial.contacts.values())

@@ -55,10 +55,10 @@ log = logging.getLogger(__name__)
 
 GrfPrior = Literal["sinusoidal", "freeform"]
 
-#: Mismatch (body-weight seconds) between the GRF impulse the kinematic motion needs and what
-#: the prior allows above which :func:`fit_kfte` warns: about the impulse of a 0.3 m/s error
-#: in the end velocities of the kinematic centre of mass.
-IMPULSE_TOLERANCE_BW_S = 0.03
+#: How far (body weights) the mean vertical GRF the bounds allow may miss 1 before
+#: :func:`fit_kfte` warns (:func:`weight_support`): a trial of one stride can rise or fall a
+#: little, and the sinusoidal prior's peaks come from other cheetahs.
+WEIGHT_SUPPORT_TOLERANCE = 0.25
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ class KfteResult:
     stances: list[Stance]
     body_weight: float
     speed: float
-    impulse_check: dict[str, tuple[float, float, float]]
+    weight_support: tuple[float, float]
     stats: SolveStats
     timings: dict[str, float]
 
@@ -341,51 +341,26 @@ def _grf_bounds(
     return lo, hi
 
 
-def prior_impulse_check(
-    lo: np.ndarray, hi: np.ndarray, com: np.ndarray, fps: float, gravity: float
-) -> dict[str, tuple[float, float, float]]:
-    """GRF impulse the kinematic motion needs against the range the GRF bounds allow.
+def weight_support(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
+    """Range of the mean vertical GRF the bounds allow over the interior frames (body weights).
 
-    Newton's law for the centre of mass gives the impulse of the summed GRF between two
-    instants: body weight times the time between them, plus the mass times the change of
-    velocity. The velocities are the slopes of straight lines fitted to the first and to the
-    last 40 ms (an odd number of frames, at least 3) of the centre of mass, less noisy than end
-    differences; the instants are the centres of those windows, and the bounds are summed
-    between them by the trapezoidal rule.
+    Over whole strides the mean vertical GRF is one body weight (the animal neither rises nor
+    falls on average), so a range far from 1 means the contact schedule or the prior cannot
+    carry the animal (e.g. stances missing from the metadata, or a prior made for another
+    speed).
 
     Parameters
     ----------
     lo, hi : numpy.ndarray
         ``(n_frames, n_feet, 3)`` GRF bounds (body weights).
-    com : numpy.ndarray
-        ``(n_frames, 3)`` centre of mass of the kinematic solution (m).
-    fps : float
-        Frame rate (Hz).
-    gravity : float
-        Gravitational acceleration (m/s^2).
 
     Returns
     -------
-    dict
-        For ``"fore_aft"`` (x), ``"lateral"`` (y) and ``"vertical"`` (z): ``(needed, lowest,
-        highest)`` impulse in body-weight seconds.
+    tuple of float
+        Lowest and highest mean of the summed vertical GRF.
     """
-    n_frames = com.shape[0]
-    width = min(max(3, round(0.04 * fps)) | 1, n_frames - 1 + n_frames % 2)  # odd
-    first, last = (width - 1) // 2, n_frames - 1 - (width - 1) // 2
-    t = np.arange(n_frames) / fps
-    v_start = np.polyfit(t[:width], com[:width], 1)[0]
-    v_end = np.polyfit(t[-width:], com[-width:], 1)[0]
-    needed = (v_end - v_start) / gravity + [0.0, 0.0, (last - first) / fps]
-    trapezoid = np.zeros(n_frames)
-    trapezoid[first : last + 1] = 1.0
-    trapezoid[[first, last]] = 0.5
-    lowest = np.einsum("k,kfa->a", trapezoid, lo) / fps
-    highest = np.einsum("k,kfa->a", trapezoid, hi) / fps
-    return {
-        axis: (float(needed[i]), float(lowest[i]), float(highest[i]))
-        for i, axis in enumerate(("fore_aft", "lateral", "vertical"))
-    }
+    inner = slice(1, lo.shape[0] - 1)
+    return float(lo[inner, :, 2].sum(axis=1).mean()), float(hi[inner, :, 2].sum(axis=1).mean())
 
 
 def _initial_grf(
@@ -480,19 +455,14 @@ def fit_kfte(
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
     lo_f, hi_f = _grf_bounds(mask, profile, options)
-    impulse = prior_impulse_check(lo_f, hi_f, com, fps, skeleton.gravity)
-    misfits = [
-        f"{axis.replace('_', '-')} {needed:.3f} (allowed {lowest:.3f} to {highest:.3f})"
-        for axis, (needed, lowest, highest) in impulse.items()
-        if max(lowest - needed, needed - highest) > IMPULSE_TOLERANCE_BW_S
-    ]
-    if profile is not None and misfits:
+    support = weight_support(lo_f, hi_f)
+    if not support[0] - WEIGHT_SUPPORT_TOLERANCE <= 1.0 <= support[1] + WEIGHT_SUPPORT_TOLERANCE:
         log.warning(
-            "the %s GRF prior cannot carry the kinematic motion; GRF impulse needed, in "
-            "body-weight seconds: %s. The K-FTE will bend the motion to fit the prior "
-            "(kfte-freeform assumes no force profile)",
+            "the contact windows and the %s GRF prior let the feet carry %.2f-%.2f body weights "
+            "on average over the trial, far from the animal's 1: check the contact windows; "
+            "the K-FTE will bend the motion to fit them",
             options.grf_prior,
-            "; ".join(misfits),
+            *support,
         )
 
     ipopt = ipopt_options(options.max_iter, options.tol, verbose)
@@ -608,7 +578,7 @@ def fit_kfte(
         stances=stances,
         body_weight=weight,
         speed=speed,
-        impulse_check=impulse,
+        weight_support=support,
         stats=stats,
         timings=timings,
     )
