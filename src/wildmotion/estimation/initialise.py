@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from itertools import combinations
 
 import numpy as np
@@ -158,10 +159,12 @@ def initial_coordinates(skeleton: Skeleton, points: np.ndarray, params) -> np.nd
     # Where do markers sit along the body axis in the model's rest pose (facing -x)?
     rest = marker_positions(skeleton, np.zeros((1, skeleton.n_dof)), params)[0]
     along = -rest[:, 0]  # larger = further towards the head
-    centre = np.nanmean(points, axis=1)
     head_side = along > np.median(along)
-    head = np.nanmean(points[:, head_side], axis=1)
-    tail = np.nanmean(points[:, ~head_side], axis=1)
+    with warnings.catch_warnings():  # frames without a point on one side are NaN, filled below
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centre = np.nanmean(points, axis=1)
+        head = np.nanmean(points[:, head_side], axis=1)
+        tail = np.nanmean(points[:, ~head_side], axis=1)
     forward = _fill_gaps(head - tail)
     forward_mean = np.nanmean(forward, axis=0)
     forward = np.where(np.isfinite(forward), forward, forward_mean)
