@@ -12,6 +12,7 @@ from wildmotion.cameras import CameraRig
 from wildmotion.errors import SolverError
 from wildmotion.estimation import fte
 from wildmotion.estimation.fte import FteOptions, fit_fte
+from wildmotion.estimation.hessian import triu_hessian_function
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.evaluation import mpe
 from wildmotion.skeleton.kinematics import marker_positions
@@ -77,8 +78,68 @@ def test_non_convergence_raises(cheetah, synthetic):
             synthetic.detections,
             synthetic.likelihood,
             synthetic.fps,
-            FteOptions(max_iter=2),
+            FteOptions(max_iter=2, gauss_newton_iterations=0),
         )
+
+
+def _frame_inputs(cheetah, synthetic, k):
+    params = cheetah.parameters(synthetic.subject)
+    weights = fte.reprojection_weights(
+        cheetah, synthetic.rig, synthetic.likelihood, synthetic.detections, FteOptions()
+    )[k]
+    y = np.where(weights[..., None] > 0, synthetic.detections[k], 0.0)
+    cams = synthetic.rig.params().T  # (N_CAMERA_PARAMS, n_cameras)
+    return synthetic.q_true[k], cams, y.reshape(-1, 2).T, weights.reshape(1, -1), params
+
+
+def _dense(values, rows, cols, n):
+    upper = np.zeros((n, n))
+    upper[rows, cols] = np.asarray(values).ravel()
+    return upper + np.triu(upper, 1).T
+
+
+def test_gauss_newton_hessian_is_exact_at_zero_residual(cheetah, synthetic):
+    """Where every detection is the projection itself, the dropped terms vanish."""
+    q, cams, _, w, params = _frame_inputs(cheetah, synthetic, 5)
+    y = synthetic.rig.project(marker_positions(cheetah, q[None], params))[:, 0]
+    y = y.reshape(-1, 2).T
+    models = synthetic.rig.models
+    thresholds = FteOptions().loss_thresholds
+    gn, rows, cols = fte.reprojection_gauss_newton_hessian(cheetah, models, thresholds)
+    exact_fn, e_rows, e_cols = triu_hessian_function(
+        fte.reprojection_cost_function(cheetah, models, thresholds), 1
+    )
+    inputs = (q, cams, np.nan_to_num(y), w, params.length, params.radius)
+    n = cheetah.n_dof
+    approx = _dense(gn(*inputs), rows, cols, n)
+    exact = _dense(exact_fn(*inputs), e_rows, e_cols, n)
+    np.testing.assert_allclose(approx, exact, rtol=1e-8, atol=1e-8 * np.abs(exact).max())
+
+
+def test_gauss_newton_hessian_is_positive_semidefinite_with_outliers(cheetah, synthetic):
+    q, cams, y, w, params = _frame_inputs(cheetah, synthetic, 7)
+    y = y + np.random.default_rng(0).normal(0.0, 40.0, y.shape)  # many in the tapering zone
+    models = synthetic.rig.models
+    thresholds = FteOptions().loss_thresholds
+    gn, rows, cols = fte.reprojection_gauss_newton_hessian(cheetah, models, thresholds)
+    exact_fn, e_rows, e_cols = triu_hessian_function(
+        fte.reprojection_cost_function(cheetah, models, thresholds), 1
+    )
+    inputs = (q, cams, y, w, params.length, params.radius)
+    n = cheetah.n_dof
+    approx = np.linalg.eigvalsh(_dense(gn(*inputs), rows, cols, n))
+    exact = np.linalg.eigvalsh(_dense(exact_fn(*inputs), e_rows, e_cols, n))
+    assert approx.min() >= -1e-9 * approx.max()
+    assert exact.min() < -1e-3 * exact.max()  # the exact one is indefinite there
+
+
+def test_gauss_newton_start_reaches_the_exact_optimum(cheetah, synthetic):
+    params = cheetah.parameters(synthetic.subject)
+    args = (cheetah, params, synthetic.rig, synthetic.detections, synthetic.likelihood)
+    exact = fit_fte(*args, synthetic.fps, FteOptions(gauss_newton_iterations=0))
+    started = fit_fte(*args, synthetic.fps, FteOptions(gauss_newton_iterations=20))
+    assert started.stats.objective == pytest.approx(exact.stats.objective, rel=1e-7)
+    assert mpe(started.positions, exact.positions) < 0.1
 
 
 def test_reprojection_weights(cheetah, synthetic):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -20,6 +20,11 @@ import numpy as np
 from wildmotion.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
 from wildmotion.errors import SolverError
 from wildmotion.estimation.costs import robust_loss, third_difference
+from wildmotion.estimation.hessian import (
+    BlockHessianAssembler,
+    block_indices,
+    triu_hessian_function,
+)
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.estimation.nlp import (
     SolveStats,
@@ -57,6 +62,13 @@ class FteOptions:
         Triangulation: reprojection error under which a camera agrees with a point (px).
     ik_sigma_m : float
         Inverse kinematics: 3D point uncertainty (m).
+    gauss_newton_iterations : int
+        IPOPT iterations with the positive semidefinite Gauss-Newton Hessian of the
+        reprojection cost (:func:`reprojection_gauss_newton_hessian`) before the solve with the
+        exact Hessian starts from their result. Far from the optimum the exact Hessian can be
+        strongly indefinite (frames seen by few cameras, detections in the robust loss's
+        tapering zone) and IPOPT then creeps with heavy regularisation; Gauss-Newton steps do
+        not, but converge slowly at the end, where the exact Hessian is quick.
     max_iter : int
         IPOPT iteration limit.
     tol : float
@@ -72,6 +84,7 @@ class FteOptions:
     pose_prior_weight: float = 1.0
     inlier_px: float = 15.0
     ik_sigma_m: float = 0.03
+    gauss_newton_iterations: int = 20
     max_iter: int = 1000
     tol: float = 1e-6
 
@@ -141,6 +154,46 @@ def reprojection_cost_function(
     return ca.Function("reprojection_cost", [q, cams, y, w, length, radius], [cost])
 
 
+def reprojection_gauss_newton_hessian(
+    skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """Positive semidefinite Gauss-Newton Hessian of :func:`reprojection_cost_function`.
+
+    Per detection with residual ``r`` (px), weight ``w`` and ``s = w^2 |r|^2``, the cost
+    ``rho(s)`` has the Hessian ``J^T (2 rho'(s) w^2 I + 4 rho''(s) w^4 r r^T) J`` plus terms in
+    the second derivatives of the projection, which are dropped; ``rho''`` is clipped at 0, so
+    the tapering and flat parts of the robust loss add no negative curvature. Returns the
+    function (same inputs as the cost) of the upper triangle's nonzeros and their rows and
+    columns, as :func:`~wildmotion.estimation.hessian.triu_hessian_function`.
+    """
+    cost = reprojection_cost_function(skeleton, models, thresholds)
+    q, cams, y, w, length, radius = cost.sx_in()
+    n_mk = len(skeleton.markers)
+    fk = kinematic_functions(skeleton).markers
+    pts = fk(q, length, radius)
+    s_sym = ca.SX.sym("s")
+    loss = robust_loss(s_sym, *thresholds)
+    d1 = ca.gradient(loss, s_sym)
+    derivatives = ca.Function("loss_derivatives", [s_sym], [d1, ca.gradient(d1, s_sym)])
+    hess = ca.SX.zeros(skeleton.n_dof, skeleton.n_dof)
+    for c, model in enumerate(models):
+        u, v = project_xyz(pts[0, :], pts[1, :], pts[2, :], cams[:, c], model)
+        cols = slice(c * n_mk, (c + 1) * n_mk)
+        ru, rv, wc = (u - y[0, cols]).T, (v - y[1, cols]).T, w[0, cols].T
+        first, second = derivatives.map(n_mk)((ru**2 + rv**2).T * wc.T**2)
+        a = 2 * first.T * wc**2
+        b = 4 * ca.fmax(second.T, 0) * wc**4
+        ju, jv = ca.jacobian(u.T, q), ca.jacobian(v.T, q)
+        g = ju * ca.repmat(ru, 1, skeleton.n_dof) + jv * ca.repmat(rv, 1, skeleton.n_dof)
+        for jac in (ju, jv):
+            hess += ca.mtimes(jac.T, jac * ca.repmat(a, 1, skeleton.n_dof))
+        hess += ca.mtimes(g.T, g * ca.repmat(b, 1, skeleton.n_dof))
+    upper = ca.triu(hess)
+    rows, cols = upper.sparsity().get_triplet()
+    fn = ca.Function("reprojection_gn_hess", cost.sx_in(), [upper.nz[:]])
+    return fn, np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+
+
 @dataclass
 class ReprojectionSymbols:
     """MX symbols of the reprojection part of a trajectory NLP and its cost."""
@@ -200,6 +253,7 @@ def _reprojection_solver(
     models: tuple[str, ...],
     thresholds: tuple[float, float, float],
     ipopt: dict[str, Any],
+    gauss_newton: bool = False,
 ) -> ca.Function:
     n_dof = skeleton.n_dof
     qmat = ca.MX.sym("Q", n_dof, n_frames)
@@ -209,7 +263,26 @@ def _reprojection_solver(
     p_fps = ca.MX.sym("fps")
     f = reproj.cost + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
-    return ca.nlpsol("fte", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
+    x = ca.vec(qmat)
+    if gauss_newton:
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", 0)
+        asm = BlockHessianAssembler(x.numel())
+        q_index = np.arange(x.numel()).reshape(n_frames, n_dof).T
+        rep_h, r, c = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
+        vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
+        asm.add(lam_f * vals, *block_indices(r, c, q_index))
+        q_sx = ca.SX.sym("Q", n_dof, n_frames)
+        prior_sx = [ca.SX.sym(n, n_dof) for n in ("prior", "pose")]
+        fps_sx = ca.SX.sym("fps")
+        prior_fn = ca.Function(
+            "prior", [q_sx, *prior_sx, fps_sx], [prior_cost(q_sx, *prior_sx, fps_sx)]
+        )
+        prior_h, r, c = triu_hessian_function(prior_fn, 1)
+        asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
+        hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
+        ipopt = dict(ipopt, hess_lag=hess)
+    return ca.nlpsol("fte", "ipopt", {"x": x, "p": p, "f": f}, ipopt)
 
 
 def _ik_solver(
@@ -363,26 +436,44 @@ def fit_fte(
     timings["ik_solve_s"] = ik_stats.solve_time_s
     log.info("inverse kinematics: %s in %d iterations", ik_stats.status, ik_stats.iterations)
 
-    key = (
-        "fte",
-        skeleton.name,
-        n_frames,
-        rig.models,
-        options.loss_thresholds,
-        options.max_iter,
-        options.tol,
-        verbose,
-    )
-    fte = cached_solver(
-        key,
-        skeleton,
-        lambda: _reprojection_solver(
-            skeleton, n_frames, rig.models, options.loss_thresholds, ipopt
-        ),
-    )
     reproj = reprojection_parameters(skeleton, params, rig, detections, likelihood, options)
     p = np.concatenate([reproj, prior_w, [fps]])
-    x, stats = fte.solve(x_ik, p, lbx, ubx)
+    x, stages = x_ik, []
+    stage_iterations = [options.gauss_newton_iterations, options.max_iter]
+    for gauss_newton, max_iter in zip((True, False), stage_iterations, strict=True):
+        if max_iter <= 0:
+            continue
+        key = (
+            "fte",
+            skeleton.name,
+            n_frames,
+            rig.models,
+            gauss_newton,
+            options.loss_thresholds,
+            max_iter,
+            options.tol,
+            verbose,
+        )
+        solver = cached_solver(
+            key,
+            skeleton,
+            lambda gn=gauss_newton, it=max_iter: _reprojection_solver(
+                skeleton,
+                n_frames,
+                rig.models,
+                options.loss_thresholds,
+                ipopt_options(it, options.tol, verbose),
+                gn,
+            ),
+        )
+        x, stage = solver.solve(x, p, lbx, ubx)
+        stages.append(stage)
+    stats = replace(
+        stages[-1],
+        iterations=sum(st.iterations for st in stages),
+        solve_time_s=sum(st.solve_time_s for st in stages),
+        build_time_s=sum(st.build_time_s for st in stages),
+    )
     timings["build_s"] = stats.build_time_s + ik_stats.build_time_s
     timings["solve_s"] = stats.solve_time_s + ik_stats.solve_time_s
     if not stats.success:
