@@ -123,6 +123,20 @@ def prior_cost(qmat: Any, motion_w: Any, pose_w: Any, fps: Any) -> Any:
     return motion + ca.sumsqr(qmat * ca.repmat(pose_w, 1, qmat.shape[1]))
 
 
+def prior_hessian(n_dof: int, n_frames: int) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """Upper-triangular Hessian of :func:`prior_cost` over a whole trajectory.
+
+    ``(Q, motion_w, pose_w, fps) -> nonzeros`` with their rows and columns in ``vec(Q)``, as
+    :func:`~wildmotion.estimation.hessian.triu_hessian_function` (the prior is quadratic, so
+    the values do not depend on ``Q``).
+    """
+    q = ca.SX.sym("Q", n_dof, n_frames)
+    weights = [ca.SX.sym(name, n_dof) for name in ("motion_w", "pose_w")]
+    fps = ca.SX.sym("fps")
+    prior = ca.Function("prior", [q, *weights, fps], [prior_cost(q, *weights, fps)])
+    return triu_hessian_function(prior, 1)
+
+
 def reprojection_cost_function(
     skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
 ) -> ca.Function:
@@ -272,13 +286,7 @@ def _reprojection_solver(
         rep_h, r, c = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
         vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
         asm.add(lam_f * vals, *block_indices(r, c, q_index))
-        q_sx = ca.SX.sym("Q", n_dof, n_frames)
-        prior_sx = [ca.SX.sym(n, n_dof) for n in ("prior", "pose")]
-        fps_sx = ca.SX.sym("fps")
-        prior_fn = ca.Function(
-            "prior", [q_sx, *prior_sx, fps_sx], [prior_cost(q_sx, *prior_sx, fps_sx)]
-        )
-        prior_h, r, c = triu_hessian_function(prior_fn, 1)
+        prior_h, r, c = prior_hessian(n_dof, n_frames)
         asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
         hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
         ipopt = dict(ipopt, hess_lag=hess)
@@ -467,6 +475,12 @@ def fit_fte(
             ),
         )
         x, stage = solver.solve(x, p, lbx, ubx)
+        log.info(
+            "FTE with the %s Hessian: %s in %d iterations",
+            "Gauss-Newton" if gauss_newton else "exact",
+            stage.status,
+            stage.iterations,
+        )
         stages.append(stage)
     stats = replace(
         stages[-1],

@@ -36,6 +36,7 @@ from wildmotion.estimation.fte import (
     FteOptions,
     coordinate_bounds,
     prior_cost,
+    prior_hessian,
     prior_weights,
     reprojection_cost_function,
     reprojection_parameters,
@@ -247,13 +248,7 @@ def _kfte_solver(
     vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
     asm.add(lam_f * vals, *block_indices(r, c, q_index))
 
-    q_sx = ca.SX.sym("Q", n_dof, n_frames)
-    prior_sx = [ca.SX.sym(n, n_dof) for n in ("prior", "pose")]
-    fps_sx = ca.SX.sym("fps")
-    prior_fn = ca.Function(
-        "prior", [q_sx, *prior_sx, fps_sx], [prior_cost(q_sx, *prior_sx, fps_sx)]
-    )
-    prior_h, r, c = triu_hessian_function(prior_fn, 1)
+    prior_h, r, c = prior_hessian(n_dof, n_frames)
     asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
 
     f_sx = ca.SX.sym("F", 3 * n_feet, inner)
