@@ -142,7 +142,11 @@ def fit(
         ),
     ] = False,
 ) -> None:
-    """Fit one trial and write OUT/estimate.nc."""
+    """Fit one trial and write OUT/estimate.nc.
+
+    K-FTE methods use the contact windows of metadata.json ('contacts').
+    Without them, the windows are detected on the kinematic FTE (foot within 5 cm of ground).
+    """
     _setup_logging(verbose)
     from wildmotion.estimation.fte import FteOptions
     from wildmotion.estimation.kfte import KfteOptions
