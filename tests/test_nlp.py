@@ -56,3 +56,11 @@ def test_solver_cache_builds_once_per_structure():
     nlp.clear_solver_cache()
     nlp.cached_solver(("test", 1), skeleton, build)
     assert len(built) == 3
+
+
+def test_combined_stats_sum_counts_and_times_and_keep_the_last_outcome():
+    first = nlp.SolveStats("Maximum_Iterations_Exceeded", False, 20, 5.0, 1.5, 2.0)
+    last = nlp.SolveStats("Solve_Succeeded", True, 7, 4.0, 0.5, 1.0)
+    both = nlp.combined_stats([first, last])
+    assert (both.status, both.success, both.objective) == ("Solve_Succeeded", True, 4.0)
+    assert (both.iterations, both.build_time_s, both.solve_time_s) == (27, 2.0, 3.0)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -29,6 +29,7 @@ from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.estimation.nlp import (
     SolveStats,
     cached_solver,
+    combined_stats,
     frame_map,
     ipopt_options,
 )
@@ -482,12 +483,7 @@ def fit_fte(
             stage.iterations,
         )
         stages.append(stage)
-    stats = replace(
-        stages[-1],
-        iterations=sum(st.iterations for st in stages),
-        solve_time_s=sum(st.solve_time_s for st in stages),
-        build_time_s=sum(st.build_time_s for st in stages),
-    )
+    stats = combined_stats(stages)
     timings["build_s"] = stats.build_time_s + ik_stats.build_time_s
     timings["solve_s"] = stats.solve_time_s + ik_stats.solve_time_s
     if not stats.success:

@@ -47,7 +47,13 @@ from wildmotion.estimation.hessian import (
     block_indices,
     triu_hessian_function,
 )
-from wildmotion.estimation.nlp import SolveStats, cached_solver, frame_map, ipopt_options
+from wildmotion.estimation.nlp import (
+    SolveStats,
+    cached_solver,
+    combined_stats,
+    frame_map,
+    ipopt_options,
+)
 from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
@@ -532,12 +538,7 @@ def fit_kfte(
             stage.iterations,
         )
         stages.append(stage)
-    stats = replace(
-        stages[-1],
-        iterations=sum(st.iterations for st in stages),
-        solve_time_s=sum(st.solve_time_s for st in stages),
-        build_time_s=sum(st.build_time_s for st in stages),
-    )
+    stats = combined_stats(stages)
     timings.update(build_s=stats.build_time_s, solve_s=stats.solve_time_s)
     if not stats.success:
         raise SolverError(

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -24,6 +24,16 @@ class SolveStats:
     objective: float
     build_time_s: float
     solve_time_s: float
+
+
+def combined_stats(stages: Sequence[SolveStats]) -> SolveStats:
+    """Consecutive solves as one: the last one's status and objective, summed counts and times."""
+    return replace(
+        stages[-1],
+        iterations=sum(st.iterations for st in stages),
+        solve_time_s=sum(st.solve_time_s for st in stages),
+        build_time_s=sum(st.build_time_s for st in stages),
+    )
 
 
 def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
