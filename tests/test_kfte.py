@@ -245,6 +245,12 @@ def test_sinusoidal_bounds_are_well_posed_band():
     inside = mask & (profile[..., 2] > 0)
     np.testing.assert_allclose(lo[..., 2][inside], 0.8 * profile[..., 2][inside])
     np.testing.assert_allclose(hi[..., 2][inside], 1.2 * profile[..., 2][inside])
+    # horizontal: the reference's four polygon components, +-0.2 BW where their profile is 0
+    fx = profile[..., 0][inside]
+    np.testing.assert_allclose(lo[..., 0][inside], fx - 0.2 * np.abs(fx) - 0.2)
+    np.testing.assert_allclose(hi[..., 0][inside], fx + 0.2 * np.abs(fx) + 0.2)
+    np.testing.assert_allclose(lo[..., 1][inside], -0.4)
+    np.testing.assert_allclose(hi[..., 1][inside], 0.4)
     assert np.all(lo[~inside] == 0) and np.all(hi[~inside] == 0)
 
 

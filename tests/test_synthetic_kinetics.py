@@ -230,7 +230,7 @@ def test_fine_trial_truth_is_physical(skeleton, fine):
 #: +-20 % of half-sines whose peaks come from real cheetahs' speed regressions, with braking
 #: then propulsion under every foot; this gallop's forelimbs peak at 1.2-1.3 body weights
 #: where the regression says 1.9-2.05 and only brake, its hind limbs only propel, so its
-#: torques and kinematics miss the targets (measured 8.8 %, 20 / 22 / 15 %, 12.8 mm).
+#: torques and kinematics miss the targets (measured 7.9 %, 17.5 / 19.3 / 13.5 %, 10.7 mm).
 KINETIC_BOUNDS = {
     "kfte-freeform": {"grf": 10.0, "torque": 15.0, "mpe": 10.0},
     "kfte-sinusoidal": {"grf": 10.0, "torque": 30.0, "mpe": 15.0},

@@ -15,7 +15,7 @@ import xarray as xr
 
 from wildmotion.estimation.contact import Stance, detect_stances, retime_stance
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
-from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte
+from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte, running_speed
 from wildmotion.io.estimate import rig_to_attr
 from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
@@ -131,7 +131,7 @@ def fit_trial(
             stances = detect_stances(
                 np.stack([heights[foot] for foot in skeleton.foot_names], axis=1),
                 skeleton.foot_names,
-                mean_speed(result.positions, trial.fps),
+                running_speed(skeleton, params, result.q, trial.fps)[0],
                 trial.fps,
             )
             log.warning(
@@ -297,9 +297,3 @@ def estimate_dataset(
             ],
         )
     return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-def mean_speed(positions: np.ndarray, fps: float) -> float:
-    """Mean horizontal speed (m/s) of the keypoint centroid."""
-    centre = np.nanmean(positions, axis=1)[:, :2]
-    return float(np.nanmean(np.linalg.norm(np.diff(centre, axis=0), axis=1)) * fps)

@@ -85,6 +85,13 @@ class KfteOptions:
         Stance: ``|z_foot - ground| <= foot_band``; flight: ``z_foot >= ground - foot_band`` (m).
     sinusoidal_band : float
         Relative band around the sinusoidal profile (0.2 = +-20 %).
+    sinusoidal_zero_band_bw : float
+        Half-width (body weights) of the band of a friction-polygon component whose profile is
+        zero. The reference bounds each of its four horizontal components (+x, -x, +y, -y) by
+        ``(0.8 v, 1.2 v)`` where the profile's component ``v`` is positive and by ``(-0.2,
+        0.2)`` where it is zero; only the component along the profile's Fx is nonzero, so in
+        stance ``Fx`` lies within ``+-(band |Fx| + zero_band)`` of the profile and ``Fy``
+        within ``+-2 zero_band`` of 0 (both also within the friction pyramid).
     max_grf_bw : float
         Bound on every GRF component (body weights).
     torque_weight : float
@@ -117,6 +124,7 @@ class KfteOptions:
     no_slip_speed: float = 1.0
     foot_band: float = 0.05
     sinusoidal_band: float = 0.2
+    sinusoidal_zero_band_bw: float = 0.2
     max_grf_bw: float = 5.0
     torque_weight: float = 1.0
     slack_weight: float = 1e4
@@ -326,19 +334,46 @@ def grf_profile(
     return out
 
 
+def running_speed(
+    skeleton: Skeleton, params: SegmentParameters, q: np.ndarray, fps: float
+) -> tuple[float, np.ndarray]:
+    """Running speed as the reference takes it: the mean norm of the centre-of-mass velocity.
+
+    Parameters
+    ----------
+    skeleton, params : Skeleton, SegmentParameters
+        Body model and segment parameters.
+    q : numpy.ndarray
+        ``(n_frames, n_dof)`` coordinates (e.g. the kinematic FTE's).
+    fps : float
+        Frame rate.
+
+    Returns
+    -------
+    speed : float
+        Mean speed (m/s) that sets the stance duration and the sinusoidal prior's peaks.
+    com_velocity : numpy.ndarray
+        ``(n_frames - 1, 3)`` centre-of-mass velocity (m/s) from forward differences.
+    """
+    com = centre_of_mass(skeleton, q, params.length, params.mass, params.radius)
+    com_velocity = np.diff(com, axis=0) * fps
+    return float(np.mean(np.linalg.norm(com_velocity, axis=1))), com_velocity
+
+
 def _grf_bounds(
     mask: np.ndarray, profile: np.ndarray | None, options: KfteOptions
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds ``(n_frames, n_feet, 3)`` of the GRF in body weights."""
+    """Bounds ``(n_frames, n_feet, 3)`` of the GRF in body weights (zero outside contact)."""
     big = options.max_grf_bw
-    lo = np.where(mask[..., None], [-big, -big, 0.0], 0.0)
-    hi = np.where(mask[..., None], [big, big, big], 0.0)
-    if profile is not None:
-        band = options.sinusoidal_band
-        lo = np.where(mask[..., None], profile - band * np.abs(profile), 0.0)
-        hi = np.where(mask[..., None], profile + band * np.abs(profile), 0.0)
-        side = band * np.abs(profile[..., 2])
-        lo[..., 1], hi[..., 1] = -side, side
+    if profile is None:
+        lo = np.where(mask[..., None], [-big, -big, 0.0], 0.0)
+        hi = np.where(mask[..., None], [big, big, big], 0.0)
+        return lo, hi
+    # the sinusoidal band, with the reference's semantics (see KfteOptions)
+    half = options.sinusoidal_band * np.abs(profile)
+    half[..., :2] += [options.sinusoidal_zero_band_bw, 2.0 * options.sinusoidal_zero_band_bw]
+    lo = np.where(mask[..., None], profile - half, 0.0)
+    hi = np.where(mask[..., None], profile + half, 0.0)
     return lo, hi
 
 
@@ -444,9 +479,7 @@ def fit_kfte(
     timings: dict[str, float] = {}
     weight = params.total_mass * skeleton.gravity
 
-    com = centre_of_mass(skeleton, q_init, params.length, params.mass, params.radius)
-    com_vel = np.diff(com, axis=0) * fps
-    speed = float(np.mean(np.linalg.norm(com_vel, axis=1)))
+    speed, com_vel = running_speed(skeleton, params, q_init, fps)
     braking_sign = 1.0 if com_vel[:, 0].mean() < 0 else -1.0
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
