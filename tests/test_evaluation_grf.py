@@ -217,9 +217,13 @@ def test_report_grf_json_and_render() -> None:
     text = console.file.getvalue()
     for header in ("RMSE Fz (N)", "RMSE Fz (% peak)", "peak Fz plates (N)", "RMSE Fxy (N)"):
         assert header in text
-    for header in ("|F| est (N s)", "Fz plates (N s)", "|Fxy| err (%)"):
-        assert header in text
+    for title in ("Impulse of |F|", "Impulse of Fz", "Impulse of |Fxy|"):
+        assert title in text
     assert "2.45" in text  # sqrt(6)
+    # at the 80 columns rich uses when the output is not a terminal, no number is cut short
+    narrow = Console(file=io.StringIO(), width=80)
+    report.render(narrow)
+    assert "\u2026" not in narrow.file.getvalue()
 
 
 # --- shared kinetic trials --------------------------------------------------------------------

@@ -659,19 +659,16 @@ _GRF_TABLES = (
             ("rmse_xy_N", "RMSE Fxy (N)"),
         ),
     ),
-    (
-        "Ground reaction force impulse vs force plates",
+    *(
         (
-            ("impulse_est_Ns", "|F| est (N s)"),
-            ("impulse_meas_Ns", "|F| plates (N s)"),
-            ("impulse_err_pct", "|F| err (%)"),
-            ("impulse_z_est_Ns", "Fz est (N s)"),
-            ("impulse_z_meas_Ns", "Fz plates (N s)"),
-            ("impulse_z_err_pct", "Fz err (%)"),
-            ("impulse_xy_est_Ns", "|Fxy| est (N s)"),
-            ("impulse_xy_meas_Ns", "|Fxy| plates (N s)"),
-            ("impulse_xy_err_pct", "|Fxy| err (%)"),
-        ),
+            f"Impulse of {label} vs force plates",
+            (
+                (f"impulse{key}_est_Ns", "est (N s)"),
+                (f"impulse{key}_meas_Ns", "plates (N s)"),
+                (f"impulse{key}_err_pct", "error (%)"),
+            ),
+        )
+        for key, label in (("", "|F|"), ("_z", "Fz"), ("_xy", "|Fxy|"))
     ),
 )
 
