@@ -416,3 +416,32 @@ def test_write_camera_layout(tmp_path: Path) -> None:
     out = write_camera_layout(layout_rig(), tmp_path / "rep")
     assert out == tmp_path / "rep" / "camera_layout.png"
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 1000
+
+
+def test_report_command_draws_the_fitted_trials_force_plates(
+    tmp_path: Path, kinetic: xr.Dataset
+) -> None:
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from wildmotion.cli import app
+    from wildmotion.io.estimate import write_estimate
+
+    trial = tmp_path / "trial"
+    (trial / "force_plates").mkdir(parents=True)
+    plates = make_plates(kinetic)
+    table = {"frame": plates["frame"].to_numpy()}
+    for foot in FEET:
+        for axis in "xyz":
+            table[f"{foot}_F{axis}_N"] = plates.sel(foot=foot, space=axis).to_numpy()
+    pd.DataFrame(table).to_csv(trial / "force_plates" / "grf.csv", index=False)
+    write_estimate(kinetic.assign_attrs(trial_path=str(trial)), tmp_path / "estimate.nc")
+    command = ["report", str(tmp_path / "estimate.nc"), "--out", str(tmp_path / "figures")]
+
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 0, result.output
+    assert "force plates" in result.output and (tmp_path / "figures" / "grf.png").is_file()
+    # the trial's table is really read: a broken one is an error that names it
+    (trial / "force_plates" / "grf.csv").write_text("time\n0.1\n")
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 1 and "grf.csv" in result.output

@@ -342,7 +342,10 @@ def report(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the figures.")],
     force_plates: Annotated[
         Path | None,
-        typer.Option(help="Force-plate table to draw with the estimated GRF (grf.csv)."),
+        typer.Option(
+            help="Force-plate table to draw with the estimated GRF (grf.csv). Default: the "
+            "fitted trial's force_plates/grf.csv, where it has one."
+        ),
     ] = None,
     frame: Annotated[
         int | None, typer.Option(help="Frame (camera-1 video frame) of the reprojection figure.")
@@ -350,15 +353,21 @@ def report(
 ) -> None:
     """Draw the figures of an estimate as PNG and PDF.
 
-    GRF per foot, total vertical GRF / body weight, joint angles and torques over stance,
-    skeleton reprojection and reprojection errors per camera.
+    GRF per foot (with the force plates), total vertical GRF / body weight, joint angles and
+    torques over stance, skeleton reprojection and reprojection errors per camera.
     """
     from wildmotion.io.estimate import read_estimate
     from wildmotion.plots import write_report
+    from wildmotion.trial import FORCE_PLATE_FILE
 
     try:
         ds = read_estimate(estimate)
         plates = None
+        trial_plates = Path(ds.attrs.get("trial_path", "")) / FORCE_PLATE_FILE
+        if force_plates is None and "grf" in ds and "trial_path" in ds.attrs:
+            if trial_plates.is_file():
+                force_plates = trial_plates
+                console.print(f"force plates: [bold]{trial_plates}[/] (the fitted trial's)")
         if force_plates is not None:
             from wildmotion.io.forceplates import load_force_plates
 

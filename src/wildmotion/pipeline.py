@@ -8,6 +8,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import replace
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -207,6 +208,7 @@ def estimate_dataset(
     fte_likelihood = options.fte.likelihood_threshold if isinstance(options, KfteOptions) else None
     attrs: dict[str, Any] = {
         "trial": trial.name,
+        "trial_path": str(Path(trial.path).resolve()),
         "subject": params.subject,
         "model": skeleton.name,
         "fps": float(trial.fps),

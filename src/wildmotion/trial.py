@@ -166,6 +166,10 @@ class Trial:
         return (self.likelihood > self.likelihood_threshold) & finite
 
 
+#: Force-plate table of a trial, relative to the trial folder.
+FORCE_PLATE_FILE = Path("force_plates") / "grf.csv"
+
+
 def load_trial(
     path: str | Path,
     keypoint_names: list[str] | None = None,
@@ -279,7 +283,7 @@ def load_trial(
                 f"(camera-1 frames {start}..{end})"
             )
 
-    force_plate_file = path / "force_plates" / "grf.csv"
+    force_plate_file = path / FORCE_PLATE_FILE
     force_plates = None
     if force_plate_file.is_file():
         force_plates = load_force_plates(force_plate_file)
