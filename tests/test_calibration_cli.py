@@ -284,3 +284,18 @@ def test_report_layout_only_from_jarvis_yaml(tmp_path):
         "report", tmp_path / "jarvis", "--out", out, "--estimate", tmp_path / "none.nc"
     )
     assert result.exit_code == 1 and "none.nc: cannot read the estimate" in text
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["intrinsics", "--board", "checkerboard:9x6:0.04", "--images", "missing_frames"],
+        ["world", "missing_rig.toml", "--points", "p.csv", "--labels", "l.csv"],
+    ],
+)
+def test_an_unwritable_out_is_refused_before_any_work(tmp_path, command):
+    result = runner.invoke(calibrate_app, [*command, "--out", str(tmp_path / "rig.yaml")])
+    assert result.exit_code == 2
+    text = " ".join(result.output.split())
+    assert "unsupported calibration output" in text and ".toml" in text
+    assert "missing" not in text  # the inputs were not looked at yet

@@ -15,7 +15,6 @@ from wildmotion.calibration.from_animal import (
     FromAnimalReport,
     pose_difference,
     recover_cameras,
-    write_calibration,
 )
 from wildmotion.cameras import Camera, CameraRig
 from wildmotion.io.calibration import read_calibration
@@ -228,22 +227,6 @@ def test_array_shapes_are_checked(synthetic):
         recover_cameras(
             synthetic.rig, synthetic.detections, synthetic.likelihood, ["cam1"], loss="l3"
         )
-
-
-def test_write_calibration_formats(tmp_path, synthetic):
-    write_calibration(synthetic.rig, tmp_path / "rig.toml")
-    back = read_calibration(tmp_path / "rig.toml")
-    assert back.names == synthetic.rig.names
-    with pytest.raises(CalibrationError, match="fisheye"):
-        write_calibration(synthetic.rig, tmp_path / "rig.json")
-    with pytest.raises(CalibrationError, match="unsupported calibration suffix"):
-        write_calibration(synthetic.rig, tmp_path / "rig.yaml")
-    fisheye = CameraRig(
-        [replace(c, model="fisheye", distortion=np.zeros(4)) for c in synthetic.rig.cameras]
-    )
-    write_calibration(fisheye, tmp_path / "scene.json")
-    back = read_calibration(tmp_path / "scene.json", synthetic.rig.names)
-    np.testing.assert_allclose(back["cam3"].translation, fisheye["cam3"].translation)
 
 
 def test_pose_difference():

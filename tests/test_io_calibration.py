@@ -16,6 +16,7 @@ from wildmotion.io.calibration import (
     read_opencv_yaml,
     write_acinoset_json,
     write_anipose_toml,
+    write_calibration,
     write_opencv_yaml,
 )
 
@@ -437,3 +438,26 @@ def test_opencv_yaml_bad_files(tmp_path: Path) -> None:
         read_calibration(plain)
     with pytest.raises(TrialError, match=r"nowhere\.yaml: calibration file not found"):
         read_calibration(tmp_path / "nowhere.yaml")
+
+
+def test_write_calibration_chooses_the_format_by_suffix(tmp_path: Path) -> None:
+    pinhole, fisheye = make_rig("pinhole"), make_rig("fisheye")
+    points = np.random.default_rng(1).normal(size=(20, 3)) + [0.0, 0.0, 8.0]
+    for rig, path in (
+        (pinhole, tmp_path / "rig.toml"),
+        (fisheye, tmp_path / "scene.json"),
+        (pinhole, tmp_path / "jarvis"),  # a folder of <camera>.yaml files
+    ):
+        write_calibration(rig, path)
+        back = read_calibration(path, rig.names)
+        np.testing.assert_allclose(back.project(points), rig.project(points), atol=1e-6)
+    assert sorted(p.name for p in (tmp_path / "jarvis").iterdir()) == [
+        "cam1.yaml",
+        "cam2.yaml",
+        "cam3.yaml",
+    ]
+    with pytest.raises(ValueError, match="rig.json.*fisheye.*write a .toml"):
+        write_calibration(pinhole, tmp_path / "rig.json")
+    with pytest.raises(ValueError, match="unsupported calibration output.*.toml"):
+        write_calibration(pinhole, tmp_path / "rig.yaml")
+    assert not (tmp_path / "rig.json").exists() and not (tmp_path / "rig.yaml").exists()

@@ -75,18 +75,35 @@ def _default_camera_name(out: Path) -> str:
     return stem or "cam1"
 
 
-def _write_rig(rig: CameraRig, out: Path) -> None:
-    from wildmotion.io.calibration import write_anipose_toml
+#: Help of every --out that takes a calibration.
+OUT_HELP = (
+    "Output calibration: .toml (Anipose), .json (AcinoSet scene, fisheye cameras) or a "
+    "folder without suffix (one OpenCV YAML per camera, as JARVIS reads them)."
+)
 
-    if out.suffix.lower() != ".toml":
-        raise typer.BadParameter(f"--out must be a .toml file (Anipose format), got {out}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_anipose_toml(rig, out)
+
+def _check_out(out: Path) -> None:
+    """Refuse an output calibration path that no writer takes, before any work is done."""
+    from wildmotion.io.calibration import check_calibration_path
+
+    try:
+        check_calibration_path(out)
+    except ValueError as err:
+        raise typer.BadParameter(str(err), param_hint="--out") from err
+
+
+def _write_rig(rig: CameraRig, out: Path) -> None:
+    from wildmotion.io.calibration import write_calibration
+
+    try:
+        write_calibration(rig, out)
+    except ValueError as err:
+        _fail(err)
 
 
 @calibrate_app.command()
 def intrinsics(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output calibration (.toml).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help=OUT_HELP)],
     images: Annotated[
         Path | None,
         typer.Option(
@@ -129,6 +146,7 @@ def intrinsics(
     ] = 3.0,
 ) -> None:
     """Calibrate one camera's intrinsics from board views or hand-labelled target views."""
+    _check_out(out)
     from wildmotion.calibration.boards import parse_board, read_target
     from wildmotion.calibration.intrinsics import (
         calibrate_intrinsics,
@@ -196,7 +214,7 @@ def extrinsics(
             help="Intrinsics calibration(s) (.toml/.json), repeatable; camera order = rig order.",
         ),
     ],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output rig calibration (.toml).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help=OUT_HELP)],
     camera: Annotated[
         list[str] | None,
         typer.Option(help="Use these cameras, in this order (repeatable); default: all."),
@@ -206,6 +224,7 @@ def extrinsics(
     max_frames: Annotated[int, typer.Option(help="Videos: the most frames taken.")] = 100,
 ) -> None:
     """Calibrate the camera poses of a rig by bundle adjustment over board views."""
+    _check_out(out)
     from wildmotion.calibration.boards import parse_board
     from wildmotion.calibration.errors import CalibrationError
     from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
@@ -254,12 +273,13 @@ def world(
     labels: Annotated[
         Path, typer.Option(help="The points labelled in the cameras (CSV: camera, point, x, y).")
     ],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output rig calibration (.toml).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help=OUT_HELP)],
     method: Annotated[
         str, typer.Option(help="Initialisation: auto, triangulation or pnp.")
     ] = "auto",
 ) -> None:
     """Move a rig into the world frame of known 3D points (z up) labelled in the images."""
+    _check_out(out)
     from wildmotion.calibration.extrinsics import (
         read_world_labels,
         read_world_points,
@@ -367,7 +387,7 @@ def from_animal(
         typer.Option(
             "--out",
             "-o",
-            help="Output rig calibration: .toml (Anipose) or .json (AcinoSet scene, fisheye).",
+            help=OUT_HELP,
         ),
     ],
     estimate_focal: Annotated[
@@ -420,15 +440,11 @@ def from_animal(
     from wildmotion.calibration.from_animal import (
         pose_difference,
         recover_cameras,
-        write_calibration,
     )
     from wildmotion.skeleton.spec import load_skeleton
     from wildmotion.trial import load_trial
 
-    if out.suffix.lower() not in (".toml", ".json"):
-        raise typer.BadParameter(
-            f"--out must be a .toml (Anipose) or .json (AcinoSet scene) file, got {out}"
-        )
+    _check_out(out)
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):
         raise typer.BadParameter(f"--loss must be soft_l1, huber, cauchy or linear, got {loss!r}")
     if not 0 <= likelihood_threshold < 1:
@@ -489,7 +505,7 @@ def from_animal(
                     estimate_focal=estimate_focal,
                     verbose=verbose,
                 )
-        write_calibration(rig, out)
+        _write_rig(rig, out)
     except WildmotionError as err:
         _fail(err)
     for line in summary.lines() + (refinement.lines() if refinement is not None else []):

@@ -29,7 +29,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -203,40 +202,6 @@ def pose_difference(camera: Camera, reference: Camera) -> tuple[float, float]:
     """
     angle = rotation_angle_deg(camera.rotation, reference.rotation)
     return angle, float(np.linalg.norm(camera.center - reference.center))
-
-
-def write_calibration(rig: CameraRig, path: Path) -> None:
-    """Write a rig in the format given by the file suffix.
-
-    Parameters
-    ----------
-    rig : CameraRig
-        The cameras, in rig order.
-    path : pathlib.Path
-        ``.toml`` (Anipose) or ``.json`` (AcinoSet scene: fisheye cameras, one image size).
-
-    Raises
-    ------
-    CalibrationError
-        If the suffix is neither, or the rig cannot be held by an AcinoSet scene file.
-    """
-    from wildmotion.io.calibration import write_acinoset_json, write_anipose_toml
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in (".toml", ".json"):
-        raise CalibrationError(
-            f"{path}: unsupported calibration suffix {path.suffix!r}; expected .toml (Anipose) "
-            "or .json (AcinoSet scene)"
-        )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if suffix == ".toml":
-        write_anipose_toml(rig, path)
-        return
-    try:
-        write_acinoset_json(rig, path)
-    except ValueError as err:
-        raise CalibrationError(f"{path}: {err}; write a .toml file instead") from err
 
 
 def _usable(

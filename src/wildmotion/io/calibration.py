@@ -229,6 +229,53 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
     return CameraRig([by_name[n] for n in camera_names])
 
 
+#: Output formats of :func:`write_calibration`, by the suffix of the output path.
+CALIBRATION_FORMATS = {
+    ".toml": "Anipose TOML",
+    ".json": "AcinoSet scene JSON (fisheye cameras of one image size)",
+    "": "a folder of OpenCV YAML files, one per camera (JARVIS; translations in mm)",
+}
+
+
+def check_calibration_path(path: Path) -> None:
+    """Raise ``ValueError``, naming the formats, where :func:`write_calibration` cannot write."""
+    if Path(path).suffix.lower() not in CALIBRATION_FORMATS:
+        choices = "; ".join(f"{k or 'no suffix'}: {v}" for k, v in CALIBRATION_FORMATS.items())
+        raise ValueError(f"{path}: unsupported calibration output ({choices})")
+
+
+def write_calibration(rig: CameraRig, path: Path) -> None:
+    """Write a rig in the format given by the path's suffix (:data:`CALIBRATION_FORMATS`).
+
+    Parameters
+    ----------
+    rig : CameraRig
+        The cameras, in rig order.
+    path : pathlib.Path
+        ``.toml`` (Anipose), ``.json`` (AcinoSet scene) or a folder without suffix
+        (``<camera>.yaml`` files, as JARVIS reads them). Parent folders are created.
+
+    Raises
+    ------
+    ValueError
+        If the suffix is none of these, or the rig cannot be held by the format (AcinoSet:
+        fisheye cameras of one image size; OpenCV YAML: pinhole cameras).
+    """
+    path = Path(path)
+    check_calibration_path(path)
+    suffix = path.suffix.lower()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        if suffix == ".toml":
+            write_anipose_toml(rig, path)
+        elif suffix == ".json":
+            write_acinoset_json(rig, path)
+        else:
+            write_opencv_yaml(rig, path)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}; write a .toml file instead") from err
+
+
 def write_anipose_toml(rig: CameraRig, path: Path) -> None:
     """Write a rig as an Anipose calibration TOML file.
 
