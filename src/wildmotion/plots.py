@@ -23,7 +23,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from wildmotion.io.estimate import atomic_write, rig_from_attr
+from wildmotion.io.estimate import rig_from_attr
+from wildmotion.io.files import atomic_write
 
 #: Standard gravity (m/s^2), for a body weight derived from ``body_mass_kg``.
 GRAVITY = 9.81

@@ -36,6 +36,7 @@ import numpy as np
 
 from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
+from wildmotion.io.files import atomic_write
 
 #: Tolerance on ``R R^T = I`` for a calibration's rotation matrices.
 ROTATION_TOLERANCE = 1e-6
@@ -303,7 +304,8 @@ def write_anipose_toml(rig: CameraRig, path: Path) -> None:
         if cam.model == "fisheye":
             lines.append("fisheye = true")
         lines.append("")
-    Path(path).write_text("\n".join(lines), encoding="utf-8")
+    text = "\n".join(lines)
+    atomic_write(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None) -> None:
@@ -346,7 +348,8 @@ def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None
         }
         for c in rig.cameras
     ]
-    Path(path).write_text(json.dumps(data), encoding="utf-8")
+    text = json.dumps(data)
+    atomic_write(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def read_opencv_yaml(
@@ -470,18 +473,23 @@ def write_opencv_yaml(rig: CameraRig, folder: Path, units: str | float = "mm") -
     paths = []
     for cam in rig.cameras:
         out = folder / f"{cam.name}.yaml"
-        fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_WRITE)
-        try:
-            fs.write("intrinsicMatrix", np.ascontiguousarray(cam.matrix.T))
-            fs.write("distortionCoefficients", cam.distortion.reshape(1, 5))
-            fs.write("R", np.ascontiguousarray(cam.rotation.T))
-            fs.write("T", (cam.translation / scale).reshape(3, 1))
-            fs.write("image_width", int(cam.image_size[0]))
-            fs.write("image_height", int(cam.image_size[1]))
-        finally:
-            fs.release()
+        atomic_write(out, lambda tmp, cam=cam: _write_yaml_camera(cam, scale, tmp))
         paths.append(out)
     return paths
+
+
+def _write_yaml_camera(cam: Camera, scale: float, path: Path) -> None:
+    """One camera as an OpenCV FileStorage YAML file (see :func:`write_opencv_yaml`)."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    try:
+        fs.write("intrinsicMatrix", np.ascontiguousarray(cam.matrix.T))
+        fs.write("distortionCoefficients", cam.distortion.reshape(1, 5))
+        fs.write("R", np.ascontiguousarray(cam.rotation.T))
+        fs.write("T", (cam.translation / scale).reshape(3, 1))
+        fs.write("image_width", int(cam.image_size[0]))
+        fs.write("image_height", int(cam.image_size[1]))
+    finally:
+        fs.release()
 
 
 def _length_scale(units: str | float, error: type[Exception] = TrialError) -> float:

@@ -21,9 +21,7 @@ netCDF attributes hold only strings, numbers and numeric arrays: on write, dicts
 from __future__ import annotations
 
 import json
-import os
-import uuid
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +29,7 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.cameras import Camera, CameraRig
+from wildmotion.io.files import atomic_write
 
 #: Attribute naming the attributes that were JSON-encoded on write.
 JSON_ATTRS_KEY = "wildmotion_json_attrs"
@@ -128,22 +127,6 @@ def write_estimate(ds: xr.Dataset, path: Path) -> None:
     for name in out.variables:
         out.variables[name].attrs = _encode_attrs(ds.variables[name].attrs)
     atomic_write(path, lambda tmp: out.to_netcdf(tmp, engine="h5netcdf"))
-
-
-def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then move it into place.
-
-    On any failure the temporary file is removed and an existing ``path`` is left untouched.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def write_json(obj: Any, path: Path) -> None:
