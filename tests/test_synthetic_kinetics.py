@@ -233,7 +233,7 @@ def test_fine_trial_truth_is_physical(skeleton, fine):
 #: torques and kinematics miss the targets (measured 7.9 %, 17.5 / 19.3 / 13.5 %, 10.7 mm).
 KINETIC_BOUNDS = {
     "kfte-freeform": {"grf": 10.0, "torque": 15.0, "mpe": 10.0},
-    "kfte-sinusoidal": {"grf": 10.0, "torque": 30.0, "mpe": 15.0},
+    "kfte-sinusoidal": {"grf": 10.0, "torque": 25.0, "mpe": 13.0},
 }
 
 

@@ -363,8 +363,8 @@ def report(
     try:
         ds = read_estimate(estimate)
         plates = None
-        trial_plates = Path(ds.attrs.get("trial_path", "")) / FORCE_PLATE_FILE
         if force_plates is None and "grf" in ds and "trial_path" in ds.attrs:
+            trial_plates = Path(ds.attrs["trial_path"]) / FORCE_PLATE_FILE
             if trial_plates.is_file():
                 force_plates = trial_plates
                 console.print(f"force plates: [bold]{trial_plates}[/] (the fitted trial's)")
