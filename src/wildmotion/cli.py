@@ -381,23 +381,23 @@ def report(
 
 
 def _read_labels(folder: Path, ds):
-    """Hand labels: one DeepLabCut file per camera, rows = camera-1 frames."""
+    """Hand labels: one DeepLabCut or SLEAP file per camera, rows = camera-1 frames."""
     import numpy as np
     import xarray as xr
 
-    from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_deeplabcut
-    from wildmotion.trial import _camera_of
+    from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_pose_file
+    from wildmotion.trial import POSE_SUFFIXES, _camera_of
 
     views = list(ds["view"].values)
     keypoints = list(ds["keypoint"].values)
     frames = ds["frame"].to_numpy()
     out = np.full((frames.size, len(views), len(keypoints), 2), np.nan)
-    files = sorted(p for p in Path(folder).iterdir() if p.suffix in (".h5", ".csv"))
+    files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in POSE_SUFFIXES)
     for path in files:
         cam = _camera_of(path.name, views)
         if cam is None:
             continue
-        df = read_deeplabcut(path)
+        df = read_pose_file(path)
         present = [f for f in frames if f in set(df.index)]
         if not present:
             continue

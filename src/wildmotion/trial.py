@@ -3,7 +3,8 @@
 A trial folder holds::
 
     metadata.json            fps, start_frame, end_frame, cameras, cam_sync, subject, ...
-    pose_2d/<cam>*.h5|.csv   one DeepLabCut file per camera, named after the camera
+    pose_2d/<cam>*.h5|.csv   one pose file per camera, named after the camera: DeepLabCut
+            |.slp            .h5/.csv, or SLEAP .slp/.analysis.h5 (with sleap-io installed)
     calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file, or
                               a JARVIS folder of OpenCV <camera>.yaml files (translations in
                               metadata 'calibration_units', default mm)
@@ -35,11 +36,11 @@ from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.keypoints import (
     deeplabcut_bodyparts,
     keypoints_from_deeplabcut,
-    read_deeplabcut,
+    read_pose_file,
 )
 
 #: File suffixes read as pose files in ``pose_2d/``.
-POSE_SUFFIXES = (".h5", ".csv")
+POSE_SUFFIXES = (".h5", ".csv", ".slp")
 #: File suffixes read as calibration files in ``calibration/``.
 CALIBRATION_SUFFIXES = (".json", ".toml")
 
@@ -256,7 +257,7 @@ def load_trial(
     rig = read_calibration(calibration_file, camera_names=cameras, units=units)
 
     frames = np.arange(start, end + 1, dtype=np.int64)
-    tables = {cam: read_deeplabcut(pose_files[cam]) for cam in cameras}
+    tables = {cam: read_pose_file(pose_files[cam]) for cam in cameras}
     if keypoint_names is None:
         keypoint_names = deeplabcut_bodyparts(tables[cameras[0]])
     xy = np.full((frames.size, len(cameras), len(keypoint_names), 2), np.nan)

@@ -1,4 +1,4 @@
-"""Read 2D keypoints from DeepLabCut pose files.
+"""Read 2D keypoints from DeepLabCut and SLEAP pose files.
 
 DeepLabCut writes its predictions with pandas: a DataFrame with MultiIndex columns
 ``(scorer, bodyparts, coords)``, ``coords`` being ``x``, ``y`` and ``likelihood``, saved as
@@ -7,6 +7,11 @@ first column). The files are read here with pandas rather than with ``movement``
 because the row index (the frame number in that camera's own video) must be kept: cameras are
 synchronised by frame offsets and a pose file may hold only part of a video, whereas
 ``movement`` renumbers the rows from 0 and discards the index.
+
+SLEAP files (``.slp`` projects and ``.analysis.h5`` exports) are read with ``sleap-io``, an
+optional dependency (``pip install "wildmotion[sleap]"``), into the same table, so that every
+later step treats both tools alike; the row index is SLEAP's ``frame_idx``, the frame number in
+the video.
 
 Body parts are always selected by name, never by column position.
 """
@@ -25,6 +30,9 @@ DLC_COORDS = ("x", "y", "likelihood")
 
 #: HDF5 key under which DeepLabCut stores its predictions.
 DLC_HDF_KEY = "df_with_missing"
+
+#: Datasets that mark an HDF5 file as a SLEAP analysis export.
+SLEAP_ANALYSIS_DATASETS = ("tracks", "node_names")
 
 
 def read_deeplabcut(path: Path) -> pd.DataFrame:
@@ -67,6 +75,125 @@ def read_deeplabcut(path: Path) -> pd.DataFrame:
             "'.h5' or '.csv' file"
         )
     return _normalise_deeplabcut(df, path)
+
+
+def read_pose_file(path: Path) -> pd.DataFrame:
+    """Read a single-animal pose file of DeepLabCut or SLEAP into the DeepLabCut table.
+
+    ``.slp`` files and ``.h5`` files laid out as SLEAP analysis exports (datasets ``tracks``
+    and ``node_names``) go to :func:`read_sleap`; other ``.h5`` and ``.csv`` files to
+    :func:`read_deeplabcut`.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Pose file of one camera.
+
+    Returns
+    -------
+    pandas.DataFrame
+        As :func:`read_deeplabcut` returns.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".slp" or is_sleap_analysis_file(path):
+        return read_sleap(path)
+    return read_deeplabcut(path)
+
+
+def is_sleap_analysis_file(path: Path) -> bool:
+    """Whether ``path`` is an HDF5 file with the datasets of a SLEAP analysis export."""
+    if Path(path).suffix.lower() not in (".h5", ".hdf5") or not Path(path).is_file():
+        return False
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return all(isinstance(f.get(k), h5py.Dataset) for k in SLEAP_ANALYSIS_DATASETS)
+    except OSError:
+        return False
+
+
+def read_sleap(path: Path) -> pd.DataFrame:
+    """Read a single-animal SLEAP file (``.slp`` or ``.analysis.h5``) with ``sleap-io``.
+
+    In each labelled frame a user (hand-labelled) instance is taken where there is one, else
+    the predicted instance; its point scores are the likelihoods (1 for user points). Points
+    marked invisible are missing. Frames without an instance, up to the last labelled frame,
+    are rows of missing points.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        SLEAP project (``.slp``) or analysis export (``.h5``) of one camera's video.
+
+    Returns
+    -------
+    pandas.DataFrame
+        As :func:`read_deeplabcut` returns: ``(bodyparts, coords)`` columns (the skeleton's
+        nodes; ``x``, ``y``, ``likelihood``) and the video frame numbers ``0 ..`` the last
+        labelled frame as index.
+
+    Raises
+    ------
+    TrialError
+        If ``sleap-io`` is not installed, the file cannot be read, it holds several videos
+        or skeletons, or a frame holds more than one instance of the same kind (several
+        animals).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise TrialError(f"{path}: pose file not found")
+    try:
+        import sleap_io
+    except ImportError as err:
+        raise TrialError(
+            f"{path}: reading SLEAP files needs the package sleap-io; install it with "
+            'pip install "wildmotion[sleap]" (or export DeepLabCut .h5/.csv files)'
+        ) from err
+    try:
+        if path.suffix.lower() == ".slp":
+            labels = sleap_io.load_slp(str(path))
+        else:
+            labels = sleap_io.load_analysis_h5(str(path))
+    except Exception as err:  # sleap-io / h5py raise many types for unreadable files
+        raise TrialError(f"{path}: cannot read as a SLEAP file: {err}") from err
+    if len(labels.videos) != 1 or len(labels.skeletons) != 1:
+        raise TrialError(
+            f"{path}: a SLEAP file of one camera must hold one video and one skeleton; it "
+            f"holds {len(labels.videos)} videos and {len(labels.skeletons)} skeletons"
+        )
+    nodes = [str(n) for n in labels.skeletons[0].node_names]
+    if not nodes or len(set(nodes)) != len(nodes):
+        raise TrialError(f"{path}: the skeleton's node names must be unique, got {nodes}")
+    points: dict[int, np.ndarray] = {}
+    for frame in labels.labeled_frames:
+        user = [i for i in frame.instances if not isinstance(i, sleap_io.PredictedInstance)]
+        candidates = user or list(frame.instances)
+        if len(candidates) > 1:
+            raise TrialError(
+                f"{path}: frame {frame.frame_idx} holds {len(candidates)} "
+                f"{'user' if user else 'predicted'} instances; only single-animal files are "
+                "supported"
+            )
+        if not candidates:
+            continue
+        inst = candidates[0]
+        if user:
+            xy, score = inst.numpy(), np.ones(len(nodes))
+        else:
+            values = inst.numpy(scores=True)
+            xy, score = values[:, :2], values[:, 2]
+        points[int(frame.frame_idx)] = np.column_stack([xy, score])
+    if not points:
+        raise TrialError(f"{path}: no labelled frame with an instance")
+    table = np.full((max(points) + 1, len(nodes), 3), np.nan)
+    for index, values in points.items():
+        table[index] = values
+    missing = ~np.isfinite(table[..., :2]).all(axis=-1)
+    table[missing] = [np.nan, np.nan, 0.0]
+    columns = pd.MultiIndex.from_product([nodes, list(DLC_COORDS)], names=["bodyparts", "coords"])
+    frames = pd.Index(np.arange(table.shape[0], dtype=np.int64), name="frame")
+    return pd.DataFrame(table.reshape(table.shape[0], -1), index=frames, columns=columns)
 
 
 def deeplabcut_bodyparts(df: pd.DataFrame) -> list[str]:
