@@ -253,3 +253,45 @@ def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path)
     for group in JOINT_GROUPS:
         assert errors[f"torque_rmse_pct_{group}"] <= bounds["torque"]
     assert errors["vertical_impulse_ratio"] == pytest.approx(1.0, abs=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["kfte-sinusoidal", "kfte-freeform"])
+def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
+    skeleton, coarse, method, tmp_path: Path
+):
+    """The same trial with the world turned 30 degrees about z (the run no longer along x).
+
+    The GRF prior's fore-aft profile and the friction pyramid follow the running direction,
+    so the forces turn with the world and the torques stay. Measured: GRF within 1.1 % of
+    peak, torques within 2.9 %, positions 0.27 mm RMS (the FTE alone differs by 0.18 mm, its
+    robust optimum reached from a slightly different start). With the prior along world x
+    (before) the sinusoidal fit differed by 149 N (23 %), 58 N m (53 %) and 2.2 mm.
+    """
+    from dataclasses import replace
+
+    from wildmotion.cameras import CameraRig
+    from wildmotion.io.calibration import write_anipose_toml
+    from wildmotion.pipeline import fit_trial
+
+    c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> turned world
+    straight = write_kinetic_synthetic_trial(coarse, tmp_path / "straight")
+    turned = write_kinetic_synthetic_trial(coarse, tmp_path / "turned")
+    rig = CameraRig([replace(cam, rotation=cam.rotation @ turn.T) for cam in coarse.rig.cameras])
+    write_anipose_toml(rig, turned / "calibration" / "calibration.toml")
+
+    a, b = (
+        fit_trial(load_trial(folder, skeleton.marker_names), skeleton, method)
+        for folder in (straight, turned)
+    )
+    np.testing.assert_allclose(
+        b.attrs["running_direction"], turn[:2, :2] @ a.attrs["running_direction"], atol=1e-3
+    )
+    inner = slice(1, -1)
+    grf_a, grf_b = a["grf"].to_numpy()[inner], b["grf"].to_numpy()[inner]
+    np.testing.assert_allclose(grf_b, grf_a @ turn.T, atol=0.03 * np.abs(grf_a).max())
+    tau_a, tau_b = a["torque"].to_numpy()[inner], b["torque"].to_numpy()[inner]
+    np.testing.assert_allclose(tau_b, tau_a, atol=0.06 * np.abs(tau_a).max())
+    moved = b["position"].to_numpy() - a["position"].to_numpy() @ turn.T
+    assert np.sqrt(np.mean(np.sum(moved**2, axis=-1))) < 1e-3  # m

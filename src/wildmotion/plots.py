@@ -223,11 +223,25 @@ def _drop_unused(fig: Figure, axes: np.ndarray, n_used: int) -> list[Axes]:
     return flat[:n_used]
 
 
+def _component(force: xr.DataArray, comp: str, heading: Sequence[float] | None) -> np.ndarray:
+    """``z``, or the fore-aft force along ``heading`` ``(hx, hy)`` (world x if ``None``).
+
+    A missing world-y value (a plate without that channel) counts as 0.
+    """
+    if comp == "z" or heading is None:
+        return force.sel(space="z" if comp == "z" else "x").to_numpy()
+    hx, hy = (float(v) for v in heading)
+    fx, fy = (force.sel(space=a).to_numpy() for a in ("x", "y"))
+    return hx * fx + hy * np.where(np.isfinite(fy), fy, 0.0)
+
+
 def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure:
     """Estimated ground reaction forces per foot, with force plates and prior where known.
 
     One panel per foot (fore left / fore right on top, hind left / hind right below) shows the
-    vertical (Fz) and horizontal world-x (Fx) components over time: the estimate as solid lines,
+    vertical (Fz) and fore-aft components over time (fore-aft: along the attribute
+    ``running_direction``, positive propulsive; world x where it is absent): the estimate as
+    solid lines,
     the force plates dashed, the prior profile ``grf_prior`` (if present) dotted, and the
     contact windows of ``contact`` shaded. With a known body weight the right-hand axes also
     read in body weights.
@@ -260,6 +274,7 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
     tx = _TimeAxis(ds)
     x = tx(ds["frame"].to_numpy())
     bw = _body_weight(ds)
+    heading = ds.attrs.get("running_direction")
 
     nrows, ncols = _grid(len(feet), 2)
     fig = Figure(figsize=(4.4 * ncols + 0.6, 3.0 * nrows + 1.0), layout="constrained")
@@ -271,20 +286,21 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
         _shade_contacts(ax, windows, tx)
         shaded |= bool(windows)
         ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
-        for comp, colour in (("z", _FZ_COLOUR), ("x", _FX_COLOUR)):
+        for comp, colour in (("z", _FZ_COLOUR), ("fore-aft", _FX_COLOUR)):
             if prior is not None and foot in prior["foot"].values:
-                y = prior.sel(foot=foot, space=comp).to_numpy()
+                y = _component(prior.sel(foot=foot), comp, heading)
                 if np.isfinite(y).any():
                     ax.plot(x, y, color=colour, ls=":", lw=1.4, zorder=2)
                     has_prior = True
             if plates is not None and foot in plate_feet:
-                y = plates.sel(foot=foot, space=comp).to_numpy()
+                y = _component(plates.sel(foot=foot), comp, heading)
                 if np.isfinite(y).any():
                     ax.plot(
                         tx(plates["frame"].to_numpy()), y, color=colour, ls="--", lw=1.4, zorder=3
                     )
                     has_plates = True
-            ax.plot(x, grf.sel(foot=foot, space=comp).to_numpy(), color=colour, lw=1.9, zorder=4)
+            y = _component(grf.sel(foot=foot), comp, heading)
+            ax.plot(x, y, color=colour, lw=1.9, zorder=4)
         ax.set_title(FOOT_TITLES.get(foot, foot))
         ax.set_xlabel(tx.label)
         ax.set_ylabel("Force (N)")
@@ -299,7 +315,13 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
 
     handles: list[Line2D | Patch] = [
         Line2D([], [], color=_FZ_COLOUR, lw=2, label="Fz (vertical)"),
-        Line2D([], [], color=_FX_COLOUR, lw=2, label="Fx (horizontal, world x)"),
+        Line2D(
+            [],
+            [],
+            color=_FX_COLOUR,
+            lw=2,
+            label="fore-aft (+ propulsive)" if heading is not None else "Fx (horizontal, world x)",
+        ),
         Line2D([], [], color="0.2", lw=1.9, label=f"estimate ({ds.attrs.get('method', 'model')})"),
     ]
     if has_plates:

@@ -155,33 +155,67 @@ class KfteResult:
     stances: list[Stance]
     body_weight: float
     speed: float
+    heading: np.ndarray
     weight_support: tuple[float, float]
     stats: SolveStats
     timings: dict[str, float]
 
 
 def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
-    """Per-frame dynamics ``(q-, q, q+, f, length, mass, radius, fps) -> (base, tau)`` and feet."""
+    """Per-frame dynamics and the feet's kinematics.
+
+    Dynamics: ``(q-, q, q+, f, length, mass, radius, fps, heading) -> (base, tau)``, with the
+    GRF ``f`` (body weights) in the track frame of :func:`track_rotation` and the base rows
+    and torques in body weights (metres).
+    """
     n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
     qm, q, qp = (ca.SX.sym(n, n_dof) for n in ("q_prev", "q", "q_next"))
     f = ca.SX.sym("f", 3, n_feet)
     length, mass, radius = (ca.SX.sym(n, n_links) for n in ("length", "mass", "radius"))
     fps = ca.SX.sym("fps")
+    heading = ca.SX.sym("heading", 2)
     weight = ca.sum1(mass) * skeleton.gravity
     qd = (qp - qm) * fps / 2
     qdd = (qp - 2 * q + qm) * fps**2
+    f_world = track_rotation(heading) @ f
     tau = dynamics_functions(skeleton).inverse_dynamics(
-        q, qd, qdd, length, mass, radius, f * weight
+        q, qd, qdd, length, mass, radius, f_world * weight
     )
     dyn = ca.Function(
         "frame_dynamics",
-        [qm, q, qp, f, length, mass, radius, fps],
+        [qm, q, qp, f, length, mass, radius, fps, heading],
         [tau[:6] / weight, tau[6:] / weight],
-        ["q_prev", "q", "q_next", "f", "length", "mass", "radius", "fps"],
+        ["q_prev", "q", "q_next", "f", "length", "mass", "radius", "fps", "heading"],
         ["slack_bw", "torque_bwm"],
     )
     feet = kinematic_functions(skeleton).feet
     return dyn, feet
+
+
+def track_rotation(heading: Any) -> Any:
+    """Rotation from the track frame (fore-aft along ``heading``, left, up) to the world.
+
+    Parameters
+    ----------
+    heading : numpy.ndarray or casadi.SX
+        Unit horizontal running direction ``(hx, hy)`` in world axes.
+
+    Returns
+    -------
+    numpy.ndarray or casadi.SX
+        ``(3, 3)`` matrix whose columns are the track axes in world coordinates.
+    """
+    hx, hy = heading[0], heading[1]
+    if isinstance(heading, ca.SX | ca.MX):
+        return ca.vertcat(ca.horzcat(hx, -hy, 0), ca.horzcat(hy, hx, 0), ca.horzcat(0, 0, 1))
+    return np.array([[hx, -hy, 0.0], [hy, hx, 0.0], [0.0, 0.0, 1.0]])
+
+
+def running_heading(com_velocity: np.ndarray) -> np.ndarray:
+    """Unit horizontal direction of the mean centre-of-mass velocity (``+x`` if at rest)."""
+    mean = np.asarray(com_velocity, dtype=float)[:, :2].mean(axis=0)
+    norm = float(np.linalg.norm(mean))
+    return mean / norm if norm > 1e-6 else np.array([1.0, 0.0])
 
 
 def _grf_rate_cost(fmat: Any, weight: Any) -> Any:
@@ -209,6 +243,7 @@ def _kfte_solver(
     p_fps = ca.MX.sym("fps")
     p_w = ca.MX.sym("weights", 3)  # torque, slack, GRF rate
     p_mu = ca.MX.sym("mu")
+    p_heading = ca.MX.sym("heading", 2)
     dyn, feet = _frame_functions(skeleton)
     sx_in = dyn.sx_in()
     sx_w = ca.SX.sym("w", 2)
@@ -219,9 +254,8 @@ def _kfte_solver(
         [sx_w[0] * ca.sumsqr(tau_sx) + sx_w[1] * ca.sumsqr(slack_sx)],
     )
     f_frames = ca.reshape(fmat, 3, n_feet * inner)
-    dyn_cost = frame_cost.map(inner, "serial")(
-        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w[:2]
-    )
+    dyn_inputs = (qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps)
+    dyn_cost = frame_cost.map(inner, "serial")(*dyn_inputs, p_heading, p_w[:2])
     cost = (
         reproj.cost
         + prior_cost(qmat, p_prior, p_pose, p_fps)
@@ -239,7 +273,9 @@ def _kfte_solver(
     gx, gy, gz = grf[0, :], grf[1, :], grf[2, :]
     friction = ca.vertcat(p_mu * gz - gx, p_mu * gz + gx, p_mu * gz - gy, p_mu * gz + gy)
     g = ca.vertcat(ca.vec(fz), ca.vec(vx), ca.vec(vy), ca.vec(friction))
-    p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_mass, p_prior, p_pose, p_fps, p_w, p_mu)
+    p = ca.vertcat(
+        *[ca.vec(s) for s in reproj.params], p_mass, p_prior, p_pose, p_fps, p_w, p_mu, p_heading
+    )
     x = ca.vertcat(ca.vec(qmat), ca.vec(fmat))
 
     # exact Hessian of the Lagrangian from per-frame symbolic Hessians (see hessian.py)
@@ -252,9 +288,7 @@ def _kfte_solver(
     dyn_h, r, c = triu_hessian_function(frame_cost, 4)
     f_index = n_q + np.arange(3 * n_feet * inner).reshape(inner, 3 * n_feet).T
     idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
-    vals = frame_map(dyn_h, inner)(
-        qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps, p_w[:2]
-    )
+    vals = frame_map(dyn_h, inner)(*dyn_inputs, p_heading, p_w[:2])
     asm.add(lam_f * vals, *block_indices(r, c, idx))
 
     rep_fn = reprojection_cost_function(skeleton, models, thresholds)
@@ -404,14 +438,15 @@ def _initial_grf(
     q: np.ndarray,
     params: SegmentParameters,
     fps: float,
+    heading: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
 ) -> np.ndarray:
-    """GRF (BW) that best balances the base rows of the dynamics at every interior frame."""
+    """GRF (BW, track frame) that best balances the base rows of the dynamics at every frame."""
     n_frames, n_feet = q.shape[0], lo.shape[1]
     f_sym = ca.SX.sym("f", 3, n_feet)
     q_syms = [ca.SX.sym(n, q.shape[1]) for n in ("a", "b", "c")]
-    base = dyn(*q_syms, f_sym, params.length, params.mass, params.radius, fps)[0]
+    base = dyn(*q_syms, f_sym, params.length, params.mass, params.radius, fps, heading)[0]
     lin = ca.Function("lin", [*q_syms, f_sym], [base, ca.jacobian(base, ca.vec(f_sym))])
     out = np.zeros((n_frames, n_feet, 3))
     for k in range(1, n_frames - 1):
@@ -480,11 +515,14 @@ def fit_kfte(
     weight = params.total_mass * skeleton.gravity
 
     speed, com_vel = running_speed(skeleton, params, q_init, fps)
-    braking_sign = 1.0 if com_vel[:, 0].mean() < 0 else -1.0
+    # the GRF variables, their bounds and the friction pyramid are in the track frame: x along
+    # the running direction (braking is -x there), y to the left, z up
+    heading = running_heading(com_vel)
+    to_world = track_rotation(heading)
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
     if options.grf_prior == "sinusoidal":
-        profile = grf_profile(skeleton, stances, n_frames, speed, braking_sign, fps)
+        profile = grf_profile(skeleton, stances, n_frames, speed, -1.0, fps)
         mask = mask & (profile[..., 2] > 0)
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
@@ -518,7 +556,7 @@ def fit_kfte(
     dyn, _ = _frame_functions(skeleton)
 
     t0 = time.perf_counter()
-    f0 = _initial_grf(dyn, q_init, params, fps, lo_f, hi_f)
+    f0 = _initial_grf(dyn, q_init, params, fps, heading, lo_f, hi_f)
     timings["grf_init_s"] = time.perf_counter() - t0
 
     inner = slice(1, n_frames - 1)
@@ -534,7 +572,7 @@ def fit_kfte(
 
     def parameters(slack_weight: float) -> np.ndarray:
         weights = [options.torque_weight, slack_weight, options.grf_rate_weight]
-        return np.concatenate([*fixed, weights, [options.friction]])
+        return np.concatenate([*fixed, weights, [options.friction], heading])
 
     lbq, ubq = coordinate_bounds(skeleton, n_frames)
     lbx = np.concatenate([lbq, lo_f[inner].ravel()])
@@ -589,9 +627,10 @@ def fit_kfte(
         params.mass,
         params.radius,
         fps,
+        heading,
     )
     grf = np.full((n_frames, n_feet, 3), np.nan)
-    grf[inner] = f_in * weight
+    grf[inner] = f_in @ to_world.T * weight
     torque = np.full((n_frames, n_dof - 6), np.nan)
     torque[inner] = np.asarray(tau_bwm).T * weight
     slack = np.full((n_frames, 6), np.nan)
@@ -603,10 +642,11 @@ def fit_kfte(
         torque=torque,
         slack=slack,
         contact=mask,
-        profile=None if profile is None else profile * weight,
+        profile=None if profile is None else profile @ to_world.T * weight,
         stances=stances,
         body_weight=weight,
         speed=speed,
+        heading=heading,
         weight_support=support,
         stats=stats,
         timings=timings,
