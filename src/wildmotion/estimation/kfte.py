@@ -1,7 +1,9 @@
 """Kinetic full-trajectory estimation (K-FTE): kinematics, joint torques and GRF in one NLP.
 
 Decision variables are the generalised coordinates at every frame and the ground reaction force
-of every foot at every interior frame (in body weights). Velocities and accelerations are
+of every foot at every interior frame (in body weights, in the track frame of
+:func:`track_rotation`: fore-aft along the running direction, lateral, up; so the prior and the
+friction pyramid follow the run whatever the world axes). Velocities and accelerations are
 central differences of the coordinates; the equations of motion are evaluated by inverse
 dynamics at the interior frames, so the joint torques are functions of the trajectory and the
 GRF, and the six unactuated base rows are the dynamics slack (penalised, weight 1e4 on body
@@ -87,7 +89,7 @@ class KfteOptions:
         Relative band around the sinusoidal profile (0.2 = +-20 %).
     sinusoidal_zero_band_bw : float
         Half-width (body weights) of the band of a friction-polygon component whose profile is
-        zero. The reference bounds each of its four horizontal components (+x, -x, +y, -y) by
+        zero. The reference bounds each of its four horizontal components (fore, aft, left, right) by
         ``(0.8 v, 1.2 v)`` where the profile's component ``v`` is positive and by ``(-0.2,
         0.2)`` where it is zero; only the component along the profile's Fx is nonzero, so in
         stance ``Fx`` lies within ``+-(band |Fx| + zero_band)`` of the profile and ``Fy``
@@ -343,7 +345,9 @@ def grf_profile(
     force, which no motion can satisfy. A window cut by the start or the end of the trial and
     shorter than the speed-based stance duration (:func:`stance_frames`) is taken to continue
     outside the trial to that duration, so the frames inside get their part of the half-sine
-    rather than a whole one.
+    rather than a whole one. ``braking_sign`` is that of
+    :func:`~wildmotion.estimation.contact.sinusoidal_profile` (-1 in the track frame, where
+    the run is along +x).
     """
     out = np.zeros((n_frames, len(skeleton.feet), 3))
     expected = stance_frames(speed, fps)
