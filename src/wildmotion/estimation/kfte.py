@@ -89,8 +89,8 @@ class KfteOptions:
         Relative band around the sinusoidal profile (0.2 = +-20 %).
     sinusoidal_zero_band_bw : float
         Half-width (body weights) of the band of a friction-polygon component whose profile is
-        zero. The reference bounds each of its four horizontal components (fore, aft, left, right) by
-        ``(0.8 v, 1.2 v)`` where the profile's component ``v`` is positive and by ``(-0.2,
+        zero. The reference bounds each of its four horizontal components (fore, aft, left,
+        right) by ``(0.8 v, 1.2 v)`` where the profile's component ``v`` is positive and by ``(-0.2,
         0.2)`` where it is zero; only the component along the profile's Fx is nonzero, so in
         stance ``Fx`` lies within ``+-(band |Fx| + zero_band)`` of the profile and ``Fy``
         within ``+-2 zero_band`` of 0 (both also within the friction pyramid).
