@@ -103,7 +103,11 @@ def _summary_table(ds) -> Table:
 @app.command()
 def fit(
     trial: Annotated[
-        Path, typer.Argument(help="Trial folder (metadata.json, pose_2d/, calibration/).")
+        Path,
+        typer.Argument(
+            help="Trial folder (metadata.json; pose_2d/ with one DeepLabCut .h5/.csv or SLEAP "
+            ".slp/.analysis.h5 file per camera; calibration/)."
+        ),
     ],
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Output folder; estimate.nc is written there.")
@@ -189,8 +193,8 @@ def evaluate(
     labels: Annotated[
         Path | None,
         typer.Option(
-            help="Folder of hand-labelled 2D keypoints for PCK (DeepLabCut files named "
-            "after the cameras, rows = camera-1 frames)."
+            help="Folder of hand-labelled 2D keypoints for PCK (DeepLabCut or SLEAP files "
+            "named after the cameras, rows = camera-1 frames)."
         ),
     ] = None,
     force_plates: Annotated[
