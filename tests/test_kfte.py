@@ -178,7 +178,9 @@ def test_kfte_on_force_plate_trial(shared_data: Path):
     assert np.all(inner[~contact] == 0.0)  # forces only inside contact windows
     assert np.all(inner[..., 2] >= -1e-6)  # non-negative normal force
     mu = ds.attrs["options"]["friction"]
-    assert np.all(np.abs(inner[..., :2]) <= mu * inner[..., 2:3] + 1e-4)  # friction pyramid
+    hx, hy = ds.attrs["running_direction"]  # the pyramid's axes: along and across the run
+    along_across = inner[..., :2] @ np.array([[hx, -hy], [hy, hx]])
+    assert np.all(np.abs(along_across) <= mu * inner[..., 2:3] + 1e-4)  # friction pyramid
     weight = ds.attrs["body_weight_N"]
     assert np.nanmax(np.abs(ds["dynamics_slack"].to_numpy()[:, :3])) < 0.1 * weight
     feet = foot_positions(cheetah, ds["q"].to_numpy(), cheetah.parameters("arabia"))
