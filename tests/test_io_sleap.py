@@ -132,3 +132,8 @@ def test_fit_a_sleap_trial_from_the_command_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["fit", str(sleap), "--method", "fte", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert (out / "estimate.nc").is_file()
+    # SLEAP files as hand labels for PCK
+    labels = ["--labels", str(sleap / "pose_2d")]
+    result = CliRunner().invoke(app, ["evaluate", str(out / "estimate.nc"), *labels])
+    assert result.exit_code == 0, result.output
+    assert "PCK" in result.output
