@@ -80,7 +80,8 @@ class KfteOptions:
         Sinusoidal: GRF within ``sinusoidal_band`` of the speed-based half-sine profile.
         Freeform: GRF free inside the contact windows.
     friction : float
-        Friction coefficient of the pyramid ``|Fx|, |Fy| <= mu Fz`` (the paper's 1.3).
+        Friction coefficient of the pyramid ``|F_fore-aft|, |F_lateral| <= mu Fz`` (track
+        axes; the paper's 1.3).
     no_slip_speed : float
         Largest horizontal speed (m/s, per axis) of a stance foot.
     foot_band : float
@@ -145,7 +146,11 @@ class KfteOptions:
 
 @dataclass
 class KfteResult:
-    """Result of :func:`fit_kfte` (forces in N, torques in N m; NaN at the two end frames)."""
+    """Result of :func:`fit_kfte` (forces in N, torques in N m; NaN at the two end frames).
+
+    ``grf`` and ``profile`` are in world axes; ``heading`` is the unit horizontal running
+    direction that set the track frame of the GRF variables (:func:`track_rotation`).
+    """
 
     q: np.ndarray
     positions: np.ndarray
