@@ -161,3 +161,19 @@ def test_evaluate_force_plates_needs_a_kinetic_estimate(tmp_path):
     )
     assert result.exit_code == 1
     assert "has no 'grf'" in " ".join(result.output.split())
+
+
+def test_fit_several_trials_shares_the_solver_and_reports_failures(tmp_path):
+    a = write_synthetic_trial(make_synthetic_trial(n_frames=20, seed=1), tmp_path / "run_a")
+    b = write_synthetic_trial(make_synthetic_trial(n_frames=20, seed=2), tmp_path / "run_b")
+    broken = write_synthetic_trial(make_synthetic_trial(n_frames=20, seed=3), tmp_path / "run_c")
+    (broken / "metadata.json").write_text("{ not json")
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(a), str(broken), str(b), "--out", str(out)])
+    assert result.exit_code == 1
+    text = " ".join(result.output.split())
+    assert "1 of 3 trials failed: run_c" in text and "malformed JSON" in text
+    first, second = (read_estimate(out / name / "estimate.nc") for name in ("run_a", "run_b"))
+    assert first.attrs["success"] and second.attrs["success"]
+    assert second.attrs["build_time_s"] < 0.1 * first.attrs["build_time_s"]  # solver reused
+    assert not (out / "run_c").exists()

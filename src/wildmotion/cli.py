@@ -102,15 +102,22 @@ def _summary_table(ds) -> Table:
 
 @app.command()
 def fit(
-    trial: Annotated[
-        Path,
+    trials: Annotated[
+        list[Path],
         typer.Argument(
-            help="Trial folder (metadata.json; pose_2d/ with one DeepLabCut .h5/.csv or SLEAP "
-            ".slp/.analysis.h5 file per camera; calibration/)."
+            help="Trial folder(s) (metadata.json; pose_2d/ with one DeepLabCut .h5/.csv or "
+            "SLEAP .slp/.analysis.h5 file per camera; calibration/).",
+            show_default=False,
         ),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Output folder; estimate.nc is written there.")
+        Path,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output folder: OUT/estimate.nc for one trial, OUT/<trial>/estimate.nc for "
+            "several.",
+        ),
     ],
     method: Annotated[
         str,
@@ -146,10 +153,12 @@ def fit(
         ),
     ] = False,
 ) -> None:
-    """Fit one trial and write OUT/estimate.nc.
+    """Fit one or more trials and write OUT/estimate.nc (OUT/<trial>/estimate.nc for several).
 
     K-FTE methods use the contact windows of metadata.json ('contacts').
     Without them, the windows are detected on the kinematic FTE (foot within 5 cm of ground).
+    Trials of the same structure (frame count, camera models) share one solver, built once;
+    a trial that fails is reported and the others are still fitted.
     """
     _setup_logging(verbose)
     from wildmotion.estimation.fte import FteOptions
@@ -159,9 +168,12 @@ def fit(
     from wildmotion.skeleton.spec import load_skeleton
     from wildmotion.trial import load_trial
 
+    names = [t.resolve().name for t in trials]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise typer.BadParameter(f"trial folders share the names {twice}; fit them separately")
     try:
         skeleton = load_skeleton(model)
-        loaded = load_trial(trial, skeleton.marker_names, likelihood_threshold, skeleton.foot_names)
         options = FteOptions(
             likelihood_threshold=likelihood_threshold,
             camera_weights=_parse_camera_weights(camera_weight),
@@ -169,18 +181,35 @@ def fit(
         )
         if method.startswith("kfte"):
             options = KfteOptions(fte=options, friction=friction, max_iter=max_iter)
-        with (
-            console.status(f"fitting {loaded.name} ({method})", spinner="dots")
-            if not verbose
-            else contextlib.nullcontext()
-        ):
-            ds = fit_trial(loaded, skeleton, method, options, subject, verbose=verbose)
-        path = out / "estimate.nc"
-        write_estimate(ds, path)
     except (WildmotionError, ValueError) as err:
         _fail(err)
-    console.print(_summary_table(ds))
-    console.print(f"wrote [bold]{path}[/]")
+    failed: dict[str, str] = {}
+    for trial, name in zip(trials, names, strict=True):
+        path = out / "estimate.nc" if len(trials) == 1 else out / name / "estimate.nc"
+        try:
+            loaded = load_trial(
+                trial, skeleton.marker_names, likelihood_threshold, skeleton.foot_names
+            )
+            with (
+                console.status(f"fitting {loaded.name} ({method})", spinner="dots")
+                if not verbose
+                else contextlib.nullcontext()
+            ):
+                ds = fit_trial(loaded, skeleton, method, options, subject, verbose=verbose)
+            write_estimate(ds, path)
+        except (WildmotionError, ValueError) as err:
+            if len(trials) == 1:
+                _fail(err)
+            failed[name] = str(err)
+            console.print(f"[bold red]error:[/] {err}")
+            continue
+        console.print(_summary_table(ds))
+        console.print(f"wrote [bold]{path}[/]")
+    if failed:
+        console.print(
+            f"[bold red]{len(failed)} of {len(trials)} trials failed:[/] {', '.join(failed)}"
+        )
+        raise typer.Exit(1)
 
 
 @app.command()
