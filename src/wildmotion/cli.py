@@ -72,18 +72,24 @@ def _parse_camera_weights(items: list[str] | None) -> dict[str, float] | None:
     return out
 
 
-def _summary_table(ds) -> Table:
+def _reprojection_all(ds):
+    """Reprojection statistics (px) over all cameras, for detections above the threshold."""
     from wildmotion.evaluation import reprojection_stats
 
-    table = Table(title=f"{ds.attrs['trial']}: {ds.attrs['method']}")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
     stats = reprojection_stats(
         ds["reprojection_residual"].to_numpy(),
         ds["likelihood"].to_numpy(),
         ds.attrs["likelihood_threshold"],
         list(ds["view"].values),
     )
+    return stats.loc["all"]
+
+
+def _summary_table(ds) -> Table:
+    table = Table(title=f"{ds.attrs['trial']}: {ds.attrs['method']}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    stats = _reprojection_all(ds)
     rows = [
         ("frames x cameras", f"{ds.sizes['frame']} x {ds.sizes['view']}"),
         ("solver status", f"{ds.attrs['solver_status']} ({ds.attrs['iterations']} iterations)"),
@@ -92,11 +98,34 @@ def _summary_table(ds) -> Table:
             f"{ds.attrs['build_time_s']:.1f} / {ds.attrs['solve_time_s']:.1f} / "
             f"{ds.attrs['total_time_s']:.1f}",
         ),
-        ("median reprojection (px)", f"{stats.loc['all', 'median']:.2f}"),
-        ("mean reprojection (px)", f"{stats.loc['all', 'mean']:.2f}"),
+        ("median reprojection (px)", f"{stats['median']:.2f}"),
+        ("mean reprojection (px)", f"{stats['mean']:.2f}"),
     ]
     for k, v in rows:
         table.add_row(k, v)
+    return table
+
+
+def _batch_table(names: list[str], done: dict, failed: dict[str, str], method: str) -> Table:
+    """One row per trial of a several-trial fit: size, solver, times, median reprojection."""
+    table = Table(title=f"{method}: {len(done)} of {len(names)} trials fitted")
+    table.add_column("trial", no_wrap=True)
+    for column in ("frames", "cams", "iter", "build s", "total s", "median px"):
+        table.add_column(column, justify="right")
+    for name in names:
+        if name in failed:
+            table.add_row(name, "[red]failed[/]", "", "", "", "", "")
+            continue
+        ds = done[name]
+        table.add_row(
+            name,
+            str(ds.sizes["frame"]),
+            str(ds.sizes["view"]),
+            str(ds.attrs["iterations"]),
+            f"{ds.attrs['build_time_s']:.1f}",
+            f"{ds.attrs['total_time_s']:.1f}",
+            f"{_reprojection_all(ds)['median']:.2f}",
+        )
     return table
 
 
@@ -184,6 +213,7 @@ def fit(
     except (WildmotionError, ValueError) as err:
         _fail(err)
     failed: dict[str, str] = {}
+    done: dict = {}
     for trial, name in zip(trials, names, strict=True):
         path = out / "estimate.nc" if len(trials) == 1 else out / name / "estimate.nc"
         try:
@@ -205,6 +235,9 @@ def fit(
             continue
         console.print(_summary_table(ds))
         console.print(f"wrote [bold]{path}[/]")
+        done[name] = ds
+    if len(trials) > 1:
+        console.print(_batch_table(names, done, failed, method))
     if failed:
         console.print(
             f"[bold red]{len(failed)} of {len(trials)} trials failed:[/] {', '.join(failed)}"
