@@ -137,3 +137,21 @@ def test_fit_a_sleap_trial_from_the_command_line(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["evaluate", str(out / "estimate.nc"), *labels])
     assert result.exit_code == 0, result.output
     assert "PCK" in result.output
+
+
+def test_frames_after_the_last_instance_are_missing_up_to_the_videos_end(tmp_path: Path) -> None:
+    skeleton = sio.Skeleton(["nose", "tail"])
+    shape = {"shape": [20, 64, 64, 1]}  # recorded by SLEAP when it knew the video
+    vid = sio.Video(filename="cam1.mp4", open_backend=False, backend_metadata=shape)
+    inst = sio.PredictedInstance.from_numpy(np.ones((2, 2)), skeleton=skeleton, score=1.0)
+    labels = sio.Labels(
+        labeled_frames=[sio.LabeledFrame(video=vid, frame_idx=3, instances=[inst])],
+        videos=[vid],
+        skeletons=[skeleton],
+    )
+    path = tmp_path / "cam1.slp"
+    labels.save(str(path))
+    table = read_pose_file(path)
+    assert list(table.index) == list(range(20))
+    lik = table.xs("likelihood", axis=1, level="coords").to_numpy()
+    assert np.all(lik[4:] == 0) and np.all(np.isnan(table.to_numpy()[4:, [0, 1, 3, 4]]))

@@ -19,6 +19,7 @@ Body parts are always selected by name, never by column position.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -118,8 +119,9 @@ def read_sleap(path: Path) -> pd.DataFrame:
 
     In each labelled frame a user (hand-labelled) instance is taken where there is one, else
     the predicted instance; its point scores are the likelihoods (1 for user points). Points
-    marked invisible are missing. Frames without an instance, up to the last labelled frame,
-    are rows of missing points.
+    marked invisible are missing. Frames without an instance are rows of missing points, up
+    to the end of the video where the file records the video's shape, else up to the last
+    labelled frame.
 
     Parameters
     ----------
@@ -131,7 +133,7 @@ def read_sleap(path: Path) -> pd.DataFrame:
     pandas.DataFrame
         As :func:`read_deeplabcut` returns: ``(bodyparts, coords)`` columns (the skeleton's
         nodes; ``x``, ``y``, ``likelihood``) and the video frame numbers ``0 ..`` the last
-        labelled frame as index.
+        labelled frame (or the video's last frame) as index.
 
     Raises
     ------
@@ -186,7 +188,8 @@ def read_sleap(path: Path) -> pd.DataFrame:
         points[int(frame.frame_idx)] = np.column_stack([xy, score])
     if not points:
         raise TrialError(f"{path}: no labelled frame with an instance")
-    table = np.full((max(points) + 1, len(nodes), 3), np.nan)
+    n_rows = max(max(points) + 1, _video_frames(labels.videos[0]))
+    table = np.full((n_rows, len(nodes), 3), np.nan)
     for index, values in points.items():
         table[index] = values
     missing = ~np.isfinite(table[..., :2]).all(axis=-1)
@@ -194,6 +197,15 @@ def read_sleap(path: Path) -> pd.DataFrame:
     columns = pd.MultiIndex.from_product([nodes, list(DLC_COORDS)], names=["bodyparts", "coords"])
     frames = pd.Index(np.arange(table.shape[0], dtype=np.int64), name="frame")
     return pd.DataFrame(table.reshape(table.shape[0], -1), index=frames, columns=columns)
+
+
+def _video_frames(video: Any) -> int:
+    """Frame count of a SLEAP video as recorded in the file (0 where it is not recorded)."""
+    shape = getattr(video, "backend_metadata", {}).get("shape")
+    try:
+        return max(int(shape[0]), 0)
+    except (TypeError, ValueError, IndexError):
+        return 0
 
 
 def deeplabcut_bodyparts(df: pd.DataFrame) -> list[str]:
