@@ -84,7 +84,7 @@ def test_sinusoidal_prior_continues_stances_cut_by_the_trial():
     cheetah = load_skeleton("cheetah")
     n, fps, speed = 40, 200.0, 12.0
     length = stance_frames(speed, fps)
-    profile = grf_profile(cheetah, [Stance("HBL", 36, 39, "leading")], n, speed, 1.0, fps)
+    profile = grf_profile(cheetah, [Stance("HBL", 36, 39, "leading")], n, speed, fps)
     peak = peak_vertical_force(speed, "leading", "hind")
     full, _ = sinusoidal_profile(36, 36 + length - 1, n + length, peak, 1.0)
     np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HBL"), 2], full[:n])
@@ -276,7 +276,7 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
         Stance("HFL", 30, 37, "leading"),
         Stance("HFR", 5, 12, "trailing"),
     ]
-    profile = grf_profile(cheetah, stances, 45, 12.0, 1.0, 200.0)
+    profile = grf_profile(cheetah, stances, 45, 12.0, 200.0)
     hfl = profile[:, cheetah.foot_names.index("HFL"), 2]
     one, _ = sinusoidal_profile(2, 9, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
     two, _ = sinusoidal_profile(30, 37, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)

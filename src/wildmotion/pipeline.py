@@ -14,7 +14,12 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from wildmotion.estimation.contact import Stance, detect_stances, retime_stance
+from wildmotion.estimation.contact import (
+    DETECTION_HEIGHT_M,
+    Stance,
+    detect_stances,
+    retime_stance,
+)
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
 from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte, running_speed
 from wildmotion.io.estimate import rig_to_attr
@@ -137,16 +142,17 @@ def fit_trial(
             )
             log.warning(
                 "%s: no contact windows in the metadata; %d detected on the kinematic FTE "
-                "(foot within 5 cm of the ground, speed-based stance duration)",
+                "(foot within %g cm of the ground, speed-based stance duration)",
                 trial.path / "metadata.json",
                 len(stances),
+                100 * DETECTION_HEIGHT_M,
             )
         if not stances:
             raise ValueError(
                 f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows and "
-                f"the kinematic FTE has no foot within 5 cm of the ground "
-                f"(ground_plane_height_m {trial.ground_height} m); {method} needs the stance "
-                "frames of each foot"
+                f"the kinematic FTE has no foot within {100 * DETECTION_HEIGHT_M:g} cm of the "
+                f"ground (ground_plane_height_m {trial.ground_height} m); {method} needs the "
+                "stance frames of each foot"
             )
         kinetics = fit_kfte(
             skeleton,

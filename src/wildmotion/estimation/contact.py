@@ -22,6 +22,10 @@ PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
 }
 
 
+#: Height (m) above the ground under which a foot of a kinematic solution may be down, for
+#: :func:`detect_stances` (the reference's 5 cm).
+DETECTION_HEIGHT_M = 0.05
+
 #: Stance duration (s) against running speed (m/s): a line through two points (reference §3.7).
 STANCE_TIME_MODEL: tuple[tuple[float, float], tuple[float, float]] = ((9.0, 0.09), (14.0, 0.06))
 
@@ -111,7 +115,7 @@ def detect_stances(
     feet: Sequence[str],
     speed: float,
     fps: float,
-    threshold: float = 0.05,
+    threshold: float = DETECTION_HEIGHT_M,
 ) -> list[Stance]:
     """Contact windows found on a kinematic solution, for trials whose metadata has none.
 
@@ -131,7 +135,7 @@ def detect_stances(
     fps : float
         Frame rate (Hz).
     threshold : float
-        Height (m) under which a foot may be down (the reference's 5 cm).
+        Height (m) under which a foot may be down.
 
     Returns
     -------

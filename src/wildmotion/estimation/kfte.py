@@ -340,19 +340,18 @@ def grf_profile(
     stances: list[Stance],
     n_frames: int,
     speed: float,
-    braking_sign: float,
     fps: float,
 ) -> np.ndarray:
     """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights, one profile per stance.
+
+    In the track frame (:func:`track_rotation`): x along the run, so braking is along -x.
 
     The reference implementation profiles only the first stance of each foot; on a single
     stride that is the same, but over several strides it would leave the later stances without
     force, which no motion can satisfy. A window cut by the start or the end of the trial and
     shorter than the speed-based stance duration (:func:`stance_frames`) is taken to continue
     outside the trial to that duration, so the frames inside get their part of the half-sine
-    rather than a whole one. ``braking_sign`` is that of
-    :func:`~wildmotion.estimation.contact.sinusoidal_profile` (-1 in the track frame, where
-    the run is along +x).
+    rather than a whole one.
     """
     out = np.zeros((n_frames, len(skeleton.feet), 3))
     expected = stance_frames(speed, fps)
@@ -370,7 +369,7 @@ def grf_profile(
                 end = start + expected - 1
         limb = "fore" if s.foot[1] == "F" else "hind"
         peak = peak_vertical_force(speed, s.role, limb)
-        fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign)
+        fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign=-1.0)
         j = skeleton.foot_names.index(s.foot)
         out[:, j, 2] += fz
         out[:, j, 0] += fx
@@ -531,7 +530,7 @@ def fit_kfte(
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
     if options.grf_prior == "sinusoidal":
-        profile = grf_profile(skeleton, stances, n_frames, speed, -1.0, fps)
+        profile = grf_profile(skeleton, stances, n_frames, speed, fps)
         mask = mask & (profile[..., 2] > 0)
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
