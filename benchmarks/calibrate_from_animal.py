@@ -12,8 +12,9 @@ trial in turn (the others fixed), and prints per recovery:
   recovery's own standard deviations (Gauss-Newton);
 - the **data floor**: the same difference for each camera's pose fitted (robust least squares,
   from the shared pose) to its own detections of the *reference's* 3D solution
-  (``reference/fte.npz``), i.e. what perfect 3D keypoints would give; where the floor is
-  degrees, the keypoints cannot pin the camera closer than that;
+  (``reference/fte.npz``), i.e. what perfect 3D keypoints would give, with the median
+  reprojection error of those detections at the shared and at the fitted pose; where the floor
+  is degrees while the two medians agree, the keypoints cannot pin the camera closer than that;
 - with ``--fte`` (the default), the FTE's MPE against the reference and its median
   reprojection residual with the recovered cameras in place of the given ones, next to the
   same with the given cameras.
@@ -51,17 +52,25 @@ DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheeta
 THRESHOLD = 0.5
 
 
-def floor_difference(camera: Camera, points: np.ndarray, uv: np.ndarray) -> tuple[float, float]:
-    """Pose of ``camera`` fitted to detections ``uv`` of known ``points``; its difference."""
+def floor_difference(
+    camera: Camera, points: np.ndarray, uv: np.ndarray
+) -> tuple[float, float, float, float]:
+    """Pose of ``camera`` fitted to detections ``uv`` of known ``points``.
+
+    Returns its rotation (degrees) and centre (m) difference from ``camera``, and the median
+    reprojection error (px) of the detections at ``camera``'s pose and at the fitted one.
+    """
 
     def moved(p: np.ndarray) -> Camera:
         rot = Rotation.from_rotvec(p[:3]).as_matrix() @ camera.rotation
         return replace(camera, rotation=rot, translation=camera.translation + p[3:])
 
-    sol = least_squares(
-        lambda p: (moved(p).project(points) - uv).ravel(), np.zeros(6), loss="soft_l1", f_scale=3.0
-    )
-    return pose_difference(moved(sol.x), camera)
+    def errors(p: np.ndarray) -> np.ndarray:
+        return (moved(p).project(points) - uv).ravel()
+
+    sol = least_squares(errors, np.zeros(6), loss="soft_l1", f_scale=3.0)
+    medians = [float(np.median(np.hypot(*errors(p).reshape(-1, 2).T))) for p in (0 * sol.x, sol.x)]
+    return (*pose_difference(moved(sol.x), camera), *medians)
 
 
 def fte_summary(trial: Trial, skeleton, rig, ref: np.lib.npyio.NpzFile) -> tuple[float, float]:
@@ -112,7 +121,9 @@ def main() -> None:
                     inside = (u >= 6) & (u <= width - 7) & (v >= 6) & (v <= height - 7)
                 used = (lik[:, c] > THRESHOLD) & inside
                 floor = floor_difference(trial.rig[name], ref["positions"][used], det[:, c][used])
-                cam = {"floor_deg": floor[0], "floor_m": floor[1]}
+                cam = dict(
+                    zip(("floor_deg", "floor_m", "shared_px", "floor_px"), floor, strict=True)
+                )
                 if rig is not None:
                     angle, dist = pose_difference(rig[name], trial.rig[name])
                     rec = report.cameras[name]
@@ -139,6 +150,7 @@ def main() -> None:
         "sd m",
         "floor deg",
         "floor m",
+        "floor median px shared / fitted",
         "median px",
         "time s",
         "FTE MPE mm given / recovered",
@@ -155,6 +167,7 @@ def main() -> None:
             else:
                 cells += ["refused", "", "", ""]
             cells += [f"{c['floor_deg']:.2f}", f"{c['floor_m']:.2f}"]
+            cells += [f"{c['shared_px']:.2f} / {c['floor_px']:.2f}"]
             cells += [f"{c['median_px']:.2f}" if "median_px" in c else "", f"{r['time_s']:.1f}"]
             if "fte_recovered" in r:
                 (g_mpe, g_med), (r_mpe, r_med) = r["fte_given"], r["fte_recovered"]
