@@ -102,6 +102,25 @@ def test_limb_roles_inferred_from_contact_order():
     assert roles == {"HFL": "leading", "HFR": "trailing", "HBL": "trailing", "HBR": "leading"}
 
 
+def test_limb_roles_of_contacts_under_way_at_the_start_are_ordered_by_their_ends():
+    stances = [Stance("HFL", 0, 6), Stance("HFR", 0, 3)]
+    roles = {s.foot: s.role for s in infer_limb_roles(stances, PAIRS)}
+    assert roles == {"HFL": "leading", "HFR": "trailing"}
+    same = infer_limb_roles([Stance("HFL", 0, 3), Stance("HFR", 0, 3)], PAIRS)
+    assert [s.role for s in same] == [None, None]
+
+
+def test_limb_role_of_a_foot_without_partner_comes_from_the_trial_edge():
+    # the partner's contact lies before the trial (lonely contact at the start: leading) or
+    # after it (at the end: trailing); in the middle of the trial nothing can be said
+    stances = [Stance("HFL", 2, 11), Stance("HBR", 30, 38)]
+    roles = {s.foot: s.role for s in infer_limb_roles(stances, PAIRS, n_frames=40)}
+    assert roles == {"HFL": "leading", "HBR": "trailing"}
+    middle = infer_limb_roles([Stance("HBL", 20, 29)], PAIRS, n_frames=60)
+    assert middle[0].role is None
+    assert infer_limb_roles([Stance("HFL", 2, 11)], PAIRS)[0].role is None  # no n_frames
+
+
 def test_contact_mask():
     mask = contact_mask([Stance("HFL", 2, 4), Stance("HBR", 8, 12)], ["HFL", "HBR"], 10)
     assert mask[:, 0].tolist() == [0, 0, 1, 1, 1, 0, 0, 0, 0, 0]

@@ -160,9 +160,20 @@ def detect_stances(
 
 
 def infer_limb_roles(
-    stances: Sequence[Stance], pairs: Mapping[str, tuple[str, str]]
+    stances: Sequence[Stance],
+    pairs: Mapping[str, tuple[str, str]],
+    n_frames: int | None = None,
 ) -> list[Stance]:
     """Fill in missing limb roles: of a fore or hind pair, the foot that lands first trails.
+
+    Two first contacts that begin at the same frame (both already under way at the trial's
+    start) are ordered by their ends. A foot whose partner has no contact in the trial (a short
+    trial, or one cut just after or before the partner's stance) is given the role its position
+    implies, when ``n_frames`` is given: the two feet of a pair land within about one stance of
+    each other, so a contact that begins within its own length of the trial's start is taken as
+    the leading one (the partner landed before the trial), and one that ends within its own
+    length of the trial's end as the trailing one (the partner lands after it); the nearer edge
+    decides when both hold. Otherwise the role stays unknown.
 
     Parameters
     ----------
@@ -170,24 +181,41 @@ def infer_limb_roles(
         Contact windows; those with a role keep it.
     pairs : mapping of str to (str, str)
         ``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}``.
+    n_frames : int, optional
+        Number of frames of the trial, for feet whose partner has no contact.
 
     Returns
     -------
     list of Stance
         The same windows with ``role`` set to ``"leading"`` or ``"trailing"`` where possible.
     """
-    first = {}
+    first: dict[str, Stance] = {}
+    last: dict[str, Stance] = {}
     for s in stances:
-        first[s.foot] = min(first.get(s.foot, s.start), s.start)
+        if s.foot not in first or s.start < first[s.foot].start:
+            first[s.foot] = s
+        if s.foot not in last or s.end > last[s.foot].end:
+            last[s.foot] = s
     out = []
     for s in stances:
         role = s.role
-        if role is None:
-            for a, b in pairs.values():
-                if s.foot in (a, b):
-                    other = b if s.foot == a else a
-                    if other in first and first[other] != first[s.foot]:
-                        role = "trailing" if first[s.foot] < first[other] else "leading"
+        pair = next((p for p in pairs.values() if s.foot in p), None)
+        if role is None and pair is not None:
+            other = pair[1] if s.foot == pair[0] else pair[0]
+            mine = (first[s.foot].start, first[s.foot].end)
+            if other in first and (first[other].start, first[other].end) != mine:
+                # the same start (both cut by the trial's start): the one that lifts off
+                # first landed first
+                role = "trailing" if mine < (first[other].start, first[other].end) else "leading"
+            elif other not in first and n_frames is not None:
+                head = first[s.foot].start
+                tail = n_frames - 1 - last[s.foot].end
+                near_start = head <= first[s.foot].end - first[s.foot].start + 1
+                near_end = tail <= last[s.foot].end - last[s.foot].start + 1
+                if near_start and (not near_end or head <= tail):
+                    role = "leading"
+                elif near_end:
+                    role = "trailing"
         out.append(Stance(s.foot, s.start, s.end, role))
     return out
 

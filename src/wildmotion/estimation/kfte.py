@@ -358,8 +358,10 @@ def grf_profile(
     for s in stances:
         if s.role not in ("leading", "trailing"):
             raise ValueError(
-                f"contact of {s.foot} has no limb role (leading/trailing) and none could be "
-                "inferred from the contact order; the sinusoidal prior needs one"
+                f"contact of {s.foot} (frames {s.start}-{s.end}) has no limb role "
+                "(leading/trailing) and none could be inferred from the contact order; the "
+                "sinusoidal prior needs one: set its 'role' in the metadata's contacts, or use "
+                "the freeform GRF"
             )
         start, end = s.start, s.end
         if end - start + 1 < expected and (start <= 0) != (end >= n_frames - 1):
@@ -518,7 +520,7 @@ def fit_kfte(
         )
     if not stances:
         raise ValueError("K-FTE needs contact windows (metadata.json 'contacts')")
-    stances = infer_limb_roles(stances, {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")})
+    stances = infer_limb_roles(stances, {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}, n_frames)
     timings: dict[str, float] = {}
     weight = params.total_mass * skeleton.gravity
 
