@@ -69,7 +69,9 @@ def floor_difference(
         return (moved(p).project(points) - uv).ravel()
 
     sol = least_squares(errors, np.zeros(6), loss="soft_l1", f_scale=3.0)
-    medians = [float(np.median(np.hypot(*errors(p).reshape(-1, 2).T))) for p in (0 * sol.x, sol.x)]
+    medians = [
+        float(np.median(np.hypot(*errors(p).reshape(-1, 2).T))) for p in (np.zeros(6), sol.x)
+    ]
     return (*pose_difference(moved(sol.x), camera), *medians)
 
 
