@@ -158,3 +158,17 @@ def test_flight_frames_carry_no_force():
     flight = ~res.contact[1:-1]
     assert np.all(grf[flight] == 0.0)
     assert np.all(grf[..., 2] >= -1e-8)
+
+
+def test_sinusoidal_prior_needs_the_limb_of_every_foot():
+    model = skeleton_from_dict(TINY, "tiny")  # its feet have no limb
+    params = model.parameters("s")
+    n = 8
+    q = np.zeros((n, model.n_dof))
+    q[:, 0] = np.linspace(0.0, 0.7, n)  # running at 10 m/s
+    q[:, 2] = 0.4
+    rig = CameraRig([_camera("a", np.array([3.0, -3, 1])), _camera("b", np.array([-3.0, -3, 1]))])
+    det = rig.project(marker_positions(model, q, params)).transpose(1, 0, 2, 3)
+    stances = [Stance("L", 1, 4, "leading")]
+    with pytest.raises(ValueError, match=r"feet \['L'\] of the model 'tiny' have no limb"):
+        fit_kfte(model, params, rig, det, np.ones(det.shape[:3]), 100.0, q, stances, 0.0)

@@ -41,6 +41,7 @@ def test_cheetah_preset_structure(cheetah):
     assert cheetah.n_dof == 28  # 54 absolute angles minus 26 joint constraints
     assert len(cheetah.markers) == 24
     assert cheetah.foot_names == ["HFL", "HFR", "HBL", "HBR"]
+    assert cheetah.limb_pairs() == {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}
     assert len(cheetah.joint_angle_names) == 22
     assert np.all(cheetah.lower <= cheetah.upper)
 
@@ -130,6 +131,13 @@ def test_malformed_model_files(tmp_path):
     badjoint.write_text('[[links]]\nname = "a"\njoint = {type = "hinge"}\n')
     with pytest.raises(ModelError, match="joint type 'hinge'"):
         load_skeleton(badjoint)
+    badlimb = tmp_path / "badlimb.toml"
+    badlimb.write_text(
+        '[[links]]\nname = "a"\njoint = {type = "free"}\n'
+        '[[feet]]\nname = "F"\nlink = "a"\nlimb = "front"\n'
+    )
+    with pytest.raises(ModelError, match="foot 'F' has limb 'front'; expected one of fore, hind"):
+        load_skeleton(badlimb)
 
 
 def _reference_rotations(skeleton, ref):

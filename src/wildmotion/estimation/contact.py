@@ -161,7 +161,7 @@ def detect_stances(
 
 def infer_limb_roles(
     stances: Sequence[Stance],
-    pairs: Mapping[str, tuple[str, str]],
+    pairs: Mapping[str, tuple[str, ...]],
     n_frames: int | None = None,
 ) -> list[Stance]:
     """Fill in missing limb roles: of a fore or hind pair, the foot that lands first trails.
@@ -179,8 +179,10 @@ def infer_limb_roles(
     ----------
     stances : sequence of Stance
         Contact windows; those with a role keep it.
-    pairs : mapping of str to (str, str)
-        ``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}``.
+    pairs : mapping of str to tuple of str
+        Feet by limb (:meth:`~wildmotion.skeleton.spec.Skeleton.limb_pairs`), e.g.
+        ``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}``; roles are inferred within limbs
+        of exactly two feet.
     n_frames : int, optional
         Number of frames of the trial, for feet whose partner has no contact.
 
@@ -199,7 +201,7 @@ def infer_limb_roles(
     out = []
     for s in stances:
         role = s.role
-        pair = next((p for p in pairs.values() if s.foot in p), None)
+        pair = next((p for p in pairs.values() if s.foot in p and len(p) == 2), None)
         if role is None and pair is not None:
             other = pair[1] if s.foot == pair[0] else pair[0]
             mine = (first[s.foot].start, first[s.foot].end)

@@ -355,6 +355,14 @@ def grf_profile(
     """
     out = np.zeros((n_frames, len(skeleton.feet), 3))
     expected = stance_frames(speed, fps)
+    limbs = {f.name: f.limb for f in skeleton.feet}
+    unpaired = sorted({s.foot for s in stances if limbs[s.foot] is None})
+    if unpaired:
+        raise ValueError(
+            f"feet {unpaired} of the model {skeleton.name!r} have no limb (fore or hind); the "
+            "sinusoidal prior needs one for every foot in contact (set 'limb' in the model's "
+            "[[feet]]), or use the freeform GRF"
+        )
     for s in stances:
         if s.role not in ("leading", "trailing"):
             raise ValueError(
@@ -369,8 +377,7 @@ def grf_profile(
                 start = end - expected + 1
             else:
                 end = start + expected - 1
-        limb = "fore" if s.foot[1] == "F" else "hind"
-        peak = peak_vertical_force(speed, s.role, limb)
+        peak = peak_vertical_force(speed, s.role, limbs[s.foot])
         fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign=-1.0)
         j = skeleton.foot_names.index(s.foot)
         out[:, j, 2] += fz
@@ -520,7 +527,7 @@ def fit_kfte(
         )
     if not stances:
         raise ValueError("K-FTE needs contact windows (metadata.json 'contacts')")
-    stances = infer_limb_roles(stances, {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}, n_frames)
+    stances = infer_limb_roles(stances, skeleton.limb_pairs(), n_frames)
     timings: dict[str, float] = {}
     weight = params.total_mass * skeleton.gravity
 

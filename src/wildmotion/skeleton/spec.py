@@ -22,6 +22,9 @@ from wildmotion.errors import ModelError
 
 JointType = Literal["free", "ball", "universal", "revolute"]
 Anchor = Literal["top", "com", "bottom"]
+
+#: Limbs a foot may belong to (:attr:`Foot.limb`).
+LIMBS = ("fore", "hind")
 AXES = {"x": 0, "y": 1, "z": 2}
 AXIS_ANGLE_NAMES = {"x": "roll", "y": "pitch", "z": "yaw"}
 _N_AXES = {"free": 3, "ball": 3, "universal": 2, "revolute": 1}
@@ -101,11 +104,16 @@ class Marker:
 
 @dataclass(frozen=True)
 class Foot:
-    """A point contact on a link."""
+    """A point contact on a link.
+
+    ``limb`` (``"fore"``, ``"hind"`` or None) groups the feet into pairs for the sinusoidal GRF
+    prior, whose peak forces depend on the limb and on its role (leading or trailing) in the pair.
+    """
 
     name: str
     link: str
     anchor: Anchor = "bottom"
+    limb: str | None = None
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,23 @@ class Skeleton:
                 raise ModelError(
                     f"{self.source}: {item.name!r} refers to unknown link {item.link!r}"
                 )
+        for foot in self.feet:
+            if foot.limb not in (None, *LIMBS):
+                raise ModelError(
+                    f"{self.source}: foot {foot.name!r} has limb {foot.limb!r}; expected one of "
+                    f"{', '.join(LIMBS)} (or none)"
+                )
+
+    def limb_pairs(self) -> dict[str, tuple[str, ...]]:
+        """Feet by limb (``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}`` for the cheetah).
+
+        Feet without a limb are left out.
+        """
+        pairs: dict[str, tuple[str, ...]] = {}
+        for foot in self.feet:
+            if foot.limb is not None:
+                pairs[foot.limb] = (*pairs.get(foot.limb, ()), foot.name)
+        return pairs
 
     @property
     def link_names(self) -> list[str]:
@@ -379,7 +404,12 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
             for m in data.get("markers", [])
         ]
         feet = [
-            Foot(str(f["name"]), str(f["link"]), _anchor(f.get("anchor", "bottom"), source))
+            Foot(
+                str(f["name"]),
+                str(f["link"]),
+                _anchor(f.get("anchor", "bottom"), source),
+                None if f.get("limb") is None else str(f["limb"]),
+            )
             for f in data.get("feet", [])
         ]
         subjects = {
