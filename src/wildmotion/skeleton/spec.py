@@ -22,7 +22,6 @@ from wildmotion.errors import ModelError
 
 JointType = Literal["free", "ball", "universal", "revolute"]
 Anchor = Literal["top", "com", "bottom"]
-
 #: Limbs a foot may belong to (:attr:`Foot.limb`).
 LIMBS = ("fore", "hind")
 AXES = {"x": 0, "y": 1, "z": 2}
