@@ -35,6 +35,7 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _common import DEFAULT_DATA, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
@@ -48,7 +49,6 @@ from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
 from wildmotion.trial import Trial, load_trial  # noqa: E402
 
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheetah"
 THRESHOLD = 0.5
 
 
@@ -92,13 +92,12 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
     console = Console(width=max(170, shutil.get_terminal_size().columns))
-    index = args.data / "index.json"
-    if not index.is_file():
-        console.print(f"shared data not found at {args.data}: nothing to benchmark")
+    entries = shared_trials(args.data, console)
+    if entries is None:
         return
     skeleton = load_skeleton("cheetah")
     rows = []
-    for entry in json.loads(index.read_text())["trials"]:
+    for entry in entries:
         folder = args.data / entry["dir"]
         trial = load_trial(folder, skeleton.marker_names, THRESHOLD)
         ref = np.load(folder / "reference" / "fte.npz")

@@ -28,6 +28,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from _common import DEFAULT_DATA, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -37,8 +38,6 @@ from wildmotion.pipeline import fit_trial  # noqa: E402
 from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
 from wildmotion.trial import load_trial  # noqa: E402
 
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheetah"
-
 
 def write_cut(source: Path, target: Path, at: str, frames: int) -> None:
     """A trial folder ``target`` with ``source``'s data, cut at its ``start`` or ``end``."""
@@ -46,7 +45,10 @@ def write_cut(source: Path, target: Path, at: str, frames: int) -> None:
     for sub in ("pose_2d", "calibration"):
         (target / sub).symlink_to(source / sub)
     meta = json.loads((source / "metadata.json").read_text())
-    meta["start_frame" if at == "start" else "end_frame"] += frames if at == "start" else -frames
+    if at == "start":
+        meta["start_frame"] += frames
+    else:
+        meta["end_frame"] -= frames
     meta["n_frames"] = meta["end_frame"] - meta["start_frame"] + 1
     meta.pop("contacts", None)
     (target / "metadata.json").write_text(json.dumps(meta, indent=1))
@@ -60,14 +62,13 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
     console = Console(width=max(120, shutil.get_terminal_size().columns))
-    index = args.data / "index.json"
-    if not index.is_file():
-        console.print(f"shared data not found at {args.data}: nothing to benchmark")
+    entries = shared_trials(args.data, console)
+    if entries is None:
         return
     skeleton = load_skeleton("cheetah")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for entry in json.loads(index.read_text())["trials"]:
+        for entry in entries:
             for at in ("start", "end"):
                 folder = Path(tmp) / f"{Path(entry['dir']).name}_cut_{at}"
                 write_cut(args.data / entry["dir"], folder, at, args.frames)

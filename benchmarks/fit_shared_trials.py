@@ -29,6 +29,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _common import DEFAULT_DATA, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -37,8 +38,6 @@ from wildmotion.evaluation import align_grf, grf_errors, mpe  # noqa: E402
 from wildmotion.pipeline import fit_trial  # noqa: E402
 from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
 from wildmotion.trial import load_trial  # noqa: E402
-
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheetah"
 
 
 def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
@@ -84,12 +83,10 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
     console = Console(width=max(180, shutil.get_terminal_size().columns))
-    index = args.data / "index.json"
-    if not index.is_file():
-        console.print(f"shared data not found at {args.data}: nothing to benchmark")
+    entries = shared_trials(args.data, console)
+    if entries is None:
         return
     skeleton = load_skeleton("cheetah")
-    entries = json.loads(index.read_text())["trials"]
     rows = []
     for method in args.methods.split(","):
         for entry in entries:

@@ -241,10 +241,9 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
     One panel per foot (fore left / fore right on top, hind left / hind right below) shows the
     vertical (Fz) and fore-aft components over time (fore-aft: along the attribute
     ``running_direction``, positive propulsive; world x where it is absent): the estimate as
-    solid lines,
-    the force plates dashed, the prior profile ``grf_prior`` (if present) dotted, and the
-    contact windows of ``contact`` shaded. With a known body weight the right-hand axes also
-    read in body weights.
+    solid lines, the force plates dashed, the prior profile ``grf_prior`` (if present) dotted,
+    and the contact windows of ``contact`` shaded. With a known body weight the right-hand axes
+    also read in body weights.
 
     Parameters
     ----------

@@ -191,10 +191,16 @@ def infer_limb_roles(
     list of Stance
         The same windows with ``role`` set to ``"leading"`` or ``"trailing"`` where possible.
     """
+
+    def span(s: Stance) -> tuple[int, int]:
+        return s.start, s.end
+
+    # each foot's first contact by start, then end (of two contacts already under way at the
+    # trial's start, the one that lifts off first landed first) and its last contact
     first: dict[str, Stance] = {}
     last: dict[str, Stance] = {}
     for s in stances:
-        if s.foot not in first or s.start < first[s.foot].start:
+        if s.foot not in first or span(s) < span(first[s.foot]):
             first[s.foot] = s
         if s.foot not in last or s.end > last[s.foot].end:
             last[s.foot] = s
@@ -204,15 +210,13 @@ def infer_limb_roles(
         pair = next((p for p in pairs.values() if s.foot in p and len(p) == 2), None)
         if role is None and pair is not None:
             other = pair[1] if s.foot == pair[0] else pair[0]
-            mine = (first[s.foot].start, first[s.foot].end)
-            if other in first and (first[other].start, first[other].end) != mine:
-                # the same start (both cut by the trial's start): the one that lifts off
-                # first landed first
-                role = "trailing" if mine < (first[other].start, first[other].end) else "leading"
+            mine = first[s.foot]
+            if other in first and span(first[other]) != span(mine):
+                role = "trailing" if span(mine) < span(first[other]) else "leading"
             elif other not in first and n_frames is not None:
-                head = first[s.foot].start
+                head = mine.start
                 tail = n_frames - 1 - last[s.foot].end
-                near_start = head <= first[s.foot].end - first[s.foot].start + 1
+                near_start = head <= mine.end - mine.start + 1
                 near_end = tail <= last[s.foot].end - last[s.foot].start + 1
                 if near_start and (not near_end or head <= tail):
                     role = "leading"

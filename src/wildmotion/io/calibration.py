@@ -265,7 +265,6 @@ def write_calibration(rig: CameraRig, path: Path) -> None:
     path = Path(path)
     check_calibration_path(path)
     suffix = path.suffix.lower()
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
         if suffix == ".toml":
             write_anipose_toml(rig, path)
