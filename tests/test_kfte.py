@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -174,7 +175,7 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_kfte_on_force_plate_trial(shared_data: Path):
+def test_kfte_on_force_plate_trial(shared_data: Path, caplog: pytest.LogCaptureFixture):
     """Kinetic T1: GRF against the force plates and every contact constraint at the solution."""
     from wildmotion.evaluation import mpe
     from wildmotion.pipeline import fit_trial
@@ -185,7 +186,8 @@ def test_kfte_on_force_plate_trial(shared_data: Path):
     cheetah = load_skeleton("cheetah")
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
     trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
-    ds = fit_trial(trial, cheetah, "kfte-sinusoidal")
+    with caplog.at_level(logging.WARNING, logger="wildmotion.estimation.kfte"):
+        ds = fit_trial(trial, cheetah, "kfte-sinusoidal")
     assert ds.attrs["success"]
     grf = ds["grf"].to_numpy()
     plates = trial.force_plates.sel(foot=cheetah.foot_names).to_numpy()
@@ -214,6 +216,21 @@ def test_kfte_on_force_plate_trial(shared_data: Path):
         assert np.all(speed <= opts["no_slip_speed"] + 1e-4)  # no slip
     assert np.all(feet[..., 2] - trial.ground_height >= -opts["foot_band"] - 1e-5)
     assert mpe(ds["position"].to_numpy(), ds["fte_position"].to_numpy()) <= 35.0
+    # the plates' HFL peaks at 1.20 body weights, under the band's floor (80 % of the prior's
+    # peak, 1.47 BW at this speed): the estimate lies on that floor
+    bounds = ds.attrs["grf_prior_bound_frames"]
+    prior = ds["grf_prior"].sel(space="z").to_numpy()[1:-1] / weight
+    fz = inner[..., 2] / weight
+    for j, foot in enumerate(cheetah.foot_names):
+        on = contact[:, j]
+        floor = np.sum(fz[on, j] <= 0.8 * prior[on, j] + 1e-3)
+        assert bounds[foot] == {
+            "floor": floor,
+            "ceiling": np.sum(fz[on, j] >= 1.2 * prior[on, j] - 1e-3),
+            "stance": on.sum(),
+        }
+    assert bounds["HFL"]["floor"] >= bounds["HFL"]["stance"] / 2
+    assert "vertical GRF of HFL (floor," in caplog.text
     meta = json.loads((folder / "metadata.json").read_text())
     assert ds.attrs["body_weight_N"] == pytest.approx(meta["body_weight_N"], rel=1e-6)
 
@@ -282,6 +299,17 @@ def test_weight_support_is_the_mean_summed_vertical_bound():
     lo[1:-1, :2, 2], hi[1:-1, :2, 2] = 0.4, 0.6  # two feet down on every interior frame
     hi[0], hi[-1] = 9.0, 9.0  # the end frames carry no GRF variables and do not count
     assert weight_support(lo, hi) == pytest.approx((0.8, 1.2))
+
+
+def test_prior_bound_frames_counts_stance_frames_on_each_edge():
+    from wildmotion.estimation.kfte import prior_bound_frames
+
+    lo, hi = np.full((6, 2), 0.8), np.full((6, 2), 1.2)
+    mask = np.zeros((6, 2), dtype=bool)
+    mask[1:5, 0] = True  # foot A: 4 stance frames; foot B never down
+    fz = np.array([[0.0, 0], [0.8, 0], [0.8005, 0], [1.0, 0], [1.2, 0], [5.0, 0]])
+    counts = prior_bound_frames(fz, lo, hi, mask, ["A", "B"])
+    assert counts == {"A": {"floor": 2, "ceiling": 1, "stance": 4}}
 
 
 def test_sinusoidal_prior_profiles_every_stance_of_a_foot():

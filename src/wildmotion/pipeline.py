@@ -286,6 +286,7 @@ def estimate_dataset(
         )
         if kinetics.profile is not None:
             data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
+            attrs["grf_prior_bound_frames"] = kinetics.prior_bound_frames
         attrs.update(
             body_weight_N=float(kinetics.body_weight),
             running_speed_m_s=float(kinetics.speed),

@@ -69,6 +69,10 @@ GrfPrior = Literal["sinusoidal", "freeform"]
 #: little, and the sinusoidal prior's peaks come from other cheetahs.
 WEIGHT_SUPPORT_TOLERANCE = 0.25
 
+#: Fraction of a foot's stance frames with its vertical GRF on an edge of the sinusoidal band
+#: from which :func:`fit_kfte` warns that the prior, not the video, set that foot's force.
+PRIOR_BOUND_WARNING = 0.5
+
 
 @dataclass(frozen=True)
 class KfteOptions:
@@ -164,6 +168,7 @@ class KfteResult:
     speed: float
     heading: np.ndarray
     weight_support: tuple[float, float]
+    prior_bound_frames: dict[str, dict[str, int]] | None
     stats: SolveStats
     timings: dict[str, float]
 
@@ -450,6 +455,47 @@ def weight_support(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
     return float(lo[inner, :, 2].sum(axis=1).mean()), float(hi[inner, :, 2].sum(axis=1).mean())
 
 
+def prior_bound_frames(
+    fz: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    mask: np.ndarray,
+    foot_names: list[str],
+    tol: float = 1e-3,
+) -> dict[str, dict[str, int]]:
+    """Per foot, its stance frames whose vertical GRF lies on the floor or ceiling of its band.
+
+    Where most of a stance is on an edge, the band of the GRF prior set that foot's force
+    rather than the video: the data ask for less (floor) or more (ceiling) than the prior.
+
+    Parameters
+    ----------
+    fz, lo, hi : numpy.ndarray
+        ``(n, n_feet)`` vertical GRF and its bounds (body weights).
+    mask : numpy.ndarray
+        ``(n, n_feet)`` frames where the foot may carry load.
+    foot_names : list of str
+        Names of the feet.
+    tol : float
+        Distance (body weights) from a bound that counts as on it.
+
+    Returns
+    -------
+    dict
+        ``{foot: {"floor": n, "ceiling": n, "stance": n}}`` for every foot with stance frames.
+    """
+    out = {}
+    for j, foot in enumerate(foot_names):
+        on = mask[:, j]
+        if on.any():
+            out[foot] = {
+                "floor": int(np.sum(fz[on, j] <= lo[on, j] + tol)),
+                "ceiling": int(np.sum(fz[on, j] >= hi[on, j] - tol)),
+                "stance": int(on.sum()),
+            }
+    return out
+
+
 def _initial_grf(
     dyn: ca.Function,
     q: np.ndarray,
@@ -646,6 +692,23 @@ def fit_kfte(
         fps,
         heading,
     )
+    bound_frames = None
+    if profile is not None:
+        bound_frames = prior_bound_frames(
+            f_in[..., 2], lo_f[inner, :, 2], hi_f[inner, :, 2], mask[inner], skeleton.foot_names
+        )
+        held = []
+        for foot, n in bound_frames.items():
+            edge = max(("floor", "ceiling"), key=lambda e: n[e])
+            if n[edge] >= PRIOR_BOUND_WARNING * n["stance"]:
+                held.append(f"{foot} ({edge}, {n[edge]}/{n['stance']} stance frames)")
+        if held:
+            log.warning(
+                "the sinusoidal prior's band sets the vertical GRF of %s: the motion asks for "
+                "less (floor) or more (ceiling) force than the prior allows, so these forces "
+                "come from the prior; compare with --method kfte-freeform",
+                ", ".join(held),
+            )
     grf = np.full((n_frames, n_feet, 3), np.nan)
     grf[inner] = f_in @ to_world.T * weight
     torque = np.full((n_frames, n_dof - 6), np.nan)
@@ -665,6 +728,7 @@ def fit_kfte(
         speed=speed,
         heading=heading,
         weight_support=support,
+        prior_bound_frames=bound_frames,
         stats=stats,
         timings=timings,
     )
