@@ -40,6 +40,14 @@ def test_fit_unknown_subject(tmp_path):
     assert not (out / "estimate.nc").exists()
 
 
+def test_errors_keep_their_brackets(tmp_path):
+    """Error text is printed as it is, not read as rich markup ("[run1]" would vanish)."""
+    folder = tmp_path / "trial[run1]"
+    result = runner.invoke(app, ["fit", str(folder), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 1
+    assert "trial[run1]: trial folder not found" in "".join(result.output.split("\n"))
+
+
 def test_non_convergence_writes_nothing(tmp_path):
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
     out = tmp_path / "out"

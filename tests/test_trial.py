@@ -612,3 +612,40 @@ def test_shared_reference_projection(trial_dir: Path) -> None:
         )
         checked += finite.sum()
     assert checked > 0.5 * trial.n_frames * trial.n_views * 24
+
+
+# --------------------------------------------------------------------------------------------
+# Hand labels (evaluate --labels)
+# --------------------------------------------------------------------------------------------
+
+
+def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
+    from wildmotion.io.trial_writer import write_synthetic_trial
+    from wildmotion.synthetic import make_synthetic_trial
+    from wildmotion.trial import read_labels
+
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=12), tmp_path / "trial")
+    trial = load_trial(folder)
+    views = list(trial.rig.names)
+    keypoints = ["nose", "l_eye", "not_labelled"]
+    frames = np.arange(trial.start_frame - 2, trial.start_frame + 12)  # two frames before
+    labels = read_labels(folder / "pose_2d", views, keypoints, frames)
+    assert labels.dims == ("frame", "view", "keypoint", "uv")
+    got = labels.sel(frame=trial.frames, keypoint=["nose", "l_eye"]).to_numpy()
+    want = trial.keypoints.sel(keypoint=["nose", "l_eye"]).transpose(*labels.dims).to_numpy()
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)])
+    assert np.isnan(labels.sel(keypoint="not_labelled")).all()
+    assert np.isnan(labels.isel(frame=[0, 1])).all()
+
+
+def test_read_labels_errors_name_the_folder(tmp_path: Path) -> None:
+    from wildmotion.trial import read_labels
+
+    frames = np.arange(10)
+    with pytest.raises(TrialError, match="labels folder not found"):
+        read_labels(tmp_path / "nope", ["cam1"], ["nose"], frames)
+    (tmp_path / "labels").mkdir()
+    (tmp_path / "labels" / "notes.txt").write_text("no pose file here")
+    with pytest.raises(TrialError, match=r"no labels for the cameras \['cam1'\]"):
+        read_labels(tmp_path / "labels", ["cam1"], ["nose"], frames)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Annotated  # noqa: E402
 import typer  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.logging import RichHandler  # noqa: E402
+from rich.markup import escape  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from wildmotion.errors import WildmotionError  # noqa: E402
@@ -53,7 +54,7 @@ def _setup_logging(verbose: bool) -> None:
 
 
 def _fail(err: Exception) -> None:
-    console.print(f"[bold red]error:[/] {err}")
+    console.print(f"[bold red]error:[/] {escape(str(err))}")
     raise typer.Exit(code=1)
 
 
@@ -231,7 +232,7 @@ def fit(
             if len(trials) == 1:
                 _fail(err)
             failed[name] = str(err)
-            console.print(f"[bold red]error:[/] {err}")
+            console.print(f"[bold red]error:[/] {escape(str(err))}")
             continue
         console.print(_summary_table(ds))
         console.print(f"wrote [bold]{path}[/]")
@@ -286,7 +287,16 @@ def evaluate(
                 if reference.suffix == ".npz"
                 else read_estimate(reference)
             )
-        label_da = _read_labels(labels, ds) if labels is not None else None
+        label_da = None
+        if labels is not None:
+            from wildmotion.trial import read_labels
+
+            label_da = read_labels(
+                labels,
+                [str(v) for v in ds["view"].values],
+                [str(k) for k in ds["keypoint"].values],
+                ds["frame"].to_numpy(),
+            )
         plates = None
         if force_plates is not None:
             from wildmotion.io.forceplates import load_force_plates
@@ -444,41 +454,6 @@ def report(
         _fail(err)
     for path in paths:
         console.print(f"wrote [bold]{path}[/]")
-
-
-def _read_labels(folder: Path, ds):
-    """Hand labels: one DeepLabCut or SLEAP file per camera, rows = camera-1 frames."""
-    import numpy as np
-    import xarray as xr
-
-    from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_pose_file
-    from wildmotion.trial import POSE_SUFFIXES, _camera_of
-
-    views = list(ds["view"].values)
-    keypoints = list(ds["keypoint"].values)
-    frames = ds["frame"].to_numpy()
-    out = np.full((frames.size, len(views), len(keypoints), 2), np.nan)
-    files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in POSE_SUFFIXES)
-    for path in files:
-        cam = _camera_of(path.name, views)
-        if cam is None:
-            continue
-        df = read_pose_file(path)
-        present = [f for f in frames if f in set(df.index)]
-        if not present:
-            continue
-        names = [k for k in keypoints if k in set(df.columns.get_level_values(0))]
-        xy, _ = keypoints_from_deeplabcut(df, np.asarray(present), names, path)
-        fi = np.searchsorted(frames, present)
-        ki = [keypoints.index(k) for k in names]
-        out[np.ix_(fi, [views.index(cam)], ki)] = xy[:, None]
-    if not np.isfinite(out).any():
-        raise ValueError(f"{folder}: no labels for the estimate's cameras {views} and frames")
-    return xr.DataArray(
-        out,
-        dims=("frame", "view", "keypoint", "uv"),
-        coords={"frame": frames, "view": views, "keypoint": keypoints, "uv": ["u", "v"]},
-    )
 
 
 def main() -> None:  # pragma: no cover

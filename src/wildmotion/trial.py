@@ -491,6 +491,63 @@ def _camera_of(file_name: str, cameras: list[str]) -> str | None:
     return max(candidates, key=len) if candidates else None
 
 
+def read_labels(
+    folder: Path, views: list[str], keypoints: list[str], frames: np.ndarray
+) -> xr.DataArray:
+    """Hand labels for PCK: one DeepLabCut or SLEAP file per camera in ``folder``.
+
+    Files are matched to cameras by name as in ``pose_2d/``; rows are camera-1 frame numbers.
+    Keypoints, frames and cameras the files lack stay NaN.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        Folder of label files.
+    views, keypoints : list of str
+        Cameras and keypoints of the estimate the labels are for.
+    frames : numpy.ndarray
+        Frame numbers of the estimate.
+
+    Returns
+    -------
+    xarray.DataArray
+        ``(frame, view, keypoint, uv)`` label positions (px).
+
+    Raises
+    ------
+    TrialError
+        If the folder is missing or holds no label of these cameras and frames.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise TrialError(f"{folder}: labels folder not found")
+    out = np.full((frames.size, len(views), len(keypoints), 2), np.nan)
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in POSE_SUFFIXES)
+    for path in files:
+        cam = _camera_of(path.name, views)
+        if cam is None:
+            continue
+        df = read_pose_file(path)
+        present = [f for f in frames if f in set(df.index)]
+        names = [k for k in keypoints if k in set(df.columns.get_level_values(0))]
+        if not present or not names:
+            continue
+        xy, _ = keypoints_from_deeplabcut(df, np.asarray(present), names, path)
+        rows = np.searchsorted(frames, present)
+        cols = [keypoints.index(k) for k in names]
+        out[np.ix_(rows, [views.index(cam)], cols)] = xy[:, None]
+    if not np.isfinite(out).any():
+        raise TrialError(
+            f"{folder}: no labels for the cameras {views} at frames {frames[0]}-{frames[-1]} "
+            f"(expected one pose file per camera, named after it, e.g. {views[0]}.csv)"
+        )
+    return xr.DataArray(
+        out,
+        dims=("frame", "view", "keypoint", "uv"),
+        coords={"frame": frames, "view": views, "keypoint": keypoints, "uv": ["u", "v"]},
+    )
+
+
 def _pose_files(pose_dir: Path, cameras: list[str]) -> dict[str, Path]:
     if not pose_dir.is_dir():
         raise TrialError(f"{pose_dir}: pose_2d folder not found in the trial folder")
