@@ -528,8 +528,9 @@ def read_labels(
         if cam is None:
             continue
         df = read_pose_file(path)
-        present = [f for f in frames if f in set(df.index)]
-        names = [k for k in keypoints if k in set(df.columns.get_level_values(0))]
+        rows_in_file, parts = set(df.index), set(df.columns.get_level_values(0))
+        present = [f for f in frames if f in rows_in_file]
+        names = [k for k in keypoints if k in parts]
         if not present or not names:
             continue
         xy, _ = keypoints_from_deeplabcut(df, np.asarray(present), names, path)

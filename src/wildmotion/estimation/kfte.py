@@ -70,7 +70,7 @@ GrfPrior = Literal["sinusoidal", "freeform"]
 WEIGHT_SUPPORT_TOLERANCE = 0.25
 
 #: Fraction of a foot's stance frames with its vertical GRF on an edge of the sinusoidal band
-#: from which :func:`fit_kfte` warns that the prior, not the video, set that foot's force.
+#: from which :func:`fit_kfte` warns that the prior, not the motion, set that foot's force.
 PRIOR_BOUND_WARNING = 0.5
 
 
@@ -154,6 +154,8 @@ class KfteResult:
 
     ``grf`` and ``profile`` are in world axes; ``heading`` is the unit horizontal running
     direction that set the track frame of the GRF variables (:func:`track_rotation`).
+    ``prior_bound_frames`` (sinusoidal prior only) is :func:`prior_bound_frames` of the
+    solution.
     """
 
     q: np.ndarray
@@ -466,7 +468,7 @@ def prior_bound_frames(
     """Per foot, its stance frames whose vertical GRF lies on the floor or ceiling of its band.
 
     Where most of a stance is on an edge, the band of the GRF prior set that foot's force
-    rather than the video: the data ask for less (floor) or more (ceiling) than the prior.
+    rather than the motion: the motion asks for less (floor) or more (ceiling) than the prior.
 
     Parameters
     ----------
