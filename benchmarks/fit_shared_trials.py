@@ -11,7 +11,9 @@ structure (frame count and camera models), as a batch run would. For ``fte``, MP
 reference FTE (``reference/fte.npz``) and "median" is the median reprojection residual over
 detections with likelihood > 0.5, next to the reference FTE's median over the same detections.
 For the K-FTE methods, MPE is against the project's own FTE (the initialisation) and the GRF
-columns compare with the force plates where the trial has them. Times include the kinematic FTE
+columns compare with the force plates where the trial has them; for the sinusoidal prior, the
+last column is the share of stance frames whose vertical GRF lies on the floor / ceiling of the
+prior's +-20 % band (there the prior, not the motion, set it). Times include the kinematic FTE
 that initialises the K-FTE.
 """
 
@@ -66,6 +68,11 @@ def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
         row["mpe_mm"] = mpe(ds["position"].to_numpy(), ref["positions"])
     else:
         row["mpe_mm"] = mpe(ds["position"].to_numpy(), ds["fte_position"].to_numpy())
+        bounds = ds.attrs.get("grf_prior_bound_frames")
+        if bounds:  # sinusoidal: share of stance frames with Fz on the band's floor / ceiling
+            stance = sum(b["stance"] for b in bounds.values())
+            row["band_floor_pct"] = 100 * sum(b["floor"] for b in bounds.values()) / stance
+            row["band_ceiling_pct"] = 100 * sum(b["ceiling"] for b in bounds.values()) / stance
         if trial.force_plates is not None:
             est, meas = align_grf(ds["grf"], trial.force_plates)
             table = grf_errors(est.to_numpy(), meas.to_numpy(), trial.fps, list(est["foot"].values))
@@ -82,7 +89,7 @@ def main() -> None:
     parser.add_argument("--warm", action="store_true", help="reuse solvers across trials")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
-    console = Console(width=max(180, shutil.get_terminal_size().columns))
+    console = Console(width=max(210, shutil.get_terminal_size().columns))
     entries = shared_trials(args.data, console)
     if entries is None:
         return
@@ -112,7 +119,7 @@ def main() -> None:
             "ref median px",
         ]
         if kinetic:
-            cols += ["GRF RMSE N", "% peak", "impulse err %"]
+            cols += ["GRF RMSE N", "% peak", "impulse err %", "Fz on band floor / ceil %"]
         for col in cols:
             table.add_column(col, justify="left" if col == "trial" else "right")
         for r in sub:
@@ -133,6 +140,11 @@ def main() -> None:
                     f"{r[k]:.1f}" if k in r else "-"
                     for k in ("grf_rmse_N", "grf_rmse_pct", "impulse_err_pct")
                 ]
+                cells.append(
+                    f"{r['band_floor_pct']:.0f} / {r['band_ceiling_pct']:.0f}"
+                    if "band_floor_pct" in r
+                    else "-"
+                )
             table.add_row(*cells)
         table.add_section()
         mean = [
@@ -149,7 +161,7 @@ def main() -> None:
         ]
         if kinetic:
             grf = [r["grf_rmse_N"] for r in sub if "grf_rmse_N" in r]
-            mean += [f"{np.mean(grf):.1f}" if grf else "-", "", ""]
+            mean += [f"{np.mean(grf):.1f}" if grf else "-", "", "", ""]
         table.add_row(*mean)
         console.print(table)
     if args.json:
