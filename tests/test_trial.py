@@ -639,6 +639,23 @@ def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
     assert np.isnan(labels.isel(frame=[0, 1])).all()
 
 
+def test_read_labels_follow_the_camera_sync(tmp_path: Path) -> None:
+    """Label rows are a camera's own video frames: camera-1 frame f is row f - frame_offset."""
+    from wildmotion.io.trial_writer import write_deeplabcut_csv
+    from wildmotion.trial import read_labels
+
+    (tmp_path / "labels").mkdir()
+    video = np.arange(40, 50)  # cam2's video frames 40..49
+    xy = np.stack([video, video + 0.5], axis=-1)[:, None, :].astype(float)
+    write_deeplabcut_csv(tmp_path / "labels" / "cam2.csv", video, ["nose"], xy, np.ones((10, 1)))
+    frames = np.arange(100, 110)  # the estimate's camera-1 frames
+    labels = read_labels(tmp_path / "labels", ["cam1", "cam2"], ["nose"], frames, {"cam2": 60})
+    np.testing.assert_array_equal(labels.sel(view="cam2", keypoint="nose", uv="u"), video)
+    assert np.isnan(labels.sel(view="cam1")).all()
+    with pytest.raises(TrialError, match="no labels"):  # without the offset nothing matches
+        read_labels(tmp_path / "labels", ["cam1", "cam2"], ["nose"], frames)
+
+
 def test_read_labels_errors_name_the_folder(tmp_path: Path) -> None:
     from wildmotion.trial import read_labels
 

@@ -257,7 +257,8 @@ def evaluate(
         Path | None,
         typer.Option(
             help="Folder of hand-labelled 2D keypoints for PCK (DeepLabCut or SLEAP files "
-            "named after the cameras, rows = camera-1 frames)."
+            "named after the cameras, rows = each camera's video frames, synchronised with "
+            "the trial's cam_sync offsets as the pose files are)."
         ),
     ] = None,
     force_plates: Annotated[
@@ -296,6 +297,7 @@ def evaluate(
                 [str(v) for v in ds["view"].values],
                 [str(k) for k in ds["keypoint"].values],
                 ds["frame"].to_numpy(),
+                ds.attrs.get("frame_offsets"),
             )
         plates = None
         if force_plates is not None:

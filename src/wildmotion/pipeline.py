@@ -238,6 +238,7 @@ def estimate_dataset(
         "body_mass_kg": params.total_mass,
         "versions": package_versions(),
         "cameras": rig_to_attr(trial.rig),
+        "frame_offsets": {cam: int(v) for cam, v in trial.frame_offsets.items()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     units = {"units": "m"}

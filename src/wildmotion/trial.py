@@ -492,11 +492,16 @@ def _camera_of(file_name: str, cameras: list[str]) -> str | None:
 
 
 def read_labels(
-    folder: Path, views: list[str], keypoints: list[str], frames: np.ndarray
+    folder: Path,
+    views: list[str],
+    keypoints: list[str],
+    frames: np.ndarray,
+    frame_offsets: dict[str, int] | None = None,
 ) -> xr.DataArray:
     """Hand labels for PCK: one DeepLabCut or SLEAP file per camera in ``folder``.
 
-    Files are matched to cameras by name as in ``pose_2d/``; rows are camera-1 frame numbers.
+    Files are matched to cameras by name and numbered by each camera's own video frames, as in
+    ``pose_2d/``: camera-1 frame ``f`` is row ``f - frame_offset`` of a camera's file.
     Keypoints, frames and cameras the files lack stay NaN.
 
     Parameters
@@ -506,12 +511,14 @@ def read_labels(
     views, keypoints : list of str
         Cameras and keypoints of the estimate the labels are for.
     frames : numpy.ndarray
-        Frame numbers of the estimate.
+        Frame numbers of the estimate (camera-1 frames).
+    frame_offsets : dict of str to int, optional
+        The trial's ``frame_offset`` of each camera (missing cameras: 0).
 
     Returns
     -------
     xarray.DataArray
-        ``(frame, view, keypoint, uv)`` label positions (px).
+        ``(frame, view, keypoint, uv)`` label positions (px), by camera-1 frame.
 
     Raises
     ------
@@ -529,12 +536,13 @@ def read_labels(
             continue
         df = read_pose_file(path)
         rows_in_file, parts = set(df.index), set(df.columns.get_level_values(0))
-        present = [f for f in frames if f in rows_in_file]
+        video = frames - (frame_offsets or {}).get(cam, 0)
+        present = [f for f in video if f in rows_in_file]
         names = [k for k in keypoints if k in parts]
         if not present or not names:
             continue
         xy, _ = keypoints_from_deeplabcut(df, np.asarray(present), names, path)
-        rows = np.searchsorted(frames, present)
+        rows = np.searchsorted(video, present)
         cols = [keypoints.index(k) for k in names]
         out[np.ix_(rows, [views.index(cam)], cols)] = xy[:, None]
     if not np.isfinite(out).any():
