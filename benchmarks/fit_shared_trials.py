@@ -31,7 +31,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import DEFAULT_DATA, shared_trials  # noqa: E402
+from _common import DEFAULT_DATA, median_residuals, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -50,8 +50,7 @@ def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
     ds = fit_trial(trial, skeleton, method)
     total = time.perf_counter() - t0
     ref = np.load(folder / "reference" / "fte.npz")
-    used = ds["likelihood"].to_numpy() > 0.5
-    res = np.linalg.norm(ds["reprojection_residual"].to_numpy(), axis=-1)
+    median, ref_median = median_residuals(ds, ref)
     row = {
         "trial": name,
         "method": method,
@@ -61,8 +60,8 @@ def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
         "solve_s": ds.attrs["solve_time_s"],
         "total_s": total,
         "iterations": ds.attrs["iterations"],
-        "median_px": float(np.median(res[used])),
-        "ref_median_px": float(np.median(np.linalg.norm(ref["residual_px"], axis=-1)[used])),
+        "median_px": median,
+        "ref_median_px": ref_median,
     }
     if method == "fte":
         row["mpe_mm"] = mpe(ds["position"].to_numpy(), ref["positions"])

@@ -40,7 +40,7 @@ from importlib import resources  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import DEFAULT_DATA, shared_trials  # noqa: E402
+from _common import DEFAULT_DATA, median_residuals, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -108,14 +108,7 @@ def fit_one(folder: Path, skeleton: Skeleton, options: FteOptions) -> tuple[floa
     trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
     ds = fit_trial(trial, skeleton, "fte", options=options)
     ref = np.load(folder / "reference" / "fte.npz")
-    used = ds["likelihood"].to_numpy() > 0.5
-    ours = np.linalg.norm(ds["reprojection_residual"].to_numpy(), axis=-1)
-    theirs = np.linalg.norm(ref["residual_px"], axis=-1)
-    return (
-        mpe(ds["position"].to_numpy(), ref["positions"]),
-        float(np.median(ours[used])),
-        float(np.median(theirs[used])),
-    )
+    return (mpe(ds["position"].to_numpy(), ref["positions"]), *median_residuals(ds, ref))
 
 
 def main() -> None:
