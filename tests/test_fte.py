@@ -46,6 +46,24 @@ def test_triangulation_rejects_outliers_and_keeps_exact_points():
     np.testing.assert_allclose(out[ok], points[ok], atol=1e-6)
 
 
+def test_triangulation_drops_points_whose_rays_are_nearly_parallel():
+    import copy
+
+    rig: CameraRig = virtual_rig(np.zeros(3), n_cameras=4, seed=1)
+    near = copy.deepcopy(rig.cameras[0])
+    near.name = "near"
+    near.translation = near.translation + np.array([0.05, 0.0, 0.0])  # a 5 cm baseline
+    pair = CameraRig([rig.cameras[0], near])
+    points = np.array([[[0.1, -0.2, 0.5], [0.0, 0.3, 0.4]]])
+    det = pair.project(points).transpose(1, 0, 2, 3).copy()
+    lik = np.ones(det.shape[:3])
+    distance = np.linalg.norm(points[0, 0] - rig.cameras[0].center)
+    assert np.degrees(0.05 / distance) < 5.0  # the rays meet at well under 5 degrees
+    assert np.isnan(triangulate(pair, det, lik)).all()
+    kept = triangulate(pair, det, lik, min_angle_deg=0.0)
+    np.testing.assert_allclose(kept, points, atol=1e-6)
+
+
 @pytest.mark.parametrize("direction", [1, -1])
 def test_initial_heading_follows_the_data(cheetah, direction):
     trial = make_synthetic_trial(n_frames=20, seed=0, direction=direction)

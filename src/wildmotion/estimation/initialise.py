@@ -12,17 +12,28 @@ from wildmotion.skeleton.spec import Skeleton
 
 
 def _dlt(projections: np.ndarray, xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted linear triangulation from normalised image points.
+    """Weighted linear triangulation of many points from normalised image points.
 
-    ``projections (V, 3, 4)`` are ``[R | t]``, ``xy (V, 2)`` normalised coordinates.
+    ``projections (V, 3, 4)`` are the views' ``[R | t]``; ``xy (P, V, 2)`` normalised
+    coordinates and ``weights (P, V)`` (0 leaves a view out). Returns ``(P, 3)`` points, NaN
+    where the solution is at infinity.
     """
-    rows = []
-    for p, (x, y), w in zip(projections, xy, weights, strict=True):
-        rows.append(w * (x * p[2] - p[0]))
-        rows.append(w * (y * p[2] - p[1]))
-    _, _, vt = np.linalg.svd(np.asarray(rows))
-    x = vt[-1]
-    return x[:3] / x[3] if abs(x[3]) > 1e-12 else np.full(3, np.nan)
+    rows = (
+        np.concatenate(
+            [
+                xy[..., 0, None] * projections[None, :, 2] - projections[None, :, 0],
+                xy[..., 1, None] * projections[None, :, 2] - projections[None, :, 1],
+            ],
+            axis=1,
+        )
+        * np.concatenate([weights, weights], axis=1)[..., None]
+    )
+    _, _, vt = np.linalg.svd(rows)
+    x = vt[:, -1]
+    finite = np.abs(x[:, 3]) > 1e-12
+    out = np.full((x.shape[0], 3), np.nan)
+    out[finite] = x[finite, :3] / x[finite, 3:]
+    return out
 
 
 def triangulate(
@@ -41,7 +52,7 @@ def triangulate(
     triangulation from those agreeing views; gross outliers and disagreeing cameras are dropped.
     A point seen by only two views is kept if both reproject within ``inlier_px``. Points whose
     agreeing rays meet at less than ``min_angle_deg`` (e.g. two distant cameras side by side) are
-    dropped: their depth is unknown.
+    dropped: their depth is unknown. All (frame, keypoint) points are processed together.
 
     Parameters
     ----------
@@ -64,59 +75,64 @@ def triangulate(
         ``(N, M, 3)`` world points (m), NaN where no consistent point exists.
     """
     n_frames, n_views, n_kp, _ = detections.shape
-    usable = (likelihood > threshold) & np.isfinite(detections).all(axis=-1)
-    normalised = np.full(detections.shape, np.nan)
+    # one row per (frame, keypoint) point, views along the second axis
+    uv = detections.transpose(0, 2, 1, 3).reshape(-1, n_views, 2)
+    usable = ((likelihood > threshold) & np.isfinite(detections).all(axis=-1)).transpose(0, 2, 1)
+    usable = usable.reshape(-1, n_views)
+    conf = np.clip(likelihood.transpose(0, 2, 1).reshape(-1, n_views), 1e-3, 1.0)
+    normalised = np.zeros(uv.shape)
     for c, cam in enumerate(rig.cameras):
-        mask = usable[:, c]
-        if mask.any():
-            normalised[:, c][mask] = undistort_pixels(cam, detections[:, c][mask])
+        if usable[:, c].any():
+            normalised[usable[:, c], c] = undistort_pixels(cam, uv[usable[:, c], c])
     proj = np.stack([np.hstack([c.rotation, c.translation[:, None]]) for c in rig.cameras])
     centres = np.stack([c.center for c in rig.cameras])
-    min_cos = np.cos(np.radians(min_angle_deg))
-    out = np.full((n_frames, n_kp, 3), np.nan)
-    for k in range(n_frames):
-        for m in range(n_kp):
-            views = np.flatnonzero(usable[k, :, m])
-            if views.size < 2:
-                continue
-            uv = detections[k, views, m]
-            conf = np.clip(likelihood[k, views, m], 1e-3, 1.0)
 
-            def inliers(point: np.ndarray, views=views, uv=uv) -> tuple[np.ndarray, float]:
-                if not np.isfinite(point).all():
-                    return np.zeros(views.size, bool), np.inf
-                errs = np.array(
-                    [
-                        np.linalg.norm(rig.cameras[v].project(point) - uv[i])
-                        for i, v in enumerate(views)
-                    ]
-                )
-                depth = np.array([(proj[v, 2, :3] @ point + proj[v, 2, 3]) for v in views])
-                ok = (errs < inlier_px) & (depth > 0)
-                return ok, float(np.sum(np.minimum(errs, inlier_px)))
+    def inliers(points: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Agreeing usable views ``(P, C)`` of the points at ``rows``, and capped error sums."""
+        finite = np.isfinite(points).all(axis=1)
+        safe = np.where(finite[:, None], points, 0.0)
+        errs = np.linalg.norm(rig.project(safe).transpose(1, 0, 2) - uv[rows], axis=-1)
+        depth = safe @ proj[:, 2, :3].T + proj[:, 2, 3]
+        seen = usable[rows]
+        ok = seen & (errs < inlier_px) & (depth > 0) & finite[:, None]
+        capped = np.minimum(np.nan_to_num(errs, nan=inlier_px), inlier_px)
+        return ok, np.where(finite, np.where(seen, capped, 0.0).sum(axis=1), np.inf)
 
-            best, best_key = None, None
-            for i, j in combinations(range(views.size), 2):
-                sel = [i, j]
-                pt = _dlt(proj[views[sel]], normalised[k, views[sel], m], conf[sel])
-                ok, score = inliers(pt)
-                key = (int(ok.sum()), -score)
-                if ok[sel].all() and (best_key is None or key > best_key):
-                    best, best_key = ok, key
-            if best is None or best.sum() < 2:
-                continue
-            pt = _dlt(proj[views[best]], normalised[k, views[best], m], conf[best])
-            agree = views[inliers(pt)[0]]
-            if agree.size >= 2 and _widest_ray_cosine(centres[agree], pt) <= min_cos:
-                out[k, m] = pt
-    return out
-
-
-def _widest_ray_cosine(centres: np.ndarray, point: np.ndarray) -> float:
-    """Cosine of the largest angle between the rays from ``centres`` to ``point``."""
-    rays = point - centres
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    return float(np.min(rays @ rays.T))
+    n_points = uv.shape[0]
+    best = np.zeros((n_points, n_views), bool)
+    best_count = np.full(n_points, -1)
+    best_score = np.full(n_points, np.inf)
+    for a, b in combinations(range(n_views), 2):
+        pair = usable[:, a] & usable[:, b]
+        if not pair.any():
+            continue
+        rows = np.flatnonzero(pair)
+        weights = np.zeros((rows.size, n_views))
+        weights[:, [a, b]] = conf[rows][:, [a, b]]
+        ok, score = inliers(_dlt(proj, normalised[rows], weights), rows)
+        count = ok.sum(axis=1)
+        # the first pair with the most agreeing views, then the smallest capped error, wins
+        old_count, old_score = best_count[rows], best_score[rows]
+        better = (
+            ok[:, a]
+            & ok[:, b]
+            & ((count > old_count) | ((count == old_count) & (score < old_score)))
+        )
+        won = rows[better]
+        best[won], best_count[won], best_score[won] = ok[better], count[better], score[better]
+    out = np.full((n_points, 3), np.nan)
+    rows = np.flatnonzero(best.sum(axis=1) >= 2)
+    if rows.size:
+        points = _dlt(proj, normalised[rows], np.where(best[rows], conf[rows], 0.0))
+        agree = inliers(points, rows)[0]
+        rays = points[:, None, :] - centres[None]
+        rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+        cosines = np.einsum("pcd,pkd->pck", rays, rays)
+        both = agree[:, :, None] & agree[:, None, :]
+        widest = np.where(both, cosines, np.inf).min(axis=(1, 2))  # largest angle's cosine
+        keep = (agree.sum(axis=1) >= 2) & (widest <= np.cos(np.radians(min_angle_deg)))
+        out[rows[keep]] = points[keep]
+    return out.reshape(n_frames, n_kp, 3)
 
 
 def _fill_gaps(values: np.ndarray) -> np.ndarray:
