@@ -61,10 +61,11 @@ class BlockHessianAssembler:
         scatter = sp.csc_matrix(
             (np.ones(keys.size), (where, np.arange(keys.size))), shape=(unique.size, keys.size)
         )
-        scatter_dm = ca.DM(
-            ca.Sparsity(scatter.shape[0], scatter.shape[1], scatter.indptr, scatter.indices),
-            scatter.data,
+        # lists: CasADi converts numpy index arrays element by element, 20-30x slower
+        pattern = ca.Sparsity(
+            scatter.shape[0], scatter.shape[1], scatter.indptr.tolist(), scatter.indices.tolist()
         )
+        scatter_dm = ca.DM(pattern, scatter.data.tolist())
         nz = ca.mtimes(scatter_dm, ca.vertcat(*self.values))
         u_rows, u_cols = unique % self.n_x, unique // self.n_x
         sparsity = ca.Sparsity.triplet(self.n_x, self.n_x, u_rows.tolist(), u_cols.tolist())
