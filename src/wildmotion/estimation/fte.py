@@ -279,19 +279,24 @@ def _reprojection_solver(
     f = reproj.cost + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
     x = ca.vec(qmat)
+    # the Hessian from per-frame symbolic Hessians (hessian.py): the Gauss-Newton one, or the
+    # exact one (CasADi's automatic Hessian of this graph needs minutes and GBs on long trials)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", 0)
+    asm = BlockHessianAssembler(x.numel())
+    q_index = np.arange(x.numel()).reshape(n_frames, n_dof).T
     if gauss_newton:
-        lam_f = ca.MX.sym("lam_f")
-        lam_g = ca.MX.sym("lam_g", 0)
-        asm = BlockHessianAssembler(x.numel())
-        q_index = np.arange(x.numel()).reshape(n_frames, n_dof).T
         rep_h, r, c = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
-        vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
-        asm.add(lam_f * vals, *block_indices(r, c, q_index))
-        prior_h, r, c = prior_hessian(n_dof, n_frames)
-        asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
-        hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
-        ipopt = dict(ipopt, hess_lag=hess)
-    return ca.nlpsol("fte", "ipopt", {"x": x, "p": p, "f": f}, ipopt)
+    else:
+        rep_h, r, c = triu_hessian_function(
+            reprojection_cost_function(skeleton, models, thresholds), 1
+        )
+    vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
+    asm.add(lam_f * vals, *block_indices(r, c, q_index))
+    prior_h, r, c = prior_hessian(n_dof, n_frames)
+    asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
+    hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
+    return ca.nlpsol("fte", "ipopt", {"x": x, "p": p, "f": f}, dict(ipopt, hess_lag=hess))
 
 
 def _ik_solver(
