@@ -278,25 +278,41 @@ def _reprojection_solver(
     p_fps = ca.MX.sym("fps")
     f = reproj.cost + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
+    if gauss_newton:
+        frame_hessian = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
+    else:
+        frame_hessian = triu_hessian_function(
+            reprojection_cost_function(skeleton, models, thresholds), 1
+        )
+    hess = _trajectory_hessian(qmat, p, frame_hessian, reproj.params, (p_prior, p_pose, p_fps))
+    nlp = {"x": ca.vec(qmat), "p": p, "f": f}
+    return ca.nlpsol("fte", "ipopt", nlp, dict(ipopt, hess_lag=hess))
+
+
+def _trajectory_hessian(
+    qmat: ca.MX,
+    p: ca.MX,
+    frame_hessian: tuple[ca.Function, np.ndarray, np.ndarray],
+    frame_params: list[ca.MX],
+    prior_params: tuple[ca.MX, ca.MX, ca.MX],
+) -> ca.Function:
+    """IPOPT's ``hess_lag`` for a per-frame cost plus :func:`prior_cost`, over ``vec(qmat)``.
+
+    Assembled from the per-frame Hessian (:func:`triu_hessian_function` form, inputs
+    ``(q_k, *frame_params)``) and the prior's (see :mod:`wildmotion.estimation.hessian`);
+    CasADi's automatic Hessian of the mapped graph needs minutes and GBs on long trials.
+    """
+    n_dof, n_frames = qmat.shape
     x = ca.vec(qmat)
-    # the Hessian from per-frame symbolic Hessians (hessian.py): the Gauss-Newton one, or the
-    # exact one (CasADi's automatic Hessian of this graph needs minutes and GBs on long trials)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", 0)
     asm = BlockHessianAssembler(x.numel())
     q_index = np.arange(x.numel()).reshape(n_frames, n_dof).T
-    if gauss_newton:
-        rep_h, r, c = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
-    else:
-        rep_h, r, c = triu_hessian_function(
-            reprojection_cost_function(skeleton, models, thresholds), 1
-        )
-    vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
-    asm.add(lam_f * vals, *block_indices(r, c, q_index))
+    fn, r, c = frame_hessian
+    asm.add(lam_f * frame_map(fn, n_frames)(qmat, *frame_params), *block_indices(r, c, q_index))
     prior_h, r, c = prior_hessian(n_dof, n_frames)
-    asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
-    hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
-    return ca.nlpsol("fte", "ipopt", {"x": x, "p": p, "f": f}, dict(ipopt, hess_lag=hess))
+    asm.add(lam_f * prior_h(qmat, *prior_params), r, c)
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
 
 
 def _ik_solver(
@@ -322,10 +338,15 @@ def _ik_solver(
     p_prior = ca.MX.sym("prior", n_dof)
     p_pose = ca.MX.sym("pose", n_dof)
     p_fps = ca.MX.sym("fps")
-    data = ca.sum2(frame_map(per_frame, n_frames)(qmat, p_t, p_w, p_len, p_rad))
+    frame_params = [p_t, p_w, p_len, p_rad]
+    data = ca.sum2(frame_map(per_frame, n_frames)(qmat, *frame_params))
     f = data + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
-    return ca.nlpsol("ik", "ipopt", {"x": ca.vec(qmat), "p": p, "f": f}, ipopt)
+    hess = _trajectory_hessian(
+        qmat, p, triu_hessian_function(per_frame, 1), frame_params, (p_prior, p_pose, p_fps)
+    )
+    nlp = {"x": ca.vec(qmat), "p": p, "f": f}
+    return ca.nlpsol("ik", "ipopt", nlp, dict(ipopt, hess_lag=hess))
 
 
 def coordinate_bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
