@@ -40,12 +40,16 @@ def test_fit_unknown_subject(tmp_path):
     assert not (out / "estimate.nc").exists()
 
 
-def test_errors_keep_their_brackets(tmp_path):
-    """Error text is printed as it is, not read as rich markup ("[run1]" would vanish)."""
-    folder = tmp_path / "trial[run1]"
-    result = runner.invoke(app, ["fit", str(folder), "--out", str(tmp_path / "out")])
+def test_messages_keep_their_brackets(tmp_path):
+    """Paths and error text are printed as they are, not read as rich markup ("[run1]")."""
+    result = runner.invoke(app, ["fit", str(tmp_path / "trial[run1]"), "--out", str(tmp_path)])
     assert result.exit_code == 1
     assert "trial[run1]: trial folder not found" in "".join(result.output.split("\n"))
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    out = tmp_path / "out[run1]"
+    result = runner.invoke(app, ["fit", str(folder), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert f"{out}/estimate.nc" in "".join(result.output.split("\n"))
 
 
 def test_non_convergence_writes_nothing(tmp_path):

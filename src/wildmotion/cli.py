@@ -235,7 +235,7 @@ def fit(
             console.print(f"[bold red]error:[/] {escape(str(err))}")
             continue
         console.print(_summary_table(ds))
-        console.print(f"wrote [bold]{path}[/]")
+        console.print(f"wrote [bold]{escape(str(path))}[/]")
         done[name] = ds
     if len(trials) > 1:
         console.print(_batch_table(names, done, failed, method))
@@ -319,7 +319,7 @@ def evaluate(
         from wildmotion.io.estimate import write_json
 
         write_json(report.to_dict(), json_out)
-        console.print(f"wrote [bold]{json_out}[/]")
+        console.print(f"wrote [bold]{escape(str(json_out))}[/]")
 
 
 @app.command()
@@ -377,7 +377,8 @@ def demo(
         table.add_row(k, v)
     console.print(table)
     console.print(
-        f"trial folder: [bold]{result.trial_folder}[/], estimate: [bold]{result.estimate_path}[/]"
+        f"trial folder: [bold]{escape(str(result.trial_folder))}[/], "
+        f"estimate: [bold]{escape(str(result.estimate_path))}[/]"
     )
     if not kinetics:
         return
@@ -411,7 +412,10 @@ def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:
     table.add_row("fit total (s)", *[f"{kin.timings[f'fit_s_{m}']:.1f}" for m in methods])
     console.print(table)
     paths = ", ".join(str(p) for p in kin.estimate_paths.values())
-    console.print(f"kinetic trial folder: [bold]{kin.trial_folder}[/], estimates: [bold]{paths}[/]")
+    console.print(
+        f"kinetic trial folder: [bold]{escape(str(kin.trial_folder))}[/], "
+        f"estimates: [bold]{escape(paths)}[/]"
+    )
 
 
 @app.command()
@@ -445,7 +449,9 @@ def report(
             trial_plates = Path(ds.attrs["trial_path"]) / FORCE_PLATE_FILE
             if trial_plates.is_file():
                 force_plates = trial_plates
-                console.print(f"force plates: [bold]{trial_plates}[/] (the fitted trial's)")
+                console.print(
+                    f"force plates: [bold]{escape(str(trial_plates))}[/] (the fitted trial's)"
+                )
         if force_plates is not None:
             from wildmotion.io.forceplates import load_force_plates
 
@@ -455,7 +461,7 @@ def report(
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         _fail(err)
     for path in paths:
-        console.print(f"wrote [bold]{path}[/]")
+        console.print(f"wrote [bold]{escape(str(path))}[/]")
 
 
 def main() -> None:  # pragma: no cover

@@ -195,7 +195,7 @@ def intrinsics(
         f"fx {k[0, 0]:.2f}, fy {k[1, 1]:.2f}, cx {k[0, 2]:.2f}, cy {k[1, 2]:.2f} px; "
         f"distortion {[round(float(d), 5) for d in camera.distortion]}"
     )
-    console.print(f"wrote [bold]{out}[/]")
+    console.print(f"wrote [bold]{escape(str(out))}[/]")
 
 
 @calibrate_app.command()
@@ -262,7 +262,9 @@ def extrinsics(
         _fail(err)
     for line in report.lines():
         console.print(line)
-    console.print(f"wrote [bold]{out}[/] (rig frame: {rig.names[0]}; run 'calibrate world' next)")
+    console.print(
+        f"wrote [bold]{escape(str(out))}[/] (rig frame: {rig.names[0]}; run 'calibrate world' next)"
+    )
 
 
 @calibrate_app.command()
@@ -302,7 +304,7 @@ def world(
         _fail(err)
     for line in report.lines():
         console.print(line)
-    console.print(f"wrote [bold]{out}[/]")
+    console.print(f"wrote [bold]{escape(str(out))}[/]")
 
 
 @calibrate_app.command()
@@ -352,7 +354,7 @@ def report(
             layout = write_camera_layout(rig, out, path_xyz)
             console.print(
                 f"no board observations ({obs_file.name}): wrote the camera layout only, "
-                f"[bold]{layout}[/]"
+                f"[bold]{escape(str(layout))}[/]"
             )
             return
         summary = write_report(rig, Observations.load(obs_file), out, path_xyz)
@@ -368,7 +370,7 @@ def report(
             *(f"{s[k]:.3f}" for k in ("rms", "median", "p95", "max")),
         )
     console.print(table)
-    console.print(f"wrote [bold]{out}[/]")
+    console.print(f"wrote [bold]{escape(str(out))}[/]")
 
 
 @calibrate_app.command("from-animal")
@@ -532,4 +534,6 @@ def from_animal(
             row.append(f"{refinement.median_px[name]:.2f}")
         table.add_row(*row)
     console.print(table)
-    console.print(f"wrote [bold]{out}[/] (all {len(rig)} cameras, {len(names)} recovered)")
+    console.print(
+        f"wrote [bold]{escape(str(out))}[/] (all {len(rig)} cameras, {len(names)} recovered)"
+    )
