@@ -120,24 +120,32 @@ def test_malformed_model_files(tmp_path):
         load_skeleton(missing)
     with pytest.raises(ModelError, match="unknown model preset 'horse'"):
         load_skeleton("horse")
-    orphan = tmp_path / "orphan.toml"
-    orphan.write_text(
-        '[[links]]\nname = "a"\njoint = {type = "free"}\n'
-        '[[links]]\nname = "b"\nparent = "c"\njoint = {type = "revolute", axes = ["y"]}\n'
-    )
-    with pytest.raises(ModelError, match="link 'b' has parent 'c'"):
-        load_skeleton(orphan)
-    badjoint = tmp_path / "badjoint.toml"
-    badjoint.write_text('[[links]]\nname = "a"\njoint = {type = "hinge"}\n')
-    with pytest.raises(ModelError, match="joint type 'hinge'"):
-        load_skeleton(badjoint)
-    badlimb = tmp_path / "badlimb.toml"
-    badlimb.write_text(
-        '[[links]]\nname = "a"\njoint = {type = "free"}\n'
-        '[[feet]]\nname = "F"\nlink = "a"\nlimb = "front"\n'
-    )
-    with pytest.raises(ModelError, match="foot 'F' has limb 'front'; expected one of fore, hind"):
-        load_skeleton(badlimb)
+
+
+_ROOT_LINK = '[[links]]\nname = "a"\njoint = {type = "free"}\n'
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            _ROOT_LINK
+            + '[[links]]\nname = "b"\nparent = "c"\njoint = {type = "revolute", axes = ["y"]}\n',
+            "link 'b' has parent 'c'",
+        ),
+        ('[[links]]\nname = "a"\njoint = {type = "hinge"}\n', "joint type 'hinge'"),
+        (
+            _ROOT_LINK + '[[feet]]\nname = "F"\nlink = "a"\nlimb = "front"\n',
+            "foot 'F' has limb 'front'; expected one of fore, hind",
+        ),
+    ],
+    ids=["orphan link", "unknown joint type", "unknown limb"],
+)
+def test_inconsistent_model_files(tmp_path, text, message):
+    model = tmp_path / "model.toml"
+    model.write_text(text)
+    with pytest.raises(ModelError, match=message):
+        load_skeleton(model)
 
 
 def _reference_rotations(skeleton, ref):

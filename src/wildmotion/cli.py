@@ -10,17 +10,14 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import contextlib  # noqa: E402
-import logging  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import TYPE_CHECKING, Annotated  # noqa: E402
 
 import typer  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.logging import RichHandler  # noqa: E402
-from rich.markup import escape  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from wildmotion.errors import WildmotionError  # noqa: E402
+from wildmotion.terminal import bold, console, error_text, fail, setup_logging  # noqa: E402
 
 if TYPE_CHECKING:
     from wildmotion.demo import KineticDemoResult
@@ -32,7 +29,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console()
 
 
 def _mount_calibration() -> None:
@@ -42,20 +38,6 @@ def _mount_calibration() -> None:
 
 
 _mount_calibration()
-
-
-def _setup_logging(verbose: bool) -> None:
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(message)s",
-        handlers=[RichHandler(console=console, show_path=False)],
-        force=True,
-    )
-
-
-def _fail(err: Exception) -> None:
-    console.print(f"[bold red]error:[/] {escape(str(err))}")
-    raise typer.Exit(code=1)
 
 
 def _parse_camera_weights(items: list[str] | None) -> dict[str, float] | None:
@@ -190,7 +172,7 @@ def fit(
     Trials of the same structure (frame count, camera models) share one solver, built once;
     a trial that fails is reported and the others are still fitted.
     """
-    _setup_logging(verbose)
+    setup_logging(verbose)
     from wildmotion.estimation.fte import FteOptions
     from wildmotion.estimation.kfte import KfteOptions
     from wildmotion.io.estimate import write_estimate
@@ -212,7 +194,7 @@ def fit(
         if method.startswith("kfte"):
             options = KfteOptions(fte=options, friction=friction, max_iter=max_iter)
     except (WildmotionError, ValueError) as err:
-        _fail(err)
+        fail(err)
     failed: dict[str, str] = {}
     done: dict = {}
     for trial, name in zip(trials, names, strict=True):
@@ -230,12 +212,12 @@ def fit(
             write_estimate(ds, path)
         except (WildmotionError, ValueError) as err:
             if len(trials) == 1:
-                _fail(err)
+                fail(err)
             failed[name] = str(err)
-            console.print(f"[bold red]error:[/] {escape(str(err))}")
+            console.print(error_text(err))
             continue
         console.print(_summary_table(ds))
-        console.print(f"wrote [bold]{escape(str(path))}[/]")
+        console.print(f"wrote {bold(path)}")
         done[name] = ds
     if len(trials) > 1:
         console.print(_batch_table(names, done, failed, method))
@@ -313,13 +295,13 @@ def evaluate(
             ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5), force_plates=plates
         )
     except (WildmotionError, ValueError, FileNotFoundError) as err:
-        _fail(err)
+        fail(err)
     report.render(console)
     if json_out is not None:
         from wildmotion.io.estimate import write_json
 
         write_json(report.to_dict(), json_out)
-        console.print(f"wrote [bold]{escape(str(json_out))}[/]")
+        console.print(f"wrote {bold(json_out)}")
 
 
 @app.command()
@@ -349,7 +331,7 @@ def demo(
     kinetic part fits both K-FTE methods to a physically consistent gallop and prints their
     GRF, torque and position errors.
     """
-    _setup_logging(False)
+    setup_logging(False)
     from wildmotion.demo import run_demo, run_kinetic_demo
 
     with console.status("starting", spinner="dots") as status:
@@ -377,8 +359,7 @@ def demo(
         table.add_row(k, v)
     console.print(table)
     console.print(
-        f"trial folder: [bold]{escape(str(result.trial_folder))}[/], "
-        f"estimate: [bold]{escape(str(result.estimate_path))}[/]"
+        f"trial folder: {bold(result.trial_folder)}, estimate: {bold(result.estimate_path)}"
     )
     if not kinetics:
         return
@@ -412,10 +393,7 @@ def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:
     table.add_row("fit total (s)", *[f"{kin.timings[f'fit_s_{m}']:.1f}" for m in methods])
     console.print(table)
     paths = ", ".join(str(p) for p in kin.estimate_paths.values())
-    console.print(
-        f"kinetic trial folder: [bold]{escape(str(kin.trial_folder))}[/], "
-        f"estimates: [bold]{escape(paths)}[/]"
-    )
+    console.print(f"kinetic trial folder: {bold(kin.trial_folder)}, estimates: {bold(paths)}")
 
 
 @app.command()
@@ -449,9 +427,7 @@ def report(
             trial_plates = Path(ds.attrs["trial_path"]) / FORCE_PLATE_FILE
             if trial_plates.is_file():
                 force_plates = trial_plates
-                console.print(
-                    f"force plates: [bold]{escape(str(trial_plates))}[/] (the fitted trial's)"
-                )
+                console.print(f"force plates: {bold(trial_plates)} (the fitted trial's)")
         if force_plates is not None:
             from wildmotion.io.forceplates import load_force_plates
 
@@ -459,9 +435,9 @@ def report(
         with console.status("drawing figures", spinner="dots"):
             paths = write_report(ds, out, force_plates=plates, frame=frame)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
-        _fail(err)
+        fail(err)
     for path in paths:
-        console.print(f"wrote [bold]{escape(str(path))}[/]")
+        console.print(f"wrote {bold(path)}")
 
 
 def main() -> None:  # pragma: no cover

@@ -15,12 +15,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 from rich.table import Table
 
 from wildmotion.cameras import CameraRig
 from wildmotion.errors import WildmotionError
+from wildmotion.terminal import bold, console, fail, setup_logging
 
 calibrate_app = typer.Typer(
     help="Calibrate cameras: intrinsics from board or labelled views, rig extrinsics by "
@@ -29,16 +28,10 @@ calibrate_app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console()
 log = logging.getLogger(__name__)
 
 #: Failed frames listed in full before the rest are counted.
 MAX_LISTED = 20
-
-
-def _fail(err: Exception) -> None:
-    console.print(f"[bold red]error:[/] {escape(str(err))}")
-    raise typer.Exit(code=1)
 
 
 def _parse_size(text: str | None) -> tuple[int, int] | None:
@@ -99,7 +92,7 @@ def _write_rig(rig: CameraRig, out: Path) -> None:
     try:
         write_calibration(rig, out)
     except ValueError as err:
-        _fail(err)
+        fail(err)
 
 
 @calibrate_app.command()
@@ -185,7 +178,7 @@ def intrinsics(
         _write_rig(CameraRig([camera]), out)
         Observations.from_detections({cam_name: dets}).save(observations_path(out))
     except WildmotionError as err:
-        _fail(err)
+        fail(err)
     for line in report.lines(include_failed=False):
         console.print(line)
     if dets.failed:
@@ -195,7 +188,7 @@ def intrinsics(
         f"fx {k[0, 0]:.2f}, fy {k[1, 1]:.2f}, cx {k[0, 2]:.2f}, cy {k[1, 2]:.2f} px; "
         f"distortion {[round(float(d), 5) for d in camera.distortion]}"
     )
-    console.print(f"wrote [bold]{escape(str(out))}[/]")
+    console.print(f"wrote {bold(out)}")
 
 
 @calibrate_app.command()
@@ -259,12 +252,10 @@ def extrinsics(
         _write_rig(rig, out)
         Observations.from_detections(dets).save(observations_path(out))
     except WildmotionError as err:
-        _fail(err)
+        fail(err)
     for line in report.lines():
         console.print(line)
-    console.print(
-        f"wrote [bold]{escape(str(out))}[/] (rig frame: {rig.names[0]}; run 'calibrate world' next)"
-    )
+    console.print(f"wrote {bold(out)} (rig frame: {rig.names[0]}; run 'calibrate world' next)")
 
 
 @calibrate_app.command()
@@ -301,10 +292,10 @@ def world(
         if src.is_file() and src.resolve() != dst.resolve():
             shutil.copyfile(src, dst)
     except WildmotionError as err:
-        _fail(err)
+        fail(err)
     for line in report.lines():
         console.print(line)
-    console.print(f"wrote [bold]{escape(str(out))}[/]")
+    console.print(f"wrote {bold(out)}")
 
 
 @calibrate_app.command()
@@ -354,12 +345,12 @@ def report(
             layout = write_camera_layout(rig, out, path_xyz)
             console.print(
                 f"no board observations ({obs_file.name}): wrote the camera layout only, "
-                f"[bold]{escape(str(layout))}[/]"
+                f"{bold(layout)}"
             )
             return
         summary = write_report(rig, Observations.load(obs_file), out, path_xyz)
     except WildmotionError as err:
-        _fail(err)
+        fail(err)
     table = Table(title=f"reprojection error of {rig_file.name} (px)")
     for col in ("camera", "points", "RMS", "median", "95%", "max"):
         table.add_column(col, justify="right" if col != "camera" else "left")
@@ -370,7 +361,7 @@ def report(
             *(f"{s[k]:.3f}" for k in ("rms", "median", "p95", "max")),
         )
     console.print(table)
-    console.print(f"wrote [bold]{escape(str(out))}[/]")
+    console.print(f"wrote {bold(out)}")
 
 
 @calibrate_app.command("from-animal")
@@ -455,14 +446,7 @@ def from_animal(
             f"--likelihood-threshold must be in [0, 1), got {likelihood_threshold}"
         )
     if verbose:
-        from rich.logging import RichHandler
-
-        logging.basicConfig(
-            level=logging.INFO,
-            format="%(message)s",
-            handlers=[RichHandler(console=console, show_path=False)],
-            force=True,
-        )
+        setup_logging(verbose)
     if method not in ("bundle", "trajectory"):
         raise typer.BadParameter(f"--method must be bundle or trajectory, got {method!r}")
     names = [c.strip() for c in cameras.split(",") if c.strip()]
@@ -510,7 +494,7 @@ def from_animal(
                 )
         _write_rig(rig, out)
     except WildmotionError as err:
-        _fail(err)
+        fail(err)
     for line in summary.lines() + (refinement.lines() if refinement is not None else []):
         console.print(line)
     table = Table(title=f"recovered cameras: difference from the calibration of {trial.name}")
@@ -534,6 +518,4 @@ def from_animal(
             row.append(f"{refinement.median_px[name]:.2f}")
         table.add_row(*row)
     console.print(table)
-    console.print(
-        f"wrote [bold]{escape(str(out))}[/] (all {len(rig)} cameras, {len(names)} recovered)"
-    )
+    console.print(f"wrote {bold(out)} (all {len(rig)} cameras, {len(names)} recovered)")

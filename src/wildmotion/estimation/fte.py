@@ -289,6 +289,29 @@ def _reprojection_solver(
     return ca.nlpsol("fte", "ipopt", nlp, dict(ipopt, hess_lag=hess))
 
 
+def add_trajectory_hessians(
+    asm: BlockHessianAssembler,
+    qmat: ca.MX,
+    lam_f: ca.MX,
+    frame_hessian: tuple[ca.Function, np.ndarray, np.ndarray],
+    frame_params: list[ca.MX],
+    prior_params: tuple[ca.MX, ca.MX, ca.MX],
+) -> None:
+    """Add ``lam_f`` times the Hessians of a per-frame cost and of :func:`prior_cost` to ``asm``.
+
+    ``frame_hessian`` is the per-frame Hessian in :func:`triu_hessian_function` form (inputs
+    ``(q_k, *frame_params)``), ``qmat`` the ``(n_dof, N)`` coordinates, stacked first in the
+    decision variables as ``vec(qmat)``. CasADi's automatic Hessian of the mapped graph would
+    need minutes and GBs on long trials (see :mod:`wildmotion.estimation.hessian`).
+    """
+    n_dof, n_frames = qmat.shape
+    q_index = np.arange(n_dof * n_frames).reshape(n_frames, n_dof).T
+    fn, r, c = frame_hessian
+    asm.add(lam_f * frame_map(fn, n_frames)(qmat, *frame_params), *block_indices(r, c, q_index))
+    prior_h, r, c = prior_hessian(n_dof, n_frames)
+    asm.add(lam_f * prior_h(qmat, *prior_params), r, c)
+
+
 def _trajectory_hessian(
     qmat: ca.MX,
     p: ca.MX,
@@ -296,22 +319,12 @@ def _trajectory_hessian(
     frame_params: list[ca.MX],
     prior_params: tuple[ca.MX, ca.MX, ca.MX],
 ) -> ca.Function:
-    """IPOPT's ``hess_lag`` for a per-frame cost plus :func:`prior_cost`, over ``vec(qmat)``.
-
-    Assembled from the per-frame Hessian (:func:`triu_hessian_function` form, inputs
-    ``(q_k, *frame_params)``) and the prior's (see :mod:`wildmotion.estimation.hessian`);
-    CasADi's automatic Hessian of the mapped graph needs minutes and GBs on long trials.
-    """
-    n_dof, n_frames = qmat.shape
+    """IPOPT's ``hess_lag`` for a per-frame cost plus the prior over ``vec(qmat)``."""
     x = ca.vec(qmat)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", 0)
     asm = BlockHessianAssembler(x.numel())
-    q_index = np.arange(x.numel()).reshape(n_frames, n_dof).T
-    fn, r, c = frame_hessian
-    asm.add(lam_f * frame_map(fn, n_frames)(qmat, *frame_params), *block_indices(r, c, q_index))
-    prior_h, r, c = prior_hessian(n_dof, n_frames)
-    asm.add(lam_f * prior_h(qmat, *prior_params), r, c)
+    add_trajectory_hessians(asm, qmat, lam_f, frame_hessian, frame_params, prior_params)
     return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
 
 

@@ -36,9 +36,9 @@ from wildmotion.estimation.contact import (
 )
 from wildmotion.estimation.fte import (
     FteOptions,
+    add_trajectory_hessians,
     coordinate_bounds,
     prior_cost,
-    prior_hessian,
     prior_weights,
     reprojection_cost_function,
     reprojection_parameters,
@@ -305,13 +305,8 @@ def _kfte_solver(
     vals = frame_map(dyn_h, inner)(*dyn_inputs, p_heading, p_w[:2])
     asm.add(lam_f * vals, *block_indices(r, c, idx))
 
-    rep_fn = reprojection_cost_function(skeleton, models, thresholds)
-    rep_h, r, c = triu_hessian_function(rep_fn, 1)
-    vals = frame_map(rep_h, n_frames)(qmat, *reproj.params)
-    asm.add(lam_f * vals, *block_indices(r, c, q_index))
-
-    prior_h, r, c = prior_hessian(n_dof, n_frames)
-    asm.add(lam_f * prior_h(qmat, p_prior, p_pose, p_fps), r, c)
+    rep_h = triu_hessian_function(reprojection_cost_function(skeleton, models, thresholds), 1)
+    add_trajectory_hessians(asm, qmat, lam_f, rep_h, reproj.params, (p_prior, p_pose, p_fps))
 
     f_sx = ca.SX.sym("F", 3 * n_feet, inner)
     w_sx = ca.SX.sym("w")

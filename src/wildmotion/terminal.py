@@ -1,0 +1,40 @@
+"""Terminal output shared by the command-line interfaces: one rich console and its helpers."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, NoReturn
+
+import typer
+from rich.console import Console
+from rich.logging import RichHandler
+from rich.markup import escape
+
+#: The console every command prints to.
+console = Console()
+
+
+def bold(value: Any) -> str:
+    """``value`` as bold rich markup, its own text escaped (a path like ``out[run1]`` stays)."""
+    return f"[bold]{escape(str(value))}[/]"
+
+
+def error_text(err: Exception) -> str:
+    """An error as rich markup, its message escaped."""
+    return f"[bold red]error:[/] {escape(str(err))}"
+
+
+def fail(err: Exception) -> NoReturn:
+    """Print ``err`` and leave the command with exit code 1."""
+    console.print(error_text(err))
+    raise typer.Exit(code=1)
+
+
+def setup_logging(verbose: bool) -> None:
+    """Log records through the console: INFO and up with ``verbose``, else WARNING and up."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(message)s",
+        handlers=[RichHandler(console=console, show_path=False)],
+        force=True,
+    )
