@@ -86,6 +86,21 @@ def test_fte_recovers_synthetic_truth_and_reuses_its_solver(cheetah, synthetic):
     assert second.ik_stats.build_time_s == 0.0
 
 
+def test_fit_from_given_coordinates_skips_the_inverse_kinematics(cheetah, synthetic):
+    params = cheetah.parameters(synthetic.subject)
+    args = (cheetah, params, synthetic.rig, synthetic.detections, synthetic.likelihood)
+    default = fit_fte(*args, synthetic.fps)
+    again = fit_fte(*args, synthetic.fps, initial_q=default.q)
+    assert again.ik_stats.iterations == 0 and again.ik_stats.status.startswith("skipped")
+    assert again.stats.iterations < default.stats.iterations
+    assert mpe(again.positions, default.positions) < 0.1
+    # from the truth it reaches the same optimum: the start does not decide the answer here
+    from_truth = fit_fte(*args, synthetic.fps, initial_q=synthetic.q_true)
+    assert mpe(from_truth.positions, default.positions) < 0.1
+    with pytest.raises(ValueError, match=r"initial_q must be \(40, 28\)"):
+        fit_fte(*args, synthetic.fps, initial_q=default.q[:-1])
+
+
 def test_non_convergence_raises(cheetah, synthetic):
     params = cheetah.parameters(synthetic.subject)
     with pytest.raises(SolverError, match=r"did not converge.*max_iter=2"):

@@ -13,7 +13,7 @@ import yaml
 
 from wildmotion.errors import ModelError
 from wildmotion.skeleton.kinematics import (
-    coordinates_from_link_rotations,
+    coordinates_from_euler_angles,
     euler_zyx_matrix,
     foot_positions,
     marker_positions,
@@ -173,7 +173,27 @@ def test_forward_kinematics_matches_reference(cheetah, trial_dir: Path):
     rotations = _reference_rotations(cheetah, ref)
     absolute = marker_positions_from_rotations(cheetah, ref["q"][:, :3], rotations, params)
     np.testing.assert_allclose(absolute, ref["positions"], rtol=0, atol=1e-6)
-    q = coordinates_from_link_rotations(cheetah, ref["q"][:, :3], rotations)
+    q = coordinates_from_euler_angles(cheetah, ref["q"], list(ref["q_names"]))
     np.testing.assert_allclose(
         marker_positions(cheetah, q, params), ref["positions"], rtol=0, atol=1e-5
     )
+
+
+def test_coordinates_from_euler_angles(cheetah):
+    angles = ("phi", "theta", "psi")
+    names = ["x", "y", "z"] + [f"{ln}_{a}" for ln in cheetah.link_names for a in angles]
+    q_abs = np.zeros((2, len(names)))
+    q_abs[:, 2] = 0.5
+    q_abs[:, names.index("base_psi")] = 0.3  # the whole animal turned: only the base yaws
+    for link in cheetah.link_names:
+        q_abs[:, names.index(f"{link}_psi")] = 0.3
+    q_abs[:, names.index("UFL_theta")] = 0.2  # the left upper foreleg pitched: the shoulder
+    q = coordinates_from_euler_angles(cheetah, q_abs, names)
+    expected = np.zeros(cheetah.n_dof)
+    expected[2] = 0.5
+    expected[cheetah.dof_names.index("base_yaw")] = 0.3
+    expected[cheetah.dof_names.index("l_shoulder_pitch")] = 0.2
+    expected[cheetah.dof_names.index("l_front_knee_pitch")] = -0.2  # the calf stays vertical
+    np.testing.assert_allclose(q, np.tile(expected, (2, 1)), atol=1e-12)
+    with pytest.raises(ValueError, match="no column 'neck_phi'"):
+        coordinates_from_euler_angles(cheetah, q_abs, [n.replace("neck_phi", "?") for n in names])

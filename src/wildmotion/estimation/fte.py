@@ -398,6 +398,44 @@ def reprojection_weights(
     return np.where(used, cam_w[None, :, None] / sigma[None, None, :], 0.0)
 
 
+def _inverse_kinematics(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    points: np.ndarray,
+    q0: np.ndarray,
+    prior_w: np.ndarray,
+    fps: float,
+    lbx: np.ndarray,
+    ubx: np.ndarray,
+    options: FteOptions,
+    verbose: bool,
+) -> tuple[np.ndarray, SolveStats]:
+    """Coordinates fitted to triangulated points ``(N, M, 3)``, from ``q0``, under the priors."""
+    n_frames = points.shape[0]
+    key = ("ik", skeleton.name, n_frames, options.loss_thresholds, options.max_iter, options.tol)
+    key += (verbose,)
+    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
+    ik = cached_solver(
+        key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt)
+    )
+    finite = np.isfinite(points).all(axis=-1)
+    target = np.where(finite[..., None], points, 0.0)
+    w_ik = np.where(finite, 1.0 / options.ik_sigma_m, 0.0)
+    p_ik = np.concatenate(
+        [
+            target.transpose(2, 0, 1).reshape(3, -1).ravel("F"),
+            w_ik.ravel(),
+            params.length,
+            params.radius,
+            prior_w,
+            [fps],
+        ]
+    )
+    x, stats = ik.solve(q0.ravel(), p_ik, lbx, ubx)
+    log.info("inverse kinematics: %s in %d iterations", stats.status, stats.iterations)
+    return x, stats
+
+
 def fit_fte(
     skeleton: Skeleton,
     params: SegmentParameters,
@@ -407,6 +445,7 @@ def fit_fte(
     fps: float,
     options: FteOptions | None = None,
     verbose: bool = False,
+    initial_q: np.ndarray | None = None,
 ) -> FteResult:
     """Kinematic FTE of one trial.
 
@@ -428,6 +467,10 @@ def fit_fte(
         Estimator options.
     verbose : bool
         Print IPOPT's per-iteration log.
+    initial_q : numpy.ndarray, optional
+        ``(N, n_dof)`` coordinates to start from (a previous solution, or another tool's),
+        clipped into the joint limits; the inverse kinematics is then skipped. By default
+        the start is the inverse kinematics of the triangulated points.
 
     Returns
     -------
@@ -438,51 +481,36 @@ def fit_fte(
     ------
     SolverError
         If IPOPT does not converge.
+    ValueError
+        If ``initial_q`` does not have one row of ``n_dof`` finite values per frame.
     """
     options = options or FteOptions()
     n_frames, n_cam, n_mk, _ = detections.shape
+    if initial_q is not None:
+        initial_q = np.asarray(initial_q, dtype=float)
+        if initial_q.shape != (n_frames, skeleton.n_dof) or not np.isfinite(initial_q).all():
+            raise ValueError(
+                f"initial_q must be ({n_frames}, {skeleton.n_dof}) finite coordinates (frames x "
+                f"the model's degrees of freedom), got shape {initial_q.shape}"
+            )
     timings: dict[str, float] = {}
-    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
-
     t0 = time.perf_counter()
     points = triangulate(
         rig, detections, likelihood, options.likelihood_threshold, options.inlier_px
     )
-    q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
     timings["triangulation_s"] = time.perf_counter() - t0
-
     lbx, ubx = coordinate_bounds(skeleton, n_frames)
     prior_w = prior_weights(skeleton, options)
-
-    ik_key = (
-        "ik",
-        skeleton.name,
-        n_frames,
-        options.loss_thresholds,
-        options.max_iter,
-        options.tol,
-        verbose,
-    )
-    ik = cached_solver(
-        ik_key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt)
-    )
-    finite = np.isfinite(points).all(axis=-1)
-    target = np.where(finite[..., None], points, 0.0)
-    w_ik = np.where(finite, 1.0 / options.ik_sigma_m, 0.0)
-    p_ik = np.concatenate(
-        [
-            target.transpose(2, 0, 1).reshape(3, -1).ravel("F"),
-            w_ik.ravel(),
-            params.length,
-            params.radius,
-            prior_w,
-            [fps],
-        ]
-    )
-    x_ik, ik_stats = ik.solve(q0.ravel(), p_ik, lbx, ubx)
+    if initial_q is None:
+        q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
+        x_ik, ik_stats = _inverse_kinematics(
+            skeleton, params, points, q0, prior_w, fps, lbx, ubx, options, verbose
+        )
+    else:
+        x_ik = _clip_to_bounds(initial_q, skeleton).ravel()
+        ik_stats = SolveStats("skipped (initial_q given)", True, 0, float("nan"), 0.0, 0.0)
     timings["ik_build_s"] = ik_stats.build_time_s
     timings["ik_solve_s"] = ik_stats.solve_time_s
-    log.info("inverse kinematics: %s in %d iterations", ik_stats.status, ik_stats.iterations)
 
     reproj = reprojection_parameters(skeleton, params, rig, detections, likelihood, options)
     p = np.concatenate([reproj, prior_w, [fps]])

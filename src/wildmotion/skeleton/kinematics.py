@@ -225,6 +225,41 @@ def coordinates_from_link_rotations(
     return np.concatenate(cols, axis=1)
 
 
+def coordinates_from_euler_angles(
+    skeleton: Skeleton, q_abs: np.ndarray, names: list[str]
+) -> np.ndarray:
+    """Generalised coordinates from absolute link orientations given as Euler angles.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        The body model.
+    q_abs : numpy.ndarray
+        ``(n_frames, n)`` coordinates in the reference implementation's layout: the root link's
+        centre ``x``, ``y``, ``z`` (m) first, then for every link its world orientation as
+        ``<link>_phi``, ``<link>_theta``, ``<link>_psi`` (rad), the rotation being
+        ``Rz(psi) Ry(theta) Rx(phi)`` (:func:`euler_zyx_matrix`).
+    names : list of str
+        Name of each column of ``q_abs`` (e.g. a reference file's ``q_names``).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_frames, n_dof)`` coordinates (see :func:`coordinates_from_link_rotations`).
+    """
+    column = {str(name): i for i, name in enumerate(names)}
+    try:
+        rotations = {
+            link: euler_zyx_matrix(
+                *(q_abs[:, column[f"{link}_{angle}"]] for angle in ("psi", "theta", "phi"))
+            )
+            for link in skeleton.link_names
+        }
+    except KeyError as err:
+        raise ValueError(f"no column {err.args[0]!r} among the coordinates {list(names)}") from err
+    return coordinates_from_link_rotations(skeleton, q_abs[:, :3], rotations)
+
+
 def euler_zyx_matrix(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
     """``Rz(yaw) Ry(pitch) Rx(roll)`` for arrays of angles: ``(..., 3, 3)``."""
     angles = np.stack(np.broadcast_arrays(yaw, pitch, roll), axis=-1)
@@ -236,6 +271,7 @@ __all__ = [
     "AXES",
     "KinematicFunctions",
     "axis_rotation",
+    "coordinates_from_euler_angles",
     "coordinates_from_link_rotations",
     "euler_zyx_matrix",
     "foot_positions",
