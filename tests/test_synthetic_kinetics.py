@@ -79,13 +79,27 @@ def test_balanced_stride_is_nearly_consistent_and_periodic(skeleton, params, str
     paws = foot_positions(skeleton, stride.q[1:-1], params)
     for j in range(len(skeleton.feet)):
         held = paws[stride.stance[:, j], j]
-        assert np.abs(held[:, 2]).max() < 1e-6
-        assert np.ptp(held[:, :2], axis=0).max() < 1e-4  # sideways: linearised, 0.1 mm
+        assert np.abs(held[:, 2]).max() < 1e-5  # the leg inverse kinematics: 10 um
+        assert np.ptp(held[:, :2], axis=0).max() < 5e-4  # sideways: linearised, 0.5 mm
     # rows 0 and M + 1 repeat rows M and 1 one stride away
     step = stride.q[-1, :3] - stride.q[1, :3]
     assert np.linalg.norm(step) == pytest.approx(stride.stride_length)
     np.testing.assert_allclose(stride.q[0, 3:], stride.q[-2, 3:])
     np.testing.assert_allclose(stride.q[0, :3] + step, stride.q[-2, :3])
+
+
+@pytest.mark.slow
+def test_designed_grf_is_mostly_vertical_as_on_the_force_plates(skeleton, params):
+    """At the demo's 1 kHz, summed |Fx| over summed Fz is 0.26 (the shared plates: 0.31).
+
+    An exact linearised balance gave 0.43, and 0.70 on the fore paws (plates 0.38): they
+    braked at the friction limit through their whole stance.
+    """
+    grf = balanced_gallop(skeleton, params, fps=1000.0).grf
+    ratio = np.abs(grf[..., 0]).sum() / grf[..., 2].sum()
+    fore = np.abs(grf[:, :2, 0]).sum() / grf[:, :2, 2].sum()
+    assert 0.15 < ratio < 0.4
+    assert fore < 0.55
 
 
 def test_tile_stride_repeats_the_stride(stride):
@@ -226,14 +240,14 @@ def test_fine_trial_truth_is_physical(skeleton, fine):
 
 #: Bounds asserted on the default 1 kHz trial (seed 0). Freeform meets the acceptance targets
 #: (vertical GRF RMSE <= 10 % of peak, torque RMSE <= 15 % of each group's peak, MPE <= 10 mm;
-#: measured 5.1 %, 6.5 / 6.5 / 6.5 %, 5.2 mm). The sinusoidal prior holds the GRF within
-#: +-20 % of half-sines whose peaks come from real cheetahs' speed regressions, with braking
-#: then propulsion under every foot; this gallop's forelimbs peak at 1.2-1.3 body weights
-#: where the regression says 1.9-2.05 and only brake, its hind limbs only propel, so its
-#: torques and kinematics miss the targets (measured 7.9 %, 17.5 / 19.3 / 13.5 %, 10.7 mm).
+#: measured 4.6 %, 4.9 / 5.1 / 5.4 %, 5.1 mm). The sinusoidal prior holds the vertical GRF
+#: within +-20 % of half-sines whose peaks come from real cheetahs' speed regressions; this
+#: gallop's forelimbs peak at 1.0-1.1 body weights where the regression says 1.9-2.05 (the
+#: fore feet sit on the band's floor), so its knee torques miss the 15 % target (measured
+#: 6.4 %, 14.4 / 15.8 / 11.7 %, 8.0 mm).
 KINETIC_BOUNDS = {
     "kfte-freeform": {"grf": 10.0, "torque": 15.0, "mpe": 10.0},
-    "kfte-sinusoidal": {"grf": 10.0, "torque": 25.0, "mpe": 13.0},
+    "kfte-sinusoidal": {"grf": 10.0, "torque": 18.0, "mpe": 10.0},
 }
 
 

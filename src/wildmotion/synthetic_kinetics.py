@@ -9,13 +9,17 @@ fine simulation rate (1 kHz by default), to check the K-FTE estimator against kn
 and GRF:
 
 1. **Balance design** (:func:`balanced_gallop`), on one stride treated as periodic: a small
-   quadratic programme finds corrections of the six base coordinates and smooth GRF of the
-   stance paws (within a friction pyramid) that zero the linearised base rows of the
-   equations of motion, while every stance paw keeps its sideways position (the legs only
-   pitch); leg inverse kinematics keeps the stance paws on their footholds, and polynomials
-   in joint space join every swing to the stance before and after it, so that the paws leave
-   and meet the ground without a velocity jump. Three rounds leave base residuals of a few
-   hundredths of body weight, and a mean vertical force of one body weight.
+   quadratic programme finds corrections of the six base coordinates and smooth, mostly
+   vertical GRF of the stance paws (within a friction pyramid) that balance the linearised
+   base rows of the equations of motion, while every stance paw keeps its sideways position
+   (the legs only pitch); leg inverse kinematics keeps the stance paws on their footholds,
+   and polynomials in joint space join every swing to the stance before and after it, so
+   that the paws leave and meet the ground without a velocity jump. Eight rounds, each with
+   its corrections capped (a trust region), leave base residuals of a few hundredths of body
+   weight and a mean vertical force of one body weight; the GRF's horizontal share is then
+   about the force plates' (summed ``|Fx|`` over summed ``Fz`` 0.28, plates 0.31), where an
+   exact linearised balance without that freedom made the fore paws brake at the friction
+   limit through their whole stance (0.70 on the fore paws, plates 0.38).
 2. **Predictive simulation** (:func:`simulate_gallop`): the K-FTE
    (:func:`wildmotion.estimation.kfte.fit_kfte`, freeform GRF, options
    :func:`simulation_options`) tracks the exact projections of the designed stride, tiled
@@ -30,7 +34,7 @@ and GRF:
    missing detections; :func:`wildmotion.io.trial_writer.write_kinetic_synthetic_trial`
    writes it as a trial folder with the kinetic truth in ``truth/kinetics.npz``.
 
-Nothing is cached on disk. A one-stride trial at 1 kHz takes about 45 s to generate on one
+Nothing is cached on disk. A one-stride trial at 1 kHz takes about 50 s to generate on one
 core (most of it the K-FTE solve); :attr:`KineticSyntheticTrial.sim_stats` reports the
 times.
 """
@@ -88,13 +92,21 @@ class BalanceOptions:
     friction : float
         Friction coefficient of the designed GRF (below the K-FTE's 1.3, to leave a margin).
     position_sd : float
-        Scale (m) of the corrections of the base position in the design cost.
+        Scale (m) of the corrections of the base position in the design cost (per 5 ms).
     angle_sd : float
-        Scale (rad) of the corrections of the base angles.
+        Scale (rad) of the corrections of the base angles (per 5 ms).
     smoothness : float
         Weight of the squared GRF change per 5 ms (body weights).
     horizontal : float
-        Weight of the squared horizontal GRF (body weights, per 5 ms).
+        Weight of the squared horizontal GRF (body weights, per 5 ms). At 100 the truth's
+        horizontal GRF is, relative to its vertical GRF, about what the shared force plates
+        measured (summed ``|Fx|`` over summed ``Fz``: 0.28 here, 0.31 on the plates).
+    balance : float
+        Weight of the squared base rows of the linearised dynamics (body weights, per 5 ms): a
+        penalty, so that a round whose steps are capped can still be solved.
+    step_position, step_angle : float
+        Largest change of a base position (m) and angle (rad) in one round: a trust region
+        for the linearisation.
     blend_fraction : float
         Fraction of every swing, after lift-off and before touchdown, over which the swing's
         joint angles are joined to the stance's.
@@ -103,12 +115,15 @@ class BalanceOptions:
     """
 
     friction: float = 1.0
-    position_sd: float = 0.02
-    angle_sd: float = 0.1
-    smoothness: float = 30.0
-    horizontal: float = 10.0
+    position_sd: float = 0.01
+    angle_sd: float = 0.5
+    smoothness: float = 150.0
+    horizontal: float = 100.0
+    balance: float = 5e4
+    step_position: float = 0.005
+    step_angle: float = 0.03
     blend_fraction: float = 0.35
-    rounds: int = 3
+    rounds: int = 8
 
 
 @dataclass
@@ -419,74 +434,113 @@ def _base_terms(
     return (tau0, a, *sens)
 
 
-def _design_step(
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    q: np.ndarray,
-    stance: np.ndarray,
-    lateral_error: np.ndarray,
-    lateral_jacobian: np.ndarray,
-    fps: float,
-    options: BalanceOptions,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One balance QP: base corrections ``(M, 6)`` and GRF ``(M, n_feet, 3)`` (N).
+class _BalanceQP:
+    """The balance QP of one stride, built once and solved each round with new coefficients.
 
-    The six base rows of the dynamics, linearised about ``q`` (``M + 2`` rows, periodic over
-    rows ``1..M``), are balanced exactly. As the legs only pitch, a stance paw's sideways
-    position is set by the trunk: the linearised sideways displacement of every stance paw
-    (``lateral_jacobian (M, n_feet, 6)`` with respect to the base coordinates) must cancel
-    its error ``lateral_error (M, n_feet)`` (m). The cost keeps the corrections small and the
-    GRF smooth and mostly vertical.
+    Decision variables: base corrections ``d (6, M)`` and the GRF ``f (3 n_feet, M)`` (body
+    weights). The six base rows of the dynamics, linearised about the current coordinates
+    (rows ``1..M`` of a periodic stride), are penalised, and every correction is capped by
+    the trust region of :class:`BalanceOptions`. As the legs only pitch, a stance paw's
+    sideways position is set by the trunk: the linearised sideways displacement of every
+    stance paw must cancel its error. The cost keeps the corrections small and the GRF smooth
+    and mostly vertical; the GRF is zero off stance and inside a friction pyramid in stance.
     """
-    weight = params.total_mass * skeleton.gravity
-    tau0, a, m_acc, k_pos, c_vel = _base_terms(skeleton, params, q, fps)
-    m, n_feet = stance.shape
-    opti = ca.Opti()
-    d = opti.variable(6, m)
-    f = opti.variable(3 * n_feet, m)  # body weights
-    d_next = ca.horzcat(d[:, 1:], d[:, :1])
-    d_prev = ca.horzcat(d[:, -1:], d[:, :-1])
-    d_vel = (d_next - d_prev) * fps / 2
-    d_acc = (d_next - 2 * d + d_prev) * fps**2
-    pos, ang = options.position_sd, options.angle_sd
-    sd = np.array([pos, pos, pos, ang, ang, ang])
-    cost = ca.sumsqr(d / ca.repmat(ca.DM(sd), 1, m))
-    per_5ms = fps / 200.0
-    cost += options.smoothness * per_5ms**2 * ca.sumsqr(ca.horzcat(f[:, 1:], f[:, :1]) - f)
-    horizontal = [3 * j + c for j in range(n_feet) for c in (0, 1)]
-    cost += options.horizontal / per_5ms * ca.sumsqr(f[horizontal, :])
-    for k in range(m):
-        row = (
-            tau0[k]
-            + a[k] @ f[:, k] * weight
-            + m_acc[k] @ d_acc[:, k]
-            + k_pos[k] @ d[:, k]
-            + c_vel[k] @ d_vel[:, k]
-        )
-        opti.subject_to(row / weight == 0)
-    mu = options.friction
-    for j in range(n_feet):
-        on = np.flatnonzero(stance[:, j])
-        off = np.flatnonzero(~stance[:, j])
-        if off.size:
-            opti.subject_to(ca.vec(f[3 * j : 3 * j + 3, off.tolist()]) == 0)
-        if on.size:
-            fx, fy, fz = (f[3 * j + c, on.tolist()] for c in range(3))
-            opti.subject_to(ca.vec(fz) >= 0)
-            for g in (fx, fy):
-                opti.subject_to(ca.vec(mu * fz - g) >= 0)
-                opti.subject_to(ca.vec(mu * fz + g) >= 0)
-            for k in on:
-                opti.subject_to(
-                    ca.dot(ca.DM(lateral_jacobian[k, j]), d[:, int(k)]) + lateral_error[k, j] == 0
-                )
-    opti.minimize(cost)
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "tol": 1e-9})
-    sol = opti.solve()
-    corr = np.asarray(sol.value(d)).reshape(6, m).T
-    grf = np.asarray(sol.value(f)).reshape(3 * n_feet, m).T.reshape(m, n_feet, 3) * weight
-    grf[~stance] = 0.0  # exactly, rather than to the solver's tolerance
-    return corr, grf
+
+    def __init__(self, stance: np.ndarray, fps: float, options: BalanceOptions) -> None:
+        m, n_feet = stance.shape
+        n_f = 3 * n_feet
+        self.stance = stance
+        opti = ca.Opti()
+        d = opti.variable(6, m)
+        f = opti.variable(n_f, m)
+        # coefficients, one column per frame: base rows (N) at the current coordinates, their
+        # change per body weight of each GRF component (6 x n_f, column-major) and per base
+        # acceleration, coordinate and velocity (6 x 6 each); sideways paw errors (m) and
+        # their change per base coordinate (n_feet x 6, foot-major)
+        self.p_tau = opti.parameter(6, m)
+        self.p_a = opti.parameter(6 * n_f, m)
+        self.p_acc, self.p_pos, self.p_vel = (opti.parameter(36, m) for _ in range(3))
+        self.p_err = opti.parameter(n_feet, m)
+        self.p_lat = opti.parameter(6 * n_feet, m)
+        d_next = ca.horzcat(d[:, 1:], d[:, :1])
+        d_prev = ca.horzcat(d[:, -1:], d[:, :-1])
+        d_vel = (d_next - d_prev) * fps / 2
+        d_acc = (d_next - 2 * d + d_prev) * fps**2
+
+        def times(coef: ca.MX, x: ca.MX) -> ca.MX:
+            # per frame (column) the 6 x n matrix in ``coef`` (column-major) times x[:, k]
+            return sum(
+                coef[6 * i : 6 * i + 6, :] * ca.repmat(x[i, :], 6, 1) for i in range(x.shape[0])
+            )
+
+        rows = self.p_tau + times(self.p_a, f) + times(self.p_acc, d_acc)
+        rows += times(self.p_pos, d) + times(self.p_vel, d_vel)
+        pos, ang = options.position_sd, options.angle_sd
+        sd = ca.repmat(ca.DM([pos, pos, pos, ang, ang, ang]), 1, m)
+        step = ca.repmat(ca.DM([options.step_position] * 3 + [options.step_angle] * 3), 1, m)
+        opti.subject_to(opti.bounded(-step, d, step))
+        # every term is a sum over samples per 5 ms, so that the design does not depend on the rate
+        per_5ms = fps / 200.0
+        horizontal = [3 * j + c for j in range(n_feet) for c in (0, 1)]
+        cost = ca.sumsqr(d / sd) / per_5ms
+        cost += options.smoothness * per_5ms * ca.sumsqr(ca.horzcat(f[:, 1:], f[:, :1]) - f)
+        cost += options.horizontal / per_5ms * ca.sumsqr(f[horizontal, :])
+        cost += options.balance / per_5ms * ca.sumsqr(rows)
+        mu = options.friction
+        for j in range(n_feet):
+            on = np.flatnonzero(stance[:, j]).tolist()
+            off = np.flatnonzero(~stance[:, j]).tolist()
+            if off:
+                opti.subject_to(ca.vec(f[3 * j : 3 * j + 3, off]) == 0)
+            if on:
+                fx, fy, fz = (f[3 * j + c, on] for c in range(3))
+                opti.subject_to(ca.vec(fz) >= 0)
+                for g in (fx, fy):
+                    opti.subject_to(ca.vec(mu * fz - g) >= 0)
+                    opti.subject_to(ca.vec(mu * fz + g) >= 0)
+                moved = ca.sum1(self.p_lat[6 * j : 6 * j + 6, :] * d)
+                opti.subject_to(ca.vec(moved[:, on] + self.p_err[j, on]) == 0)
+        opti.minimize(cost)
+        qp = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes"}
+        ipopt = {"print_level": 0, "sb": "yes", "tol": 1e-9, **qp}
+        opti.solver("ipopt", {"print_time": False}, ipopt)
+        self.opti, self.d, self.f = opti, d, f
+
+    def solve(
+        self,
+        skeleton: Skeleton,
+        params: SegmentParameters,
+        q: np.ndarray,
+        lateral_error: np.ndarray,
+        lateral_jacobian: np.ndarray,
+        fps: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Base corrections ``(M, 6)`` and GRF ``(M, n_feet, 3)`` (N) about coordinates ``q``.
+
+        ``q`` is ``(M + 2, n_dof)`` (rows 0 and ``M + 1`` wrap the stride);
+        ``lateral_error (M, n_feet)`` (m) and ``lateral_jacobian (M, n_feet, 6)`` are the
+        stance paws' sideways errors and their change per base coordinate.
+        """
+        weight = params.total_mass * skeleton.gravity
+        tau0, a, m_acc, k_pos, c_vel = _base_terms(skeleton, params, q, fps)
+        m, n_feet = self.stance.shape
+
+        def columns(x: np.ndarray) -> np.ndarray:  # (M, r, c) -> (r c, M), column-major
+            return x.transpose(0, 2, 1).reshape(m, -1).T
+
+        opti = self.opti
+        opti.set_value(self.p_tau, tau0.T / weight)
+        opti.set_value(self.p_a, columns(a))  # per body weight of force: weight / weight
+        for par, coef in ((self.p_acc, m_acc), (self.p_pos, k_pos), (self.p_vel, c_vel)):
+            opti.set_value(par, columns(coef / weight))
+        opti.set_value(self.p_err, lateral_error.T)
+        opti.set_value(self.p_lat, lateral_jacobian.reshape(m, -1).T)
+        sol = opti.solve()
+        corr = np.asarray(sol.value(self.d)).reshape(6, m).T
+        f = np.asarray(sol.value(self.f)).reshape(3 * n_feet, m)
+        grf = f.T.reshape(m, n_feet, 3) * weight
+        grf[~self.stance] = 0.0  # exactly, rather than to the solver's tolerance
+        return corr, grf
 
 
 def _wrap(q: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -514,9 +568,10 @@ def balanced_gallop(
 
     Starts from :func:`~wildmotion.synthetic.gallop_trajectory` sampled over exactly one
     stride (its stance paws, exactly on the ground, give the stance schedule), then
-    alternates the balance QP (corrections of the six base coordinates and smooth GRF of the
-    stance paws within a friction pyramid, zeroing the linearised base rows of the equations
-    of motion while the stance paws keep their sideways positions) and leg inverse
+    alternates the balance QP (:class:`_BalanceQP`: capped corrections of the six base
+    coordinates and smooth GRF of the stance paws within a friction pyramid, balancing the
+    linearised base rows of the equations of motion while the stance paws keep their sideways
+    positions) and leg inverse
     kinematics that keep the stance paws on their footholds; the swing angles are those of
     the kinematic gallop, joined to the stance angles by polynomials that match angle and
     velocity at lift-off and touchdown (no impact). The GRF of a last QP go with the final
@@ -567,11 +622,13 @@ def balanced_gallop(
     swing = q[1:-1].copy()
     left = np.array([-np.sin(heading), np.cos(heading), 0.0])
 
+    qp = _BalanceQP(stance, fps, options)
+
     def design() -> tuple[np.ndarray, np.ndarray]:
         now, jac = _paw_states(paw_fn, q[1:-1], params)
         error = (now[..., :3] - y[..., :3]) @ left
         lateral = np.einsum("i,nfid->nfd", left, jac[:, :, :3, :6])
-        return _design_step(skeleton, params, q, stance, error, lateral, fps, options)
+        return qp.solve(skeleton, params, q, error, lateral, fps)
 
     for k in range(options.rounds + 1):
         if k > 0:
