@@ -21,8 +21,9 @@ It does not: it moves as far from the reference as our own fits are, so the refe
 positions are not reproducible from the shared inputs to better than that. (The reference's
 other documented differences, its logistic-blended loss on u and v separately and its prior
 on absolute rather than joint angles, were checked in scratch scripts and move the floor by
-less than 0.5 mm on the mean: 22.4-22.7 mm, shiraz 0907 37-40 mm.) The median reprojection residual (px, detections of likelihood
-> 0.5) of each solution is printed beside the reference's own.
+less than 0.5 mm on the mean: 22.4-22.7 mm, shiraz 0907 37-40 mm.) The median reprojection
+residual (px, detections of likelihood > 0.5) of each solution is printed beside the
+reference's own.
 """
 
 from __future__ import annotations
