@@ -262,7 +262,28 @@ def test_evaluate_reprojection_only() -> None:
     assert report.mpe_mm is None and report.pck is None
     d = report.to_dict()
     assert d["position"] is None and d["pck"] is None and d["grf"] is None
+    assert d["grf_prior_bound"] is None
     assert d["reprojection"]["cam1"]["n"] == 8
+
+
+def test_evaluate_reports_the_sinusoidal_prior_band_edges() -> None:
+    from io import StringIO
+
+    from rich.console import Console
+
+    est = make_estimate()
+    est.attrs["grf_prior_bound_frames"] = {
+        "HFL": {"floor": 9, "ceiling": 0, "stance": 9},
+        "HBL": {"floor": 0, "ceiling": 8, "stance": 10},
+    }
+    report = evaluate_estimate(est)
+    table = report.grf_prior_bound
+    assert list(table.index) == ["HFL", "HBL"] and table.index.name == "foot"
+    assert table.loc["HFL"].tolist() == [9, 9, 0] and table.loc["HBL"].tolist() == [10, 0, 8]
+    assert report.to_dict()["grf_prior_bound"]["HBL"] == {"stance": 10, "floor": 0, "ceiling": 8}
+    out = StringIO()
+    report.render(Console(file=out, width=120))
+    assert "prior band's edge" in out.getvalue()
 
 
 def test_evaluate_with_reference() -> None:

@@ -540,6 +540,11 @@ class EvaluationReport:
     grf : pandas.DataFrame or None
         :func:`grf_errors` of the estimate's ``grf`` against the force plates: index ``foot``
         (each foot, then ``"all"``), columns :data:`GRF_COLUMNS` (N, N s, %).
+    grf_prior_bound : pandas.DataFrame or None
+        Sinusoidal K-FTE only (estimate attr ``grf_prior_bound_frames``): index ``foot``,
+        columns ``stance``, ``floor`` and ``ceiling``, the stance frames and how many of them
+        have the vertical GRF on the floor or ceiling of the prior's band (there the force
+        came from the prior, not from the motion).
     """
 
     trial: str
@@ -557,6 +562,7 @@ class EvaluationReport:
     pck_images: int | None = None
     pck_per_keypoint: pd.DataFrame | None = None
     grf: pd.DataFrame | None = None
+    grf_prior_bound: pd.DataFrame | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible dict (NaN becomes None).
@@ -568,7 +574,8 @@ class EvaluationReport:
             ``reprojection`` (``{view: {n, mean, median, p90}}``), ``position`` (None or
             ``{reference_method, n_frames, mpe_mm, mpjpe_mm, per_keypoint: {keypoint: {...}}}``),
             ``pck`` (None or ``{fraction, count, n_images, per_keypoint: {keypoint: {n,
-            fraction}}}``) and ``grf`` (None or ``{row: {column: value}}``).
+            fraction}}}``), ``grf`` and ``grf_prior_bound`` (None or
+            ``{row: {column: value}}``).
         """
         out: dict[str, Any] = {
             "trial": self.trial,
@@ -579,6 +586,9 @@ class EvaluationReport:
             "position": None,
             "pck": None,
             "grf": None if self.grf is None else _table_to_dict(self.grf),
+            "grf_prior_bound": None
+            if self.grf_prior_bound is None
+            else _table_to_dict(self.grf_prior_bound),
         }
         if self.mpe_mm is not None:
             out["position"] = {
@@ -642,6 +652,15 @@ class EvaluationReport:
             )
         if self.grf is not None:
             _render_grf(self.grf, console)
+        if self.grf_prior_bound is not None:
+            table = Table(title="Stance frames with the vertical GRF on the prior band's edge")
+            for col in ("foot", "stance", "floor", "ceiling"):
+                table.add_column(col, justify="left" if col == "foot" else "right")
+            for foot, row in self.grf_prior_bound.iterrows():
+                table.add_row(
+                    str(foot), *(str(int(row[c])) for c in ("stance", "floor", "ceiling"))
+                )
+            console.print(table)
 
 
 #: Tables printed by :meth:`EvaluationReport.render` for :func:`grf_errors`: title and
@@ -782,6 +801,8 @@ def evaluate_estimate(
       :func:`grf_errors` on the frames and feet both share (:func:`align_grf`), with the frame
       rate from the estimate's attr ``fps`` (else its ``time`` coordinate, else that of the
       force plates).
+    - Where the estimate has the attr ``grf_prior_bound_frames`` (sinusoidal K-FTE): its
+      counts per foot as ``grf_prior_bound``.
 
     Parameters
     ----------
@@ -876,6 +897,11 @@ def evaluate_estimate(
             _frame_rate(estimate, force_plates),
             feet=[str(f) for f in est_grf["foot"].values],
         )
+    bound = estimate.attrs.get("grf_prior_bound_frames")
+    if isinstance(bound, dict) and bound:
+        report.grf_prior_bound = pd.DataFrame.from_dict(bound, orient="index")[
+            ["stance", "floor", "ceiling"]
+        ].rename_axis("foot")
     return report
 
 
