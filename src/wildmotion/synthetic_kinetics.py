@@ -453,10 +453,11 @@ class _BalanceQP:
         opti = ca.Opti()
         d = opti.variable(6, m)
         f = opti.variable(n_f, m)
-        # coefficients, one column per frame: base rows (N) at the current coordinates, their
-        # change per body weight of each GRF component (6 x n_f, column-major) and per base
-        # acceleration, coordinate and velocity (6 x 6 each); sideways paw errors (m) and
-        # their change per base coordinate (n_feet x 6, foot-major)
+        # coefficients, one column per frame, all in body weights: the base rows at the
+        # current coordinates, their change per body weight of each GRF component (6 x n_f,
+        # column-major) and per base acceleration, coordinate and velocity (6 x 6 each); and
+        # the sideways paw errors (m) and their change per base coordinate (n_feet x 6,
+        # foot-major)
         self.p_tau = opti.parameter(6, m)
         self.p_a = opti.parameter(6 * n_f, m)
         self.p_acc, self.p_pos, self.p_vel = (opti.parameter(36, m) for _ in range(3))

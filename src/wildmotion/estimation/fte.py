@@ -412,12 +412,10 @@ def _inverse_kinematics(
 ) -> tuple[np.ndarray, SolveStats]:
     """Coordinates fitted to triangulated points ``(N, M, 3)``, from ``q0``, under the priors."""
     n_frames = points.shape[0]
-    key = ("ik", skeleton.name, n_frames, options.loss_thresholds, options.max_iter, options.tol)
-    key += (verbose,)
-    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
-    ik = cached_solver(
-        key, skeleton, lambda: _ik_solver(skeleton, n_frames, options.loss_thresholds, ipopt)
-    )
+    thresholds, max_iter, tol = options.loss_thresholds, options.max_iter, options.tol
+    key = ("ik", skeleton.name, n_frames, thresholds, max_iter, tol, verbose)
+    ipopt = ipopt_options(max_iter, tol, verbose)
+    ik = cached_solver(key, skeleton, lambda: _ik_solver(skeleton, n_frames, thresholds, ipopt))
     finite = np.isfinite(points).all(axis=-1)
     target = np.where(finite[..., None], points, 0.0)
     w_ik = np.where(finite, 1.0 / options.ik_sigma_m, 0.0)
