@@ -314,7 +314,7 @@ def demo(
         bool,
         typer.Option(
             help="Also simulate a gallop with true joint torques and GRF and check both K-FTE "
-            "methods against it (about 50 s more)."
+            "methods against it (about 1 min more)."
         ),
     ] = True,
     sim_fps: Annotated[

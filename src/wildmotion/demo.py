@@ -135,7 +135,7 @@ def run_kinetic_demo(
         Random seed of the gallop, rig and detection noise.
     sim_fps : float
         Rate (Hz) of the predictive simulation that makes the truth (a multiple of the
-        200 Hz cameras; 1000 Hz takes about 50 s, 200 Hz about 10 s).
+        200 Hz cameras; 1000 Hz takes about 40 s, 200 Hz about 10 s).
     step : callable, optional
         Called with a short description as each stage starts (for progress display).
 

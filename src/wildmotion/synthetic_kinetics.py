@@ -34,7 +34,7 @@ and GRF:
    missing detections; :func:`wildmotion.io.trial_writer.write_kinetic_synthetic_trial`
    writes it as a trial folder with the kinetic truth in ``truth/kinetics.npz``.
 
-Nothing is cached on disk. A one-stride trial at 1 kHz takes about 50 s to generate on one
+Nothing is cached on disk. A one-stride trial at 1 kHz takes about 40 s to generate on one
 core (most of it the K-FTE solve); :attr:`KineticSyntheticTrial.sim_stats` reports the
 times.
 """
