@@ -223,6 +223,25 @@ def test_plot_joint_kinetics(kinetic: xr.Dataset) -> None:
     np.testing.assert_allclose(left.get_ydata(), expected)
 
 
+def test_plot_joint_kinetics_with_true_torques(kinetic: xr.Dataset) -> None:
+    truth = kinetic["torque"] * 1.5
+    fig = plot_joint_kinetics(kinetic, truth)
+    torque_ax = fig.axes[4]  # fore shoulder: the estimate and the truth of each limb
+    estimate, known = torque_ax.lines[0], torque_ax.lines[1]
+    assert known.get_linestyle() == "--"
+    np.testing.assert_allclose(known.get_ydata(), 1.5 * estimate.get_ydata())
+    assert "true torque" in [t.get_text() for t in fig.legends[0].get_texts()]
+    assert not any(line.get_linestyle() == "--" for line in fig.axes[0].lines)  # angles: none
+
+
+def test_write_report_with_synthetic_truth(tmp_path: Path, kinetic: xr.Dataset) -> None:
+    truth = xr.Dataset({"grf": kinetic["grf"] * 0.9, "torque": kinetic["torque"]})
+    paths = write_report(kinetic, tmp_path, formats=("png",), truth=truth)
+    assert {p.name for p in paths} >= {"grf.png", "vertical_grf_bw.png", "joint_kinetics.png"}
+    fig = plot_grf(kinetic, truth["grf"], "synthetic truth")
+    assert "synthetic truth" in [t.get_text() for t in fig.legends[0].get_texts()]
+
+
 def test_plot_joint_kinetics_kinematic(kinematic: xr.Dataset) -> None:
     fig = plot_joint_kinetics(kinematic)
     assert len(fig.axes) == 4  # angles only
@@ -445,3 +464,29 @@ def test_report_command_draws_the_fitted_trials_force_plates(
     (trial / "force_plates" / "grf.csv").write_text("time\n0.1\n")
     result = CliRunner().invoke(app, command)
     assert result.exit_code == 1 and "grf.csv" in result.output
+
+
+def test_report_command_draws_a_synthetic_trials_truth(tmp_path: Path, kinetic: xr.Dataset) -> None:
+    from typer.testing import CliRunner
+
+    from wildmotion.cli import app
+    from wildmotion.io.estimate import write_estimate
+
+    trial = tmp_path / "trial"
+    (trial / "truth").mkdir(parents=True)
+    np.savez(
+        trial / "truth" / "kinetics.npz",
+        grf_N=kinetic["grf"].transpose("frame", "foot", "space").to_numpy(),
+        torque_Nm=kinetic["torque"].transpose("frame", "joint").to_numpy(),
+        joint_names=np.array([str(j) for j in kinetic["joint"].values]),
+        foot_names=np.array([str(f) for f in kinetic["foot"].values]),
+        frames=kinetic["frame"].to_numpy(),
+        body_weight_N=np.float64(BODY_WEIGHT),
+        sim_fps=np.float64(1000.0),
+    )
+    write_estimate(kinetic.assign_attrs(trial_path=str(trial)), tmp_path / "estimate.nc")
+    command = ["report", str(tmp_path / "estimate.nc"), "--out", str(tmp_path / "figures")]
+    result = CliRunner().invoke(app, command)
+    assert result.exit_code == 0, result.output
+    assert "kinetic truth" in result.output
+    assert (tmp_path / "figures" / "joint_kinetics.png").is_file()

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wildmotion.io.trial_writer import write_kinetic_synthetic_trial
+from wildmotion.io.trial_writer import read_kinetic_truth, write_kinetic_synthetic_trial
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.skeleton.spec import load_skeleton
@@ -220,6 +220,14 @@ def test_write_and_load_kinetic_trial(skeleton, coarse, tmp_path: Path):
         stats = dict(zip(kin["stat_names"], kin["stat_values"], strict=True))
         assert stats["residual_max_bw"] == coarse.sim_stats["residual_max_bw"]
     assert (folder / "truth" / "truth.npz").is_file()
+    truth = read_kinetic_truth(folder)
+    np.testing.assert_array_equal(truth["grf"].to_numpy(), coarse.grf_true)
+    np.testing.assert_array_equal(truth["torque"].sel(joint=coarse.joint_names), coarse.torque_true)
+    assert list(truth["foot"].values) == coarse.foot_names
+    np.testing.assert_array_equal(truth["frame"], coarse.frames)
+    assert truth.attrs["body_weight_N"] == pytest.approx(coarse.body_weight_N)
+    with pytest.raises(FileNotFoundError, match="no kinetic truth"):
+        read_kinetic_truth(tmp_path)
 
 
 def test_joint_groups_are_model_joints(skeleton):

@@ -394,6 +394,8 @@ def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:
     console.print(table)
     paths = ", ".join(str(p) for p in kin.estimate_paths.values())
     console.print(f"kinetic trial folder: {bold(kin.trial_folder)}, estimates: {bold(paths)}")
+    figures = ", ".join(str(p) for p in kin.report_dirs.values())
+    console.print(f"figures against the truth (GRF, joint torques): {bold(figures)}")
 
 
 @app.command()
@@ -404,7 +406,8 @@ def report(
         Path | None,
         typer.Option(
             help="Force-plate table to draw with the estimated GRF (grf.csv). Default: the "
-            "fitted trial's force_plates/grf.csv, where it has one."
+            "fitted trial's force_plates/grf.csv, where it has one; for a synthetic trial its "
+            "true GRF and torques (truth/kinetics.npz)."
         ),
     ] = None,
     frame: Annotated[
@@ -413,27 +416,32 @@ def report(
 ) -> None:
     """Draw the figures of an estimate as PNG and PDF.
 
-    GRF per foot (with the force plates), total vertical GRF / body weight, joint angles and
-    torques over stance, skeleton reprojection and reprojection errors per camera.
+    GRF per foot (with the force plates, or a synthetic trial's truth), total vertical GRF /
+    body weight, joint angles and torques over stance, skeleton reprojection and reprojection
+    errors per camera.
     """
     from wildmotion.io.estimate import read_estimate
+    from wildmotion.io.trial_writer import KINETIC_TRUTH_FILE, read_kinetic_truth
     from wildmotion.plots import write_report
     from wildmotion.trial import FORCE_PLATE_FILE
 
     try:
         ds = read_estimate(estimate)
-        plates = None
-        if force_plates is None and "grf" in ds and "trial_path" in ds.attrs:
-            trial_plates = Path(ds.attrs["trial_path"]) / FORCE_PLATE_FILE
-            if trial_plates.is_file():
-                force_plates = trial_plates
-                console.print(f"force plates: {bold(trial_plates)} (the fitted trial's)")
+        plates = truth = None
+        trial_path = Path(ds.attrs["trial_path"]) if "trial_path" in ds.attrs else None
+        if force_plates is None and "grf" in ds and trial_path is not None:
+            if (trial_path / FORCE_PLATE_FILE).is_file():
+                force_plates = trial_path / FORCE_PLATE_FILE
+                console.print(f"force plates: {bold(force_plates)} (the fitted trial's)")
+            elif (trial_path / KINETIC_TRUTH_FILE).is_file():
+                truth = read_kinetic_truth(trial_path)
+                console.print(f"kinetic truth: {bold(trial_path / KINETIC_TRUTH_FILE)}")
         if force_plates is not None:
             from wildmotion.io.forceplates import load_force_plates
 
             plates = load_force_plates(force_plates)
         with console.status("drawing figures", spinner="dots"):
-            paths = write_report(ds, out, force_plates=plates, frame=frame)
+            paths = write_report(ds, out, force_plates=plates, frame=frame, truth=truth)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:

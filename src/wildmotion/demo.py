@@ -15,8 +15,13 @@ import xarray as xr
 
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate
 from wildmotion.io.estimate import read_reference_npz, write_estimate
-from wildmotion.io.trial_writer import write_kinetic_synthetic_trial, write_synthetic_trial
+from wildmotion.io.trial_writer import (
+    read_kinetic_truth,
+    write_kinetic_synthetic_trial,
+    write_synthetic_trial,
+)
 from wildmotion.pipeline import fit_trial
+from wildmotion.plots import write_report
 from wildmotion.skeleton.spec import load_skeleton
 from wildmotion.synthetic import make_synthetic_trial
 from wildmotion.synthetic_kinetics import (
@@ -106,6 +111,9 @@ class KineticDemoResult:
         The synthetic trial, with its kinetic truth in ``truth/kinetics.npz``.
     estimate_paths : dict of str to pathlib.Path
         ``estimate.nc`` of each method.
+    report_dirs : dict of str to pathlib.Path
+        Figures (PNG) of each method's estimate against the truth
+        (:func:`wildmotion.plots.write_report`).
     errors : dict of str to dict
         Errors of each method against the truth (see
         :func:`wildmotion.synthetic_kinetics.kinetic_errors`).
@@ -115,6 +123,7 @@ class KineticDemoResult:
 
     trial_folder: Path
     estimate_paths: dict[str, Path]
+    report_dirs: dict[str, Path]
     errors: dict[str, dict[str, float]]
     timings: dict[str, float]
 
@@ -153,7 +162,9 @@ def run_kinetic_demo(
     folder = write_kinetic_synthetic_trial(synthetic, Path(out) / "kinetic_trial")
     timings["generate_s"] = time.perf_counter() - t0
     trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+    truth = read_kinetic_truth(folder)
     paths: dict[str, Path] = {}
+    reports: dict[str, Path] = {}
     errors: dict[str, dict[str, float]] = {}
     for method in KINETIC_METHODS:
         step(f"fitting {method} (FTE, then K-FTE)")
@@ -163,4 +174,7 @@ def run_kinetic_demo(
         paths[method] = Path(out) / f"estimate_{method}.nc"
         write_estimate(estimate, paths[method])
         errors[method] = kinetic_errors(estimate, synthetic)
-    return KineticDemoResult(folder, paths, errors, timings)
+        step(f"drawing the figures of {method} against the truth")
+        reports[method] = Path(out) / f"report_{method}"
+        write_report(estimate, reports[method], formats=("png",), truth=truth)
+    return KineticDemoResult(folder, paths, reports, errors, timings)

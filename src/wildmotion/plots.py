@@ -235,7 +235,9 @@ def _component(force: xr.DataArray, comp: str, heading: Sequence[float] | None) 
     return hx * fx + hy * np.where(np.isfinite(fy), fy, 0.0)
 
 
-def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure:
+def plot_grf(
+    ds: xr.Dataset, force_plates: xr.DataArray | None = None, reference_label: str = "force plate"
+) -> Figure:
     """Estimated ground reaction forces per foot, with force plates and prior where known.
 
     One panel per foot (fore left / fore right on top, hind left / hind right below) shows the
@@ -252,7 +254,10 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
         foot)``, ``grf_prior(frame, foot, space)`` and the attribute ``body_weight_N``.
     force_plates : xarray.DataArray, optional
         Measured forces ``(frame, foot, space)`` in N (see
-        :func:`wildmotion.io.forceplates.load_force_plates`), matched by frame and foot name.
+        :func:`wildmotion.io.forceplates.load_force_plates`), matched by frame and foot name;
+        or another reference, such as a synthetic trial's true GRF.
+    reference_label : str, optional
+        Legend entry of ``force_plates``.
 
     Returns
     -------
@@ -324,7 +329,7 @@ def plot_grf(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure
         Line2D([], [], color="0.2", lw=1.9, label=f"estimate ({ds.attrs.get('method', 'model')})"),
     ]
     if has_plates:
-        handles.append(Line2D([], [], color="0.2", lw=1.4, ls="--", label="force plate"))
+        handles.append(Line2D([], [], color="0.2", lw=1.4, ls="--", label=reference_label))
     if has_prior:
         handles.append(Line2D([], [], color="0.2", lw=1.4, ls=":", label="prior profile"))
     if shaded:
@@ -339,7 +344,9 @@ def _total_vertical(forces: xr.DataArray) -> np.ndarray:
     return forces.sel(space="z").sum("foot", skipna=False).transpose("frame").to_numpy()
 
 
-def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = None) -> Figure:
+def plot_vertical_grf_bw(
+    ds: xr.Dataset, force_plates: xr.DataArray | None = None, reference_label: str = "force plates"
+) -> Figure:
     """Total vertical ground reaction force, in body weights, estimate against force plates.
 
     The vertical force summed over the feet is divided by the body weight (a frame where any
@@ -353,7 +360,10 @@ def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = Non
         A kinetic estimate with ``grf(frame, foot, space)`` in N and the attribute
         ``body_weight_N`` (or ``body_mass_kg``); optionally ``grf_prior`` and ``contact``.
     force_plates : xarray.DataArray, optional
-        Measured forces ``(frame, foot, space)`` in N.
+        Measured forces ``(frame, foot, space)`` in N (or another reference, such as a
+        synthetic trial's true GRF).
+    reference_label : str, optional
+        Legend entry of ``force_plates``.
 
     Returns
     -------
@@ -401,7 +411,7 @@ def plot_vertical_grf_bw(ds: xr.Dataset, force_plates: xr.DataArray | None = Non
                 color="k",
                 lw=1.5,
                 ls="--",
-                label="force plates",
+                label=reference_label,
             )
     ax.axhline(1.0, color="0.35", lw=1.0, ls="-.", label="1 body weight")
     ax.axhline(0.0, color="0.6", lw=0.6)
@@ -438,7 +448,7 @@ def _stance_percent(ds: xr.Dataset, foot: str) -> tuple[np.ndarray, np.ndarray] 
     return idx, 100.0 * (idx - a) / max(b - a, 1)
 
 
-def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
+def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = None) -> Figure:
     """Joint angles and torques of the fore and hind limbs over stance, left against right.
 
     Columns: fore shoulder, fore ankle, hind hip and hind ankle (pitch joints); rows: joint
@@ -452,6 +462,9 @@ def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
     ds : xarray.Dataset
         An estimate with ``joint_angle(frame, joint)`` in rad; optionally ``torque(frame,
         joint)`` in N m and ``contact(frame, foot)``.
+    torque_reference : xarray.DataArray, optional
+        Known torques ``(frame, joint)`` in N m (a synthetic trial's truth), drawn dashed
+        over the estimate's on the frames both have.
 
     Returns
     -------
@@ -472,6 +485,9 @@ def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
     use_stance = "contact" in ds.variables
     tx = _TimeAxis(ds)
     time_x = tx(ds["frame"].to_numpy())
+    reference = None
+    if torque_reference is not None and "torque" in ds.data_vars:
+        reference = torque_reference.transpose("frame", "joint")
 
     ncols = len(KINETICS_COLUMNS)
     fig = Figure(figsize=(3.1 * ncols, 2.7 * len(rows) + 1.0), layout="constrained")
@@ -496,6 +512,9 @@ def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
             for row, (var, _label, convert) in enumerate(rows):
                 y = convert(ds[var].sel(joint=joint).transpose("frame").to_numpy()[idx])
                 axes[row, col].plot(x, y, color=colour, lw=1.8, marker="." if len(x) < 25 else None)
+                if var == "torque" and reference is not None and joint in reference["joint"].values:
+                    known = reference.sel(joint=joint).reindex(frame=ds["frame"].values[idx])
+                    axes[row, col].plot(x, known.to_numpy(), color=colour, lw=1.3, ls="--")
         for row, (var, label, _convert) in enumerate(rows):
             ax = axes[row, col]
             ax.set_ylabel(label)
@@ -521,7 +540,9 @@ def plot_joint_kinetics(ds: xr.Dataset) -> Figure:
         Line2D([], [], color=_LEFT_COLOUR, lw=2, label="left limb"),
         Line2D([], [], color=_RIGHT_COLOUR, lw=2, label="right limb"),
     ]
-    fig.legend(handles=handles, loc="outside lower center", ncols=2)
+    if reference is not None:
+        handles.append(Line2D([], [], color="0.2", lw=1.3, ls="--", label="true torque"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles))
     what = "Joint angles and torques" if len(rows) == 2 else "Joint angles"
     span = "over the first stance of each foot" if use_stance else "over the trial"
     fig.suptitle(f"{what} {span}: {_describe(ds)}")
@@ -908,6 +929,7 @@ def write_report(
     force_plates: xr.DataArray | None = None,
     frame: int | None = None,
     formats: Sequence[str] = ("png", "pdf"),
+    truth: xr.Dataset | None = None,
 ) -> list[Path]:
     """Write every figure that applies to an estimate.
 
@@ -927,6 +949,10 @@ def write_report(
         Camera-1 frame of the reprojection figure; default the middle frame.
     formats : sequence of str
         File formats (extensions) understood by matplotlib, e.g. ``"png"``, ``"pdf"``, ``"svg"``.
+    truth : xarray.Dataset, optional
+        A synthetic trial's kinetic truth (``grf`` and ``torque``, see
+        :func:`wildmotion.io.trial_writer.read_kinetic_truth`): its GRF is drawn in place of
+        force plates (when none are given) and its torques with the estimated ones.
 
     Returns
     -------
@@ -937,12 +963,16 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     fmts = [str(f).lower().lstrip(".") for f in formats]
     figures: list[tuple[str, Callable[[], Figure]]] = []
+    forces, labels = force_plates, ("force plate", "force plates")
+    if forces is None and truth is not None:
+        forces, labels = truth["grf"], ("synthetic truth", "synthetic truth")
     if "grf" in ds.data_vars:
-        figures.append(("grf", lambda: plot_grf(ds, force_plates)))
+        figures.append(("grf", lambda: plot_grf(ds, forces, labels[0])))
         if _body_weight(ds) is not None:
-            figures.append(("vertical_grf_bw", lambda: plot_vertical_grf_bw(ds, force_plates)))
+            figures.append(("vertical_grf_bw", lambda: plot_vertical_grf_bw(ds, forces, labels[1])))
     if "joint_angle" in ds.data_vars:
-        figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds)))
+        torque = None if truth is None else truth["torque"]
+        figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds, torque)))
     if "cameras" in ds.attrs and all(v in ds.data_vars for v in ("detection", "likelihood")):
         chosen = _resolve_frame(ds, frame)
         figures.append((f"reprojection_frame{chosen}", lambda: plot_reprojection(ds, chosen)))

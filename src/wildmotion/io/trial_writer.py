@@ -7,6 +7,7 @@ A trial folder written by :func:`write_synthetic_trial` has the layout that
     pose_2d/<cam>DLC_synthetic.csv   DeepLabCut CSV, one per camera
     calibration/calibration.toml     Anipose calibration
     truth/truth.npz                  ground truth, in the layout of ``reference/*.npz``
+    truth/kinetics.npz               kinetic truth (:func:`write_kinetic_synthetic_trial`)
 """
 
 from __future__ import annotations
@@ -18,12 +19,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import xarray as xr
 
 from wildmotion.io.calibration import write_anipose_toml
 from wildmotion.synthetic import SyntheticTrial
 
 if TYPE_CHECKING:
     from wildmotion.synthetic_kinetics import KineticSyntheticTrial
+
+#: Kinetic truth of a synthetic trial, relative to its folder.
+KINETIC_TRUTH_FILE = Path("truth") / "kinetics.npz"
 
 #: Body parts in the output order of the cheetah DeepLabCut network of the shared data.
 DLC_BODYPARTS = (
@@ -269,7 +274,7 @@ def write_kinetic_synthetic_trial(trial: KineticSyntheticTrial, folder: Path) ->
     meta_path.write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
     names = sorted(trial.sim_stats)
     np.savez(
-        folder / "truth" / "kinetics.npz",
+        folder / KINETIC_TRUTH_FILE,
         grf_N=np.asarray(trial.grf_true, dtype=float),
         torque_Nm=np.asarray(trial.torque_true, dtype=float),
         joint_names=np.array(list(trial.joint_names)),
@@ -281,3 +286,45 @@ def write_kinetic_synthetic_trial(trial: KineticSyntheticTrial, folder: Path) ->
         stat_values=np.array([float(trial.sim_stats[k]) for k in names]),
     )
     return folder
+
+
+def read_kinetic_truth(folder: Path | str) -> xr.Dataset:
+    """Read the kinetic truth of a synthetic trial (:data:`KINETIC_TRUTH_FILE`).
+
+    Parameters
+    ----------
+    folder : pathlib.Path or str
+        The trial folder (written by :func:`write_kinetic_synthetic_trial`).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``grf(frame, foot, space)`` in N and ``torque(frame, joint)`` in N m, ``frame`` the
+        camera-1 frame; attrs ``body_weight_N`` and ``sim_fps``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder has no kinetic truth.
+    """
+    path = Path(folder) / KINETIC_TRUTH_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"no kinetic truth: {path} does not exist")
+    with np.load(path) as npz:
+        frame = npz["frames"].astype(np.int64)
+        return xr.Dataset(
+            {
+                "grf": (("frame", "foot", "space"), npz["grf_N"], {"units": "N"}),
+                "torque": (("frame", "joint"), npz["torque_Nm"], {"units": "N m"}),
+            },
+            coords={
+                "frame": frame,
+                "foot": [str(f) for f in npz["foot_names"]],
+                "space": ["x", "y", "z"],
+                "joint": [str(j) for j in npz["joint_names"]],
+            },
+            attrs={
+                "body_weight_N": float(npz["body_weight_N"]),
+                "sim_fps": float(npz["sim_fps"]),
+            },
+        )
