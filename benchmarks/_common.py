@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 from typing import Any
@@ -9,6 +10,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 from rich.console import Console
+
+from wildmotion.evaluation import reprojection_stats
 
 #: The shared cheetah trials, beside the repository (``../shared/data/cheetah``).
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "cheetah"
@@ -23,12 +26,27 @@ def shared_trials(data: Path, console: Console) -> list[dict[str, Any]] | None:
     return json.loads(index.read_text())["trials"]
 
 
+def benchmark_parser(doc: str) -> argparse.ArgumentParser:
+    """Argument parser of a benchmark script (its docstring's first line), with ``--data``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared trials")
+    return parser
+
+
+def median_px(residual: np.ndarray, likelihood: np.ndarray) -> float:
+    """Median reprojection residual (px) over the detections of likelihood > 0.5.
+
+    ``residual (frame, view, keypoint, 2)``, ``likelihood (frame, view, keypoint)``; the
+    pooled median of :func:`wildmotion.evaluation.reprojection_stats`.
+    """
+    return float(reprojection_stats(residual, likelihood, 0.5).loc["all", "median"])
+
+
 def median_residuals(estimate: xr.Dataset, reference: Any) -> tuple[float, float]:
     """Median reprojection residual (px) of an estimate and of the reference FTE (its npz).
 
     Both over the same detections: those the estimate used (likelihood > 0.5).
     """
-    used = estimate["likelihood"].to_numpy() > 0.5
-    ours = np.linalg.norm(estimate["reprojection_residual"].to_numpy(), axis=-1)
-    theirs = np.linalg.norm(reference["residual_px"], axis=-1)
-    return float(np.median(ours[used])), float(np.median(theirs[used]))
+    likelihood = estimate["likelihood"].to_numpy()
+    ours = median_px(estimate["reprojection_residual"].to_numpy(), likelihood)
+    return ours, median_px(reference["residual_px"], likelihood)

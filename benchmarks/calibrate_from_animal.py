@@ -27,7 +27,6 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
@@ -35,7 +34,7 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import DEFAULT_DATA, shared_trials  # noqa: E402
+from _common import benchmark_parser, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
@@ -86,8 +85,7 @@ def fte_summary(trial: Trial, skeleton, rig, ref: np.lib.npyio.NpzFile) -> tuple
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--no-fte", dest="fte", action="store_false", help="skip the FTE columns")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()

@@ -21,14 +21,13 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from _common import DEFAULT_DATA, shared_trials  # noqa: E402
+from _common import benchmark_parser, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -55,8 +54,7 @@ def write_cut(source: Path, target: Path, at: str, frames: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--frames", type=int, default=6, help="frames cut at one end")
     parser.add_argument("--methods", default="kfte-sinusoidal,kfte-freeform")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")

@@ -24,14 +24,13 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 import json  # noqa: E402
 import shutil  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import DEFAULT_DATA, median_residuals, shared_trials  # noqa: E402
+from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -82,8 +81,7 @@ def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser = benchmark_parser(__doc__)
     parser.add_argument("--methods", default="fte")
     parser.add_argument("--warm", action="store_true", help="reuse solvers across trials")
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")

@@ -33,12 +33,10 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import argparse  # noqa: E402
 from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import DEFAULT_DATA, shared_trials  # noqa: E402
+from _common import benchmark_parser, median_px, shared_trials  # noqa: E402
 from fte_settings import variants  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
@@ -55,10 +53,8 @@ SOLVES = ("shipped", "shipped, from ref", "ref settings, from ref")
 
 def median_residual(trial: Trial, positions: np.ndarray) -> float:
     """Median reprojection residual (px) of marker positions, detections of likelihood > 0.5."""
-    uv = np.moveaxis(trial.rig.project(positions), 0, 1)
-    residual = np.linalg.norm(uv - trial.keypoints.to_numpy(), axis=-1)
-    used = (trial.likelihood.to_numpy() > 0.5) & np.isfinite(residual)
-    return float(np.median(residual[used]))
+    residual = np.moveaxis(trial.rig.project(positions), 0, 1) - trial.keypoints.to_numpy()
+    return median_px(residual, trial.likelihood.to_numpy())
 
 
 def solve(
@@ -71,8 +67,7 @@ def solve(
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    parser = benchmark_parser(__doc__)
     args = parser.parse_args()
     console = Console(width=160)
     entries = shared_trials(args.data, console)

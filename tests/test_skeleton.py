@@ -14,8 +14,8 @@ import yaml
 from wildmotion.errors import ModelError
 from wildmotion.skeleton.kinematics import (
     coordinates_from_euler_angles,
-    euler_zyx_matrix,
     foot_positions,
+    link_rotations_from_euler_angles,
     marker_positions,
     marker_positions_from_rotations,
 )
@@ -148,18 +148,6 @@ def test_inconsistent_model_files(tmp_path, text, message):
         load_skeleton(model)
 
 
-def _reference_rotations(skeleton, ref):
-    q, names = ref["q"], list(ref["q_names"])
-    return {
-        link: euler_zyx_matrix(
-            q[:, names.index(f"{link}_psi")],
-            q[:, names.index(f"{link}_theta")],
-            q[:, names.index(f"{link}_phi")],
-        )
-        for link in skeleton.link_names
-    }
-
-
 def test_forward_kinematics_matches_reference(cheetah, trial_dir: Path):
     """From the reference's 54 absolute angles the model reproduces its markers to 1e-6 m.
 
@@ -170,7 +158,7 @@ def test_forward_kinematics_matches_reference(cheetah, trial_dir: Path):
     meta = json.loads((trial_dir / "metadata.json").read_text())
     params = cheetah.parameters(meta["subject"])
     assert list(ref["marker_names"]) == cheetah.marker_names
-    rotations = _reference_rotations(cheetah, ref)
+    rotations = link_rotations_from_euler_angles(cheetah, ref["q"], list(ref["q_names"]))
     absolute = marker_positions_from_rotations(cheetah, ref["q"][:, :3], rotations, params)
     np.testing.assert_allclose(absolute, ref["positions"], rtol=0, atol=1e-6)
     q = coordinates_from_euler_angles(cheetah, ref["q"], list(ref["q_names"]))

@@ -390,20 +390,14 @@ def _central_state(x: np.ndarray, r: int, m: int, dt: float) -> tuple[np.ndarray
     return here, (after - prev) / (2 * dt), (after - 2 * here + prev) / dt**2
 
 
-def _base_terms(
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    q: np.ndarray,
-    fps: float,
-    grf: np.ndarray | None = None,
-) -> tuple[np.ndarray, ...]:
-    """Base rows of the dynamics at rows ``1..N-2`` of ``q`` and their sensitivities.
+def _base_terms_function(skeleton: Skeleton) -> ca.Function:
+    """``(q, qd, qdd, forces, length, mass, radius) ->`` base rows and their sensitivities.
 
-    Returns ``tau0 (n, 6)`` (with the GRF ``grf (n, n_feet, 3)`` in N at those rows, none by
-    default), ``A (n, 6, 3 n_feet)`` (per N of each force component, foot-major), and the
-    derivatives ``(n, 6, 6)`` with respect to the base accelerations, coordinates and
-    velocities.
+    Built once per skeleton object (cached on it, as its kinematic and dynamic functions are).
     """
+    cached = skeleton.__dict__.get("_base_terms_function")
+    if cached is not None:
+        return cached
     n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
     qs, qd, qdd = (ca.SX.sym(name, n_dof) for name in ("q", "qd", "qdd"))
     forces = ca.SX.sym("f", 3, n_feet)
@@ -420,6 +414,26 @@ def _base_terms(
             ca.jacobian(tau, qd)[:, :6],
         ],
     )
+    skeleton.__dict__["_base_terms_function"] = fn
+    return fn
+
+
+def _base_terms(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    q: np.ndarray,
+    fps: float,
+    grf: np.ndarray | None = None,
+) -> tuple[np.ndarray, ...]:
+    """Base rows of the dynamics at rows ``1..N-2`` of ``q`` and their sensitivities.
+
+    Returns ``tau0 (n, 6)`` (with the GRF ``grf (n, n_feet, 3)`` in N at those rows, none by
+    default), ``A (n, 6, 3 n_feet)`` (per N of each force component, foot-major), and the
+    derivatives ``(n, 6, 6)`` with respect to the base accelerations, coordinates and
+    velocities.
+    """
+    n_feet = len(skeleton.feet)
+    fn = _base_terms_function(skeleton)
     n = q.shape[0] - 2
     vel = (q[2:] - q[:-2]) * fps / 2
     acc = (q[2:] - 2 * q[1:-1] + q[:-2]) * fps**2
@@ -446,10 +460,17 @@ class _BalanceQP:
     and mostly vertical; the GRF is zero off stance and inside a friction pyramid in stance.
     """
 
-    def __init__(self, stance: np.ndarray, fps: float, options: BalanceOptions) -> None:
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        params: SegmentParameters,
+        stance: np.ndarray,
+        fps: float,
+        options: BalanceOptions,
+    ) -> None:
         m, n_feet = stance.shape
         n_f = 3 * n_feet
-        self.stance = stance
+        self.skeleton, self.params, self.stance, self.fps = skeleton, params, stance, fps
         opti = ca.Opti()
         d = opti.variable(6, m)
         f = opti.variable(n_f, m)
@@ -508,13 +529,7 @@ class _BalanceQP:
         self.opti, self.d, self.f = opti, d, f
 
     def solve(
-        self,
-        skeleton: Skeleton,
-        params: SegmentParameters,
-        q: np.ndarray,
-        lateral_error: np.ndarray,
-        lateral_jacobian: np.ndarray,
-        fps: float,
+        self, q: np.ndarray, lateral_error: np.ndarray, lateral_jacobian: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Base corrections ``(M, 6)`` and GRF ``(M, n_feet, 3)`` (N) about coordinates ``q``.
 
@@ -522,8 +537,8 @@ class _BalanceQP:
         ``lateral_error (M, n_feet)`` (m) and ``lateral_jacobian (M, n_feet, 6)`` are the
         stance paws' sideways errors and their change per base coordinate.
         """
-        weight = params.total_mass * skeleton.gravity
-        tau0, a, m_acc, k_pos, c_vel = _base_terms(skeleton, params, q, fps)
+        weight = self.params.total_mass * self.skeleton.gravity
+        tau0, a, m_acc, k_pos, c_vel = _base_terms(self.skeleton, self.params, q, self.fps)
         m, n_feet = self.stance.shape
 
         def columns(x: np.ndarray) -> np.ndarray:  # (M, r, c) -> (r c, M), column-major
@@ -623,13 +638,13 @@ def balanced_gallop(
     swing = q[1:-1].copy()
     left = np.array([-np.sin(heading), np.cos(heading), 0.0])
 
-    qp = _BalanceQP(stance, fps, options)
+    qp = _BalanceQP(skeleton, params, stance, fps, options)
 
     def design() -> tuple[np.ndarray, np.ndarray]:
         now, jac = _paw_states(paw_fn, q[1:-1], params)
         error = (now[..., :3] - y[..., :3]) @ left
         lateral = np.einsum("i,nfid->nfd", left, jac[:, :, :3, :6])
-        return qp.solve(skeleton, params, q, error, lateral, fps)
+        return qp.solve(q, error, lateral)
 
     for k in range(options.rounds + 1):
         if k > 0:

@@ -446,7 +446,7 @@ def from_animal(
             f"--likelihood-threshold must be in [0, 1), got {likelihood_threshold}"
         )
     if verbose:
-        setup_logging(verbose)
+        setup_logging(True)
     if method not in ("bundle", "trajectory"):
         raise typer.BadParameter(f"--method must be bundle or trajectory, got {method!r}")
     names = [c.strip() for c in cameras.split(",") if c.strip()]

@@ -225,10 +225,10 @@ def coordinates_from_link_rotations(
     return np.concatenate(cols, axis=1)
 
 
-def coordinates_from_euler_angles(
+def link_rotations_from_euler_angles(
     skeleton: Skeleton, q_abs: np.ndarray, names: list[str]
-) -> np.ndarray:
-    """Generalised coordinates from absolute link orientations given as Euler angles.
+) -> dict[str, np.ndarray]:
+    """World rotation of every link from absolute Euler angles (the reference's coordinates).
 
     Parameters
     ----------
@@ -244,12 +244,17 @@ def coordinates_from_euler_angles(
 
     Returns
     -------
-    numpy.ndarray
-        ``(n_frames, n_dof)`` coordinates (see :func:`coordinates_from_link_rotations`).
+    dict of str to numpy.ndarray
+        Link name to ``(n_frames, 3, 3)`` body-to-world rotation.
+
+    Raises
+    ------
+    ValueError
+        If a link's angle has no column.
     """
     column = {str(name): i for i, name in enumerate(names)}
     try:
-        rotations = {
+        return {
             link: euler_zyx_matrix(
                 *(q_abs[:, column[f"{link}_{angle}"]] for angle in ("psi", "theta", "phi"))
             )
@@ -257,6 +262,17 @@ def coordinates_from_euler_angles(
         }
     except KeyError as err:
         raise ValueError(f"no column {err.args[0]!r} among the coordinates {list(names)}") from err
+
+
+def coordinates_from_euler_angles(
+    skeleton: Skeleton, q_abs: np.ndarray, names: list[str]
+) -> np.ndarray:
+    """Generalised coordinates from absolute link orientations given as Euler angles.
+
+    ``q_abs`` and ``names`` as for :func:`link_rotations_from_euler_angles`; returns the
+    ``(n_frames, n_dof)`` coordinates of :func:`coordinates_from_link_rotations`.
+    """
+    rotations = link_rotations_from_euler_angles(skeleton, q_abs, names)
     return coordinates_from_link_rotations(skeleton, q_abs[:, :3], rotations)
 
 
@@ -277,6 +293,7 @@ __all__ = [
     "foot_positions",
     "kinematic_functions",
     "link_frames",
+    "link_rotations_from_euler_angles",
     "marker_positions",
     "marker_positions_from_rotations",
 ]
