@@ -162,6 +162,21 @@ def test_kfte_without_contacts_and_no_foot_down_is_refused(tmp_path):
     assert not (out / "estimate.nc").exists()
 
 
+def test_peak_grf_of_an_unknown_foot_is_refused_before_fitting(tmp_path):
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    out = tmp_path / "out"
+    args = ["fit", str(folder), "--out", str(out), "--method", "kfte-sinusoidal"]
+    result = runner.invoke(app, [*args, "--peak-grf", "HXX=1.2"])
+    assert result.exit_code == 1
+    text = " ".join(result.output.split())
+    assert "peak GRF given for unknown feet ['HXX']" in text and "'HFL'" in text
+    assert "fitting" not in text
+    result = runner.invoke(app, [*args, "--peak-grf", "HFL"])
+    assert result.exit_code == 2
+    assert "expected FOOT=BW, got 'HFL'" in " ".join(result.output.split())
+    assert not out.exists()
+
+
 def test_evaluate_force_plates_needs_a_kinetic_estimate(tmp_path):
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
     out = tmp_path / "out"

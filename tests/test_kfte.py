@@ -331,6 +331,26 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
     assert hfl[30:38].max() > 1.5
 
 
+def test_given_peak_forces_replace_the_speed_regression():
+    """A foot's given peak sets its half-sine; a foot not given keeps the regression."""
+    from wildmotion.estimation.kfte import grf_profile
+    from wildmotion.skeleton.spec import load_skeleton
+
+    cheetah = load_skeleton("cheetah")
+    stances = [Stance("HFL", 2, 9, None), Stance("HBL", 20, 29, "leading")]
+    profile = grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HFL": 1.1})
+    hfl, _ = sinusoidal_profile(2, 9, 40, 1.1, -1.0)  # no role needed for a given peak
+    hbl, _ = sinusoidal_profile(20, 29, 40, peak_vertical_force(12.0, "leading", "hind"), -1.0)
+    np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HFL"), 2], hfl)
+    np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HBL"), 2], hbl)
+    with pytest.raises(ValueError, match=r"unknown feet \['HXX'\].*'HFL'"):
+        grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HXX": 1.0})
+    with pytest.raises(ValueError, match="positive body weights.*HFL"):
+        grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HFL": -1.0})
+    with pytest.raises(ValueError, match="no limb role"):
+        grf_profile(cheetah, stances, 40, 12.0, 200.0)
+
+
 def test_stance_frames_follow_the_speed_model():
     from wildmotion.estimation.contact import stance_frames
 

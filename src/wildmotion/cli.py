@@ -40,7 +40,8 @@ def _mount_calibration() -> None:
 _mount_calibration()
 
 
-def _parse_camera_weights(items: list[str] | None) -> dict[str, float] | None:
+def _parse_named_values(items: list[str] | None, form: str) -> dict[str, float] | None:
+    """``NAME=VALUE`` options as a dict (``form`` names them in the error, e.g. CAMERA=WEIGHT)."""
     if not items:
         return None
     out = {}
@@ -51,7 +52,7 @@ def _parse_camera_weights(items: list[str] | None) -> dict[str, float] | None:
         except ValueError:
             sep = ""
         if not sep or not name:
-            raise typer.BadParameter(f"expected CAMERA=WEIGHT, got {item!r}")
+            raise typer.BadParameter(f"expected {form}, got {item!r}")
     return out
 
 
@@ -158,6 +159,14 @@ def fit(
     friction: Annotated[
         float, typer.Option(help="K-FTE: friction coefficient of the GRF pyramid.")
     ] = 1.3,
+    peak_grf: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="kfte-sinusoidal: peak vertical GRF of a foot's profile in body weights, "
+            "FOOT=BW (repeatable), in place of the cheetah speed regression (e.g. for another "
+            "animal)."
+        ),
+    ] = None,
     verbose: Annotated[
         bool,
         typer.Option(
@@ -188,11 +197,16 @@ def fit(
         skeleton = load_skeleton(model)
         options = FteOptions(
             likelihood_threshold=likelihood_threshold,
-            camera_weights=_parse_camera_weights(camera_weight),
+            camera_weights=_parse_named_values(camera_weight, "CAMERA=WEIGHT"),
             max_iter=max_iter,
         )
         if method.startswith("kfte"):
-            options = KfteOptions(fte=options, friction=friction, max_iter=max_iter)
+            options = KfteOptions(
+                fte=options,
+                friction=friction,
+                peak_grf_bw=_parse_named_values(peak_grf, "FOOT=BW"),
+                max_iter=max_iter,
+            )
     except (WildmotionError, ValueError) as err:
         fail(err)
     failed: dict[str, str] = {}

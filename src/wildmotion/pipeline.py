@@ -21,7 +21,13 @@ from wildmotion.estimation.contact import (
     retime_stance,
 )
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
-from wildmotion.estimation.kfte import KfteOptions, KfteResult, fit_kfte, running_speed
+from wildmotion.estimation.kfte import (
+    KfteOptions,
+    KfteResult,
+    check_peak_grf,
+    fit_kfte,
+    running_speed,
+)
 from wildmotion.io.estimate import rig_to_attr
 from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.skeleton.spec import SegmentParameters, Skeleton
@@ -121,6 +127,7 @@ def fit_trial(
     if kinetic:
         kopts = options if isinstance(options, KfteOptions) else KfteOptions()
         kopts = replace(kopts, grf_prior=method.removeprefix("kfte-"))
+        check_peak_grf(skeleton, kopts.peak_grf_bw)  # before the FTE, not after it
         fte_options = kopts.fte
     else:
         fte_options = options if isinstance(options, FteOptions) else None

@@ -92,6 +92,12 @@ class KfteOptions:
         Stance: ``|z_foot - ground| <= foot_band``; flight: ``z_foot >= ground - foot_band`` (m).
     sinusoidal_band : float
         Relative band around the sinusoidal profile (0.2 = +-20 %).
+    peak_grf_bw : dict of str to float, optional
+        Peak vertical GRF (body weights) of the sinusoidal profile per foot, in place of the
+        reference's speed regressions for galloping cheetahs
+        (:func:`~wildmotion.estimation.contact.peak_vertical_force`): for another animal or
+        gait, or where the peaks are known (e.g. from force plates of the same animal). Feet
+        not named keep the regression.
     sinusoidal_zero_band_bw : float
         Half-width (body weights) of the band of a friction-polygon component whose profile is
         zero. The reference bounds each of its four horizontal components (fore, aft, left,
@@ -131,6 +137,7 @@ class KfteOptions:
     no_slip_speed: float = 1.0
     foot_band: float = 0.05
     sinusoidal_band: float = 0.2
+    peak_grf_bw: dict[str, float] | None = None
     sinusoidal_zero_band_bw: float = 0.2
     max_grf_bw: float = 5.0
     torque_weight: float = 1.0
@@ -337,14 +344,39 @@ def _kfte_solver(
     return ca.nlpsol("kfte", "ipopt", {"x": x, "p": p, "f": cost, "g": g}, opts)
 
 
+def check_peak_grf(skeleton: Skeleton, peaks: dict[str, float] | None) -> None:
+    """Check given peak forces (``KfteOptions.peak_grf_bw``): feet of the model, positive.
+
+    Raises
+    ------
+    ValueError
+        Naming the unknown feet or the bad values.
+    """
+    peaks = peaks or {}
+    unknown = sorted(set(peaks) - set(skeleton.foot_names))
+    if unknown:
+        raise ValueError(
+            f"peak GRF given for unknown feet {unknown}; the model {skeleton.name!r} has "
+            f"{skeleton.foot_names}"
+        )
+    bad = {foot: v for foot, v in peaks.items() if not (np.isfinite(v) and v > 0)}
+    if bad:
+        raise ValueError(f"peak GRF must be positive body weights, got {bad}")
+
+
 def grf_profile(
     skeleton: Skeleton,
     stances: list[Stance],
     n_frames: int,
     speed: float,
     fps: float,
+    peaks: dict[str, float] | None = None,
 ) -> np.ndarray:
     """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights, one profile per stance.
+
+    The peak vertical force of a stance is ``peaks[foot]`` (body weights) where given, else
+    the speed regression of its limb and role
+    (:func:`~wildmotion.estimation.contact.peak_vertical_force`).
 
     In the track frame (:func:`track_rotation`): x along the run, so braking is along -x.
 
@@ -355,23 +387,25 @@ def grf_profile(
     outside the trial to that duration, so the frames inside get their part of the half-sine
     rather than a whole one.
     """
+    peaks = peaks or {}
+    check_peak_grf(skeleton, peaks)
     out = np.zeros((n_frames, len(skeleton.feet), 3))
     expected = stance_frames(speed, fps)
     limbs = {f.name: f.limb for f in skeleton.feet}
-    unpaired = sorted({s.foot for s in stances if limbs[s.foot] is None})
+    unpaired = sorted({s.foot for s in stances if limbs[s.foot] is None} - set(peaks))
     if unpaired:
         raise ValueError(
             f"feet {unpaired} of the model {skeleton.name!r} have no limb (fore or hind); the "
             "sinusoidal prior needs one for every foot in contact (set 'limb' in the model's "
-            "[[feet]]), or use the freeform GRF"
+            "[[feet]]) or its peak force (peak_grf_bw), or use the freeform GRF"
         )
     for s in stances:
-        if s.role not in ("leading", "trailing"):
+        if s.foot not in peaks and s.role not in ("leading", "trailing"):
             raise ValueError(
                 f"contact of {s.foot} (frames {s.start}-{s.end}) has no limb role "
                 "(leading/trailing) and none could be inferred from the contact order; the "
-                "sinusoidal prior needs one: set its 'role' in the metadata's contacts, or use "
-                "the freeform GRF"
+                "sinusoidal prior needs one: set its 'role' in the metadata's contacts, give "
+                "its peak force (peak_grf_bw), or use the freeform GRF"
             )
         start, end = s.start, s.end
         if end - start + 1 < expected and (start <= 0) != (end >= n_frames - 1):
@@ -379,7 +413,10 @@ def grf_profile(
                 start = end - expected + 1
             else:
                 end = start + expected - 1
-        peak = peak_vertical_force(speed, s.role, limbs[s.foot])
+        if s.foot in peaks:
+            peak = peaks[s.foot]
+        else:
+            peak = peak_vertical_force(speed, s.role, limbs[s.foot])
         fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign=-1.0)
         j = skeleton.foot_names.index(s.foot)
         out[:, j, 2] += fz
@@ -582,7 +619,7 @@ def fit_kfte(
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
     if options.grf_prior == "sinusoidal":
-        profile = grf_profile(skeleton, stances, n_frames, speed, fps)
+        profile = grf_profile(skeleton, stances, n_frames, speed, fps, options.peak_grf_bw)
         mask = mask & (profile[..., 2] > 0)
     elif options.grf_prior != "freeform":
         raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")

@@ -1,0 +1,108 @@
+"""K-FTE torque and GRF errors against several synthetic truths, and what the GRF prior costs.
+
+Usage::
+
+    python benchmarks/synthetic_kinetics.py [--truths arabia:0,arabia:1,shiraz:0,jules:0]
+
+Each truth is the kinetic demo's gallop (:func:`wildmotion.synthetic_kinetics.
+make_kinetic_synthetic_trial`, 1 kHz simulation, 4 cameras at 200 fps) of one subject's model
+and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
+
+- ``sinusoidal``: the shipped sinusoidal K-FTE, peaks from the reference's speed regressions;
+- ``sinusoidal, true peaks``: the same, with each foot's peak set to the truth's own peak
+  vertical force (``KfteOptions.peak_grf_bw``): what the method gives when the regression is
+  right about the peaks, so that what is left is the shape of its half-sine and Fx spline;
+- ``freeform``: no GRF profile.
+
+Errors as the demo prints them (:func:`wildmotion.synthetic_kinetics.kinetic_errors`): vertical
+GRF RMSE in % of the true peak, joint torque RMSE in % of each group's true peak, MPE in mm.
+"floor" counts the stance frames whose vertical GRF the band's floor set (fore feet, hind
+feet). About 2 minutes per truth on the 2-core VM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import xarray as xr
+from rich.console import Console
+from rich.table import Table
+
+from wildmotion.estimation.kfte import KfteOptions
+from wildmotion.io.trial_writer import write_kinetic_synthetic_trial
+from wildmotion.pipeline import fit_trial
+from wildmotion.skeleton.spec import load_skeleton
+from wildmotion.synthetic_kinetics import kinetic_errors, make_kinetic_synthetic_trial
+from wildmotion.trial import load_trial
+
+
+def _floor_counts(estimate: xr.Dataset, fore: list[str]) -> str:
+    """Stance frames on the sinusoidal band's floor, fore feet / hind feet."""
+    counts = estimate.attrs.get("grf_prior_bound_frames")
+    if not counts:
+        return ""
+    totals = [0, 0, 0, 0]  # fore floor, fore stance, hind floor, hind stance
+    for foot, c in counts.items():
+        k = 0 if foot in fore else 2
+        totals[k] += c["floor"]
+        totals[k + 1] += c["stance"]
+    return f"{totals[0]}/{totals[1]}, {totals[2]}/{totals[3]}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--truths", default="arabia:0,arabia:1,shiraz:0,jules:0", help="SUBJECT:SEED,..."
+    )
+    args = parser.parse_args()
+    console = Console(width=160)  # the table is wide; also when printed to a file
+    skeleton = load_skeleton("cheetah")
+    fore = [f.name for f in skeleton.feet if f.limb == "fore"]
+    table = Table(title="K-FTE against synthetic truths (% of the true peaks; MPE in mm)")
+    columns = ("truth", "method", "true peaks BW", "prior peaks BW", "GRF z %")
+    columns += ("shoulder/hip %", "knee %", "ankle %", "MPE mm", "floor fore, hind")
+    for column in columns:
+        table.add_column(column, justify="right", no_wrap=True)
+    for item in args.truths.split(","):
+        subject, seed = item.split(":")
+        with console.status(f"simulating {subject} seed {seed}"):
+            truth = make_kinetic_synthetic_trial(seed=int(seed), subject=subject)
+        grf_bw = truth.grf_true[..., 2] / truth.body_weight_N
+        true_peaks = {foot: float(grf_bw[:, j].max()) for j, foot in enumerate(truth.foot_names)}
+        with tempfile.TemporaryDirectory() as tmp:
+            folder = write_kinetic_synthetic_trial(truth, Path(tmp) / "trial")
+            trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+            runs = (
+                ("sinusoidal", "kfte-sinusoidal", KfteOptions()),
+                ("sinusoidal, true peaks", "kfte-sinusoidal", KfteOptions(peak_grf_bw=true_peaks)),
+                ("freeform", "kfte-freeform", KfteOptions()),
+            )
+            for label, method, options in runs:
+                with console.status(f"{subject} seed {seed}: {label}"):
+                    estimate = fit_trial(trial, skeleton, method, options)
+                errors = kinetic_errors(estimate, truth)
+                prior = ""
+                if "grf_prior" in estimate:
+                    peaks = estimate["grf_prior"].sel(space="z").max("frame").to_numpy()
+                    prior = "/".join(f"{v:.2f}" for v in peaks / truth.body_weight_N)
+                table.add_row(
+                    f"{subject}:{seed}",
+                    label,
+                    "/".join(f"{true_peaks[f]:.2f}" for f in truth.foot_names),
+                    prior,
+                    f"{errors['grf_z_rmse_pct_peak']:.1f}",
+                    f"{errors['torque_rmse_pct_shoulder_hip']:.1f}",
+                    f"{errors['torque_rmse_pct_knee']:.1f}",
+                    f"{errors['torque_rmse_pct_ankle']:.1f}",
+                    f"{errors['mpe_mm']:.1f}",
+                    _floor_counts(estimate, fore),
+                )
+        table.add_section()
+    console.print(table)
+    console.print(f"feet in the peak columns: {'/'.join(skeleton.foot_names)}")
+
+
+if __name__ == "__main__":
+    main()
