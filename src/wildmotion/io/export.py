@@ -1,0 +1,214 @@
+"""Export an estimate to files that other tools open: OpenSim's TRC and storage files, and CSV.
+
+:func:`export_estimate` writes, into one folder:
+
+- ``markers.trc``: marker positions (m) as OpenSim's TRC (``PathFileType 4``, X/Y/Z), which
+  OpenSim, Pose2Sim and most motion-capture tools read; ``Frame#`` is the camera-1 video frame;
+- ``joint_angles.mot``: the joint angles (deg, ``inDegrees=yes``);
+- ``joint_torques.sto`` (kinetic estimates): the joint torques (N m);
+- ``grf.mot`` (kinetic estimates): OpenSim external loads, per foot
+  ``<foot>_ground_force_v{x,y,z}`` (N), ``<foot>_ground_force_p{x,y,z}`` (m, the foot's contact
+  point) and ``<foot>_ground_torque_{x,y,z}`` (N m, zero: the contacts are points);
+- ``estimate.csv``: one row per frame, ``frame``, ``time``, ``<keypoint>_{x,y,z}`` (m),
+  ``<joint>_deg`` and, for kinetic estimates, ``<joint>_torque_Nm`` and ``<foot>_grf_{x,y,z}_N``.
+
+The OpenSim files are in OpenSim's axes, y up (:data:`OPENSIM_AXES`: x stays, y is the
+estimate's z, z is its -y); the CSV keeps the estimate's world axes (z up). Torques and GRF
+exist at the interior frames only (central differences), so ``joint_torques.sto`` and
+``grf.mot`` leave out the two end frames, and the CSV has NaN there.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+#: Rotation from the estimate's world frame (z up) to OpenSim's (y up): ``v_os = R @ v``.
+OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+#: Files :func:`export_estimate` writes (the kinetic ones only for kinetic estimates).
+EXPORT_FILES = ("markers.trc", "joint_angles.mot", "estimate.csv")
+KINETIC_EXPORT_FILES = ("joint_torques.sto", "grf.mot")
+
+
+def write_trc(
+    path: Path,
+    marker_names: list[str],
+    positions: np.ndarray,
+    frames: np.ndarray,
+    time: np.ndarray,
+    fps: float,
+) -> None:
+    """Write marker positions as an OpenSim TRC file (metres, axes as given).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination ``.trc`` file.
+    marker_names : list of str
+        Marker names, one per column triple.
+    positions : numpy.ndarray
+        ``(n_frames, n_markers, 3)`` positions (m).
+    frames, time : numpy.ndarray
+        ``(n_frames,)`` frame numbers (``Frame#``) and times (s).
+    fps : float
+        Frame rate (Hz).
+    """
+    n_frames, n_markers, _ = positions.shape
+    header = [
+        f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame"
+        "\tOrigNumFrames",
+        f"{fps:g}\t{fps:g}\t{n_frames}\t{n_markers}\tm\t{fps:g}\t{int(frames[0])}\t{n_frames}",
+        "Frame#\tTime\t" + "".join(f"{name}\t\t\t" for name in marker_names).rstrip("\t"),
+        "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, n_markers + 1)),
+    ]
+    table = pd.DataFrame(positions.reshape(n_frames, -1))
+    table.insert(0, "time", np.asarray(time, dtype=float))
+    table.insert(0, "frame", np.asarray(frames, dtype=int))
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write("\n".join(header) + "\n")
+        table.to_csv(f, sep="\t", header=False, index=False, float_format="%.6f", na_rep="NaN")
+
+
+def write_opensim_table(path: Path, table: pd.DataFrame, in_degrees: bool) -> None:
+    """Write a table as an OpenSim storage file (``.mot`` / ``.sto``).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination file.
+    table : pandas.DataFrame
+        Columns to write, indexed by time (s).
+    in_degrees : bool
+        Whether the angles in it are in degrees (the header's ``inDegrees``).
+    """
+    header = [
+        Path(path).name,
+        "version=1",
+        f"nRows={len(table)}",
+        f"nColumns={table.shape[1] + 1}",
+        f"inDegrees={'yes' if in_degrees else 'no'}",
+        "endheader",
+    ]
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write("\n".join(header) + "\n")
+        table.to_csv(f, sep="\t", index_label="time", float_format="%.6f", na_rep="NaN")
+
+
+def _opensim(vectors: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` world vectors in OpenSim's axes."""
+    return vectors @ OPENSIM_AXES.T
+
+
+def _estimate_table(ds: xr.Dataset) -> pd.DataFrame:
+    """The per-frame CSV table of an estimate (world axes)."""
+    columns = {"frame": ds["frame"].to_numpy(), "time": ds["time"].to_numpy()}
+    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    for k, name in enumerate(ds["keypoint"].to_numpy()):
+        for c, axis in enumerate("xyz"):
+            columns[f"{name}_{axis}"] = position[:, k, c]
+    angles = np.degrees(ds["joint_angle"].transpose("frame", "joint").to_numpy())
+    for j, name in enumerate(ds["joint"].to_numpy()):
+        columns[f"{name}_deg"] = angles[:, j]
+    if "torque" in ds:
+        torque = ds["torque"].transpose("frame", "joint").to_numpy()
+        for j, name in enumerate(ds["joint"].to_numpy()):
+            columns[f"{name}_torque_Nm"] = torque[:, j]
+        grf = ds["grf"].transpose("frame", "foot", "space").to_numpy()
+        for f, foot in enumerate(ds["foot"].to_numpy()):
+            for c, axis in enumerate("xyz"):
+                columns[f"{foot}_grf_{axis}_N"] = grf[:, f, c]
+    return pd.DataFrame(columns)
+
+
+def _grf_table(ds: xr.Dataset, foot_points: np.ndarray, rows: np.ndarray) -> pd.DataFrame:
+    """OpenSim external loads of the feet at ``rows`` (OpenSim axes)."""
+    grf = _opensim(ds["grf"].transpose("frame", "foot", "space").to_numpy()[rows])
+    point = _opensim(foot_points[rows])
+    columns: dict[str, np.ndarray] = {}
+    for f, foot in enumerate(ds["foot"].to_numpy()):
+        for c, axis in enumerate("xyz"):
+            columns[f"{foot}_ground_force_v{axis}"] = grf[:, f, c]
+        for c, axis in enumerate("xyz"):
+            columns[f"{foot}_ground_force_p{axis}"] = point[:, f, c]
+        for axis in "xyz":
+            columns[f"{foot}_ground_torque_{axis}"] = np.zeros(len(grf))
+    return pd.DataFrame(columns, index=ds["time"].to_numpy()[rows])
+
+
+def export_estimate(
+    ds: xr.Dataset, folder: Path, foot_points: np.ndarray | None = None
+) -> list[Path]:
+    """Write an estimate's OpenSim and CSV files (see the module docstring) into ``folder``.
+
+    All files are written to a temporary folder first and then moved into ``folder``, so an
+    error leaves no partial set behind; files of other names in ``folder`` are left alone.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate (:func:`wildmotion.io.estimate.read_estimate`).
+    folder : pathlib.Path
+        Output folder, created if needed.
+    foot_points : numpy.ndarray, optional
+        ``(n_frames, n_feet, 3)`` contact points of the feet (m, world frame), the points of
+        application in ``grf.mot``; required for a kinetic estimate (one with ``grf``).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+
+    Raises
+    ------
+    ValueError
+        If a kinetic estimate comes without ``foot_points`` of the right shape.
+    """
+    kinetic = "grf" in ds
+    if kinetic:
+        expected = (ds.sizes["frame"], ds.sizes["foot"], 3)
+        if foot_points is None or np.shape(foot_points) != expected:
+            got = None if foot_points is None else np.shape(foot_points)
+            raise ValueError(f"a kinetic estimate needs foot_points of shape {expected}, got {got}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = ds["frame"].to_numpy()
+    time = ds["time"].to_numpy()
+    written = []
+    with tempfile.TemporaryDirectory(dir=folder, prefix=".export-") as tmp:
+        staging = Path(tmp)
+        position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+        write_trc(
+            staging / "markers.trc",
+            [str(k) for k in ds["keypoint"].to_numpy()],
+            _opensim(position),
+            frames,
+            time,
+            float(ds.attrs["fps"]),
+        )
+        angles = pd.DataFrame(
+            np.degrees(ds["joint_angle"].transpose("frame", "joint").to_numpy()),
+            index=time,
+            columns=[str(j) for j in ds["joint"].to_numpy()],
+        )
+        write_opensim_table(staging / "joint_angles.mot", angles, in_degrees=True)
+        _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
+        names = list(EXPORT_FILES)
+        if kinetic:
+            torque = ds["torque"].transpose("frame", "joint").to_numpy()
+            rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
+            torques = pd.DataFrame(torque[rows], index=time[rows], columns=angles.columns)
+            write_opensim_table(staging / "joint_torques.sto", torques, in_degrees=False)
+            loads = _grf_table(ds, np.asarray(foot_points, dtype=float), rows)
+            write_opensim_table(staging / "grf.mot", loads, in_degrees=False)
+            names += KINETIC_EXPORT_FILES
+        for name in names:
+            os.replace(staging / name, folder / name)
+            written.append(folder / name)
+    return written

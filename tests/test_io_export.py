@@ -1,0 +1,246 @@
+"""Exports for OpenSim, Pose2Sim and spreadsheets (io/export.py and `wildmotion export`)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+from wildmotion.io import export as export_module
+from wildmotion.io.export import OPENSIM_AXES, export_estimate
+
+runner = CliRunner()
+
+
+def _estimate(kinetic: bool = True) -> xr.Dataset:
+    """A hand-made estimate: 5 frames from frame 100 at 200 fps, 2 markers, 2 joints, 2 feet."""
+    rng = np.random.default_rng(0)
+    frames = np.arange(100, 105)
+    ds = xr.Dataset(
+        {
+            "position": (("frame", "keypoint", "space"), rng.normal(size=(5, 2, 3))),
+            "joint_angle": (("frame", "joint"), rng.normal(size=(5, 2))),
+        },
+        coords={
+            "frame": frames,
+            "time": ("frame", frames / 200.0),
+            "keypoint": ["nose", "paw"],
+            "space": ["x", "y", "z"],
+            "joint": ["hip", "knee"],
+        },
+        attrs={"fps": 200.0},
+    )
+    if kinetic:
+        torque = rng.normal(size=(5, 2))
+        grf = rng.normal(size=(5, 2, 3))
+        torque[[0, -1]] = np.nan
+        grf[[0, -1]] = np.nan
+        ds["torque"] = (("frame", "joint"), torque)
+        ds["grf"] = (("frame", "foot", "space"), grf)
+        ds = ds.assign_coords(foot=["FL", "HL"])
+    return ds
+
+
+def _storage(path: Path) -> tuple[dict[str, str], pd.DataFrame]:
+    """Header fields and table of an OpenSim storage file."""
+    lines = path.read_text().splitlines()
+    end = lines.index("endheader")
+    header = dict(line.split("=", 1) for line in lines[1:end])
+    table = pd.read_csv(path, sep="\t", skiprows=end + 1, index_col="time")
+    return header, table
+
+
+def test_opensim_axes_are_a_rotation_putting_z_up_to_y_up():
+    np.testing.assert_allclose(OPENSIM_AXES @ OPENSIM_AXES.T, np.eye(3))
+    assert np.linalg.det(OPENSIM_AXES) == pytest.approx(1.0)
+    np.testing.assert_allclose(OPENSIM_AXES @ [0.0, 0.0, 1.0], [0.0, 1.0, 0.0])  # up is up
+
+
+def test_export_writes_trc_mot_sto_and_csv(tmp_path: Path):
+    ds = _estimate()
+    points = np.random.default_rng(1).normal(size=(5, 2, 3))
+    written = export_estimate(ds, tmp_path, foot_points=points)
+    assert sorted(p.name for p in written) == sorted(
+        ["markers.trc", "joint_angles.mot", "estimate.csv", "joint_torques.sto", "grf.mot"]
+    )
+    position_os = ds["position"].to_numpy() @ OPENSIM_AXES.T
+
+    lines = (tmp_path / "markers.trc").read_text().splitlines()
+    assert lines[0].split("\t") == ["PathFileType", "4", "(X/Y/Z)", "markers.trc"]
+    fields = dict(zip(lines[1].split("\t"), lines[2].split("\t"), strict=True))
+    assert fields == {
+        "DataRate": "200",
+        "CameraRate": "200",
+        "NumFrames": "5",
+        "NumMarkers": "2",
+        "Units": "m",
+        "OrigDataRate": "200",
+        "OrigDataStartFrame": "100",
+        "OrigNumFrames": "5",
+    }
+    assert lines[3].split("\t") == ["Frame#", "Time", "nose", "", "", "paw"]
+    assert lines[4].split("\t") == ["", "", "X1", "Y1", "Z1", "X2", "Y2", "Z2"]
+    rows = np.loadtxt(lines[5:], delimiter="\t")
+    np.testing.assert_array_equal(rows[:, 0], np.arange(100, 105))
+    np.testing.assert_allclose(rows[:, 1], np.arange(100, 105) / 200.0)
+    np.testing.assert_allclose(rows[:, 2:], position_os.reshape(5, 6), atol=1e-6)
+
+    header, angles = _storage(tmp_path / "joint_angles.mot")
+    assert header == {"version": "1", "nRows": "5", "nColumns": "3", "inDegrees": "yes"}
+    np.testing.assert_allclose(angles.to_numpy(), np.degrees(ds["joint_angle"]), atol=1e-6)
+    np.testing.assert_allclose(angles.index, ds["time"], atol=1e-9)
+
+    header, torques = _storage(tmp_path / "joint_torques.sto")
+    assert header["nRows"] == "3" and header["inDegrees"] == "no"  # interior frames only
+    np.testing.assert_allclose(torques.to_numpy(), ds["torque"][1:-1], atol=1e-6)
+    np.testing.assert_allclose(torques.index, ds["time"][1:-1], atol=1e-9)
+
+    header, loads = _storage(tmp_path / "grf.mot")
+    assert header["nColumns"] == str(1 + 2 * 9)
+    grf_os = ds["grf"].to_numpy() @ OPENSIM_AXES.T
+    points_os = points @ OPENSIM_AXES.T
+    for f, foot in enumerate(["FL", "HL"]):
+        force = loads[[f"{foot}_ground_force_v{a}" for a in "xyz"]].to_numpy()
+        point = loads[[f"{foot}_ground_force_p{a}" for a in "xyz"]].to_numpy()
+        np.testing.assert_allclose(force, grf_os[1:-1, f], atol=1e-6)
+        np.testing.assert_allclose(point, points_os[1:-1, f], atol=1e-6)
+        assert (loads[[f"{foot}_ground_torque_{a}" for a in "xyz"]].to_numpy() == 0).all()
+
+    table = pd.read_csv(tmp_path / "estimate.csv")
+    assert list(table.columns[:5]) == ["frame", "time", "nose_x", "nose_y", "nose_z"]
+    np.testing.assert_array_equal(table["frame"], np.arange(100, 105))
+    world = table[["paw_x", "paw_y", "paw_z"]].to_numpy()  # the estimate's axes, z up
+    np.testing.assert_allclose(world, ds["position"].sel(keypoint="paw"), atol=1e-6)
+    np.testing.assert_allclose(table["knee_deg"], np.degrees(ds["joint_angle"][:, 1]), atol=1e-6)
+    assert table["hip_torque_Nm"].isna().tolist() == [True, False, False, False, True]
+    np.testing.assert_allclose(table["HL_grf_z_N"][1:-1], ds["grf"][1:-1, 1, 2], atol=1e-6)
+
+
+_OPENSIM_READER = """
+import json, sys
+import opensim as osim
+folder = sys.argv[1]
+markers = osim.TimeSeriesTableVec3(folder + "/markers.trc")
+paw = markers.getRowAtIndex(2)[1]
+out = {
+    "labels": list(markers.getColumnLabels()),
+    "units": markers.getTableMetaDataAsString("Units"),
+    "time": list(markers.getIndependentColumn()),
+    "paw": [paw.get(i) for i in range(3)],
+}
+for name in ("joint_angles.mot", "joint_torques.sto", "grf.mot"):
+    table = osim.TimeSeriesTable(folder + "/" + name)
+    out[name] = [table.getNumRows(), table.getNumColumns()]
+loads = osim.TimeSeriesTable(folder + "/grf.mot")
+out["vy"] = list(loads.getDependentColumn("HL_ground_force_vy").to_numpy())
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("opensim") is None, reason="OpenSim (the test extra) not installed"
+)
+def test_opensim_reads_the_exported_files(tmp_path: Path):
+    """OpenSim's own readers (TRC adapter, storage tables) load every file, values intact.
+
+    In a separate process: OpenSim's Python package bundles a CasADi library that clashes with
+    the casadi package in one process.
+    """
+    ds = _estimate()
+    export_estimate(ds, tmp_path, foot_points=np.zeros((5, 2, 3)))
+    run = subprocess.run(
+        [sys.executable, "-c", _OPENSIM_READER, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    read = json.loads(run.stdout.strip().splitlines()[-1])
+    assert read["labels"] == ["nose", "paw"] and read["units"] == "m"
+    np.testing.assert_allclose(read["time"], ds["time"], atol=1e-9)
+    expected = OPENSIM_AXES @ ds["position"].to_numpy()[2, 1]
+    np.testing.assert_allclose(read["paw"], expected, atol=1e-6)
+    assert read["joint_angles.mot"] == [5, 2]
+    assert read["joint_torques.sto"] == [3, 2]
+    assert read["grf.mot"] == [3, 18]
+    np.testing.assert_allclose(read["vy"], ds["grf"].to_numpy()[1:-1, 1, 2], atol=1e-6)  # world z
+
+
+def test_kinematic_export_has_no_kinetic_files(tmp_path: Path):
+    written = export_estimate(_estimate(kinetic=False), tmp_path)
+    assert sorted(p.name for p in written) == ["estimate.csv", "joint_angles.mot", "markers.trc"]
+    assert "hip_torque_Nm" not in pd.read_csv(tmp_path / "estimate.csv").columns
+
+
+def test_kinetic_export_needs_the_contact_points(tmp_path: Path):
+    with pytest.raises(ValueError, match=r"foot_points of shape \(5, 2, 3\), got None"):
+        export_estimate(_estimate(), tmp_path)
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_failed_export_leaves_no_partial_set(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    (tmp_path / "notes.txt").write_text("mine")
+    real = export_module.write_opensim_table
+
+    def fail_on_grf(path: Path, table: pd.DataFrame, in_degrees: bool) -> None:
+        if Path(path).name == "grf.mot":
+            raise OSError("disk full")
+        real(path, table, in_degrees)
+
+    monkeypatch.setattr(export_module, "write_opensim_table", fail_on_grf)
+    with pytest.raises(OSError, match="disk full"):
+        export_estimate(_estimate(), tmp_path, foot_points=np.zeros((5, 2, 3)))
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
+
+
+def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
+    """`wildmotion export` of a (kinetic) estimate: GRF applied at the model's contact points."""
+    from wildmotion.cli import app
+    from wildmotion.io.estimate import read_estimate, write_estimate
+    from wildmotion.io.trial_writer import write_synthetic_trial
+    from wildmotion.skeleton.kinematics import foot_positions
+    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.synthetic import make_synthetic_trial
+
+    folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
+    assert runner.invoke(app, ["fit", str(folder), "--out", str(tmp_path / "fit")]).exit_code == 0
+    ds = read_estimate(tmp_path / "fit" / "estimate.nc")
+    result = runner.invoke(
+        app, ["export", str(tmp_path / "fit" / "estimate.nc"), "--out", str(tmp_path / "a")]
+    )
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == [
+        "estimate.csv",
+        "joint_angles.mot",
+        "markers.trc",
+    ]
+    # the same estimate with forces (as a kinetic fit has them): grf.mot gets the feet
+    skeleton = load_skeleton("cheetah")
+    n = ds.sizes["frame"]
+    ds = ds.assign_coords(foot=skeleton.foot_names)
+    ds["grf"] = (("frame", "foot", "space"), np.ones((n, 4, 3)))
+    ds["torque"] = (("frame", "joint"), np.ones((n, ds.sizes["joint"])))
+    write_estimate(ds, tmp_path / "kinetic.nc")
+    result = runner.invoke(app, ["export", str(tmp_path / "kinetic.nc"), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    _, loads = _storage(tmp_path / "grf.mot")
+    feet = foot_positions(skeleton, ds["q"].to_numpy(), skeleton.parameters(ds.attrs["subject"]))
+    point = loads[[f"HBR_ground_force_p{a}" for a in "xyz"]].to_numpy()
+    np.testing.assert_allclose(point, feet[:, 3] @ OPENSIM_AXES.T, atol=1e-6)
+
+
+def test_export_command_reports_a_missing_estimate(tmp_path: Path):
+    from wildmotion.cli import app
+
+    result = runner.invoke(app, ["export", str(tmp_path / "nope.nc"), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 1
+    assert "estimate file not found" in " ".join(result.output.split())
+    assert not (tmp_path / "o").exists()
