@@ -75,6 +75,21 @@ def test_reprojection_stats_without_likelihood_and_empty_view() -> None:
     assert table.loc["all", "n"] == 2
 
 
+def test_keypoint_reprojection_hand_computed() -> None:
+    from wildmotion.evaluation import keypoint_reprojection
+
+    residual = np.full((1, 3, 2, 2), np.nan)  # frame, view, keypoint, uv
+    residual[0, 0, 0] = [3.0, 4.0]  # 5 px
+    residual[0, 1, 0] = [6.0, 8.0]  # 10 px
+    residual[0, 2, 0] = [0.0, 100.0]  # below the threshold: not counted
+    likelihood = np.array([[[0.9, 0.9], [0.7, 0.9], [0.3, 0.9]]])
+    error, n_views, score = keypoint_reprojection(residual, likelihood, 0.5)
+    np.testing.assert_allclose(error[0, 0], 7.5)
+    assert n_views[0].tolist() == [2, 0]  # keypoint 1 has no finite residual
+    np.testing.assert_allclose(score[0, 0], 0.8)
+    assert np.isnan(error[0, 1]) and np.isnan(score[0, 1])
+
+
 def test_reprojection_stats_bad_shapes() -> None:
     with pytest.raises(ValueError, match="shape"):
         reprojection_stats(np.zeros((2, 3, 2)), None)

@@ -24,10 +24,18 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
     """A hand-made estimate: 5 frames from frame 100 at 200 fps, 2 markers, 2 joints, 2 feet."""
     rng = np.random.default_rng(0)
     frames = np.arange(100, 105)
+    residual = np.zeros((5, 2, 2, 2))  # frame, view, keypoint, uv
+    residual[:, 0, 0] = [3.0, 4.0]  # 5 px in view 0
+    residual[:, 1, 0] = [0.0, 1.0]  # 1 px in view 1
+    likelihood = np.ones((5, 2, 2))
+    likelihood[:, 1, 1] = 0.2  # keypoint 1 seen by view 0 only (view 1 below threshold)
+    likelihood[:, 0, 1] = 0.8
     ds = xr.Dataset(
         {
             "position": (("frame", "keypoint", "space"), rng.normal(size=(5, 2, 3))),
             "joint_angle": (("frame", "joint"), rng.normal(size=(5, 2))),
+            "reprojection_residual": (("frame", "view", "keypoint", "uv"), residual),
+            "likelihood": (("frame", "view", "keypoint"), likelihood),
         },
         coords={
             "frame": frames,
@@ -36,7 +44,7 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
             "space": ["x", "y", "z"],
             "joint": ["hip", "knee"],
         },
-        attrs={"fps": 200.0},
+        attrs={"fps": 200.0, "likelihood_threshold": 0.5},
     )
     if kinetic:
         torque = rng.normal(size=(5, 2))
@@ -69,7 +77,8 @@ def test_export_writes_trc_mot_sto_and_csv(tmp_path: Path):
     points = np.random.default_rng(1).normal(size=(5, 2, 3))
     written = export_estimate(ds, tmp_path, foot_points=points)
     assert sorted(p.name for p in written) == sorted(
-        ["markers.trc", "joint_angles.mot", "estimate.csv", "joint_torques.sto", "grf.mot"]
+        ["markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv"]
+        + ["joint_torques.sto", "grf.mot"]
     )
     position_os = ds["position"].to_numpy() @ OPENSIM_AXES.T
 
@@ -174,9 +183,30 @@ def test_opensim_reads_the_exported_files(tmp_path: Path):
     np.testing.assert_allclose(read["vy"], ds["grf"].to_numpy()[1:-1, 1, 2], atol=1e-6)  # world z
 
 
+def test_points3d_csv_has_the_anipose_layout(tmp_path: Path):
+    """The columns Anipose writes (and movement's Anipose loader checks), values by hand."""
+    ds = _estimate(kinetic=False)
+    export_estimate(ds, tmp_path)
+    table = pd.read_csv(tmp_path / "points3d.csv")
+    per_keypoint = [f"{k}_{c}" for k in ("nose", "paw") for c in ("x", "y", "z")]
+    per_keypoint += [f"{k}_{c}" for k in ("nose", "paw") for c in ("error", "ncams", "score")]
+    alignment = [f"M_{i}{j}" for i in range(3) for j in range(3)] + ["center_0", "center_1"]
+    assert set(table.columns) == set(per_keypoint + alignment + ["center_2", "fnum"])
+    np.testing.assert_array_equal(table["fnum"], np.arange(100, 105))
+    np.testing.assert_allclose(table[["paw_x", "paw_y", "paw_z"]], ds["position"][:, 1], atol=1e-6)
+    np.testing.assert_allclose(table["nose_error"], 3.0)  # mean of 5 px and 1 px
+    np.testing.assert_array_equal(table["nose_ncams"], 2)
+    np.testing.assert_allclose(table["nose_score"], 1.0)
+    np.testing.assert_allclose(table["paw_error"], 0.0)  # one camera, zero residual
+    np.testing.assert_array_equal(table["paw_ncams"], 1)
+    np.testing.assert_allclose(table["paw_score"], 0.8)
+    np.testing.assert_allclose(table[["M_00", "M_11", "M_22", "M_01"]], [[1, 1, 1, 0]] * 5)
+
+
 def test_kinematic_export_has_no_kinetic_files(tmp_path: Path):
     written = export_estimate(_estimate(kinetic=False), tmp_path)
-    assert sorted(p.name for p in written) == ["estimate.csv", "joint_angles.mot", "markers.trc"]
+    names = sorted(p.name for p in written)
+    assert names == ["estimate.csv", "joint_angles.mot", "markers.trc", "points3d.csv"]
     assert "hip_torque_Nm" not in pd.read_csv(tmp_path / "estimate.csv").columns
 
 
@@ -221,6 +251,7 @@ def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
         "estimate.csv",
         "joint_angles.mot",
         "markers.trc",
+        "points3d.csv",
     ]
     # the same estimate with forces (as a kinetic fit has them): grf.mot gets the feet
     skeleton = load_skeleton("cheetah")

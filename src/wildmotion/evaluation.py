@@ -45,6 +45,60 @@ def _norm_stats(norms: np.ndarray) -> dict[str, float]:
     }
 
 
+def _detection_errors(
+    residual: np.ndarray, likelihood: np.ndarray | None, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residual norms ``(frame, view, keypoint)`` (px) and which detections count.
+
+    A detection counts where its residual is finite and (with ``likelihood``) its likelihood is
+    above ``threshold``.
+    """
+    res = np.asarray(residual, dtype=float)
+    if res.ndim != 4 or res.shape[-1] != 2:
+        raise ValueError(f"residual must have shape (frame, view, keypoint, 2), got {res.shape}")
+    norms = np.linalg.norm(res, axis=-1)
+    valid = np.isfinite(norms)
+    if likelihood is not None:
+        lik = np.asarray(likelihood, dtype=float)
+        if lik.shape != norms.shape:
+            raise ValueError(f"likelihood shape {lik.shape} does not match residual {norms.shape}")
+        with np.errstate(invalid="ignore"):
+            valid &= lik > threshold
+    return norms, valid
+
+
+def keypoint_reprojection(
+    residual: np.ndarray, likelihood: np.ndarray, threshold: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame and keypoint: mean reprojection error, cameras counted and mean likelihood.
+
+    Over the detections that count in :func:`reprojection_stats` (finite residual, likelihood
+    above ``threshold``): the mean of ``||r_uv||_2`` (px), their number, and the mean of their
+    likelihoods; NaN error and score where no camera counts. These are the ``error``, ``ncams``
+    and ``score`` of Anipose's 3D tables.
+
+    Parameters
+    ----------
+    residual : numpy.ndarray
+        Residuals ``(frame, view, keypoint, 2)`` in px, NaN where there is no detection.
+    likelihood : numpy.ndarray
+        Detection confidences ``(frame, view, keypoint)``.
+    threshold : float, optional
+        Likelihood threshold (strict), by default 0.5.
+
+    Returns
+    -------
+    error, n_views, score : numpy.ndarray
+        ``(frame, keypoint)`` each; ``n_views`` is an integer array.
+    """
+    norms, valid = _detection_errors(residual, likelihood, threshold)
+    n_views = valid.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        error = np.where(valid, norms, 0.0).sum(axis=1) / n_views
+        score = np.where(valid, np.asarray(likelihood, dtype=float), 0.0).sum(axis=1) / n_views
+    return error, n_views, score
+
+
 def reprojection_stats(
     residual: np.ndarray,
     likelihood: np.ndarray | None,
@@ -75,18 +129,8 @@ def reprojection_stats(
     pandas.DataFrame
         Index ``view`` (each view, then ``"all"``), columns ``n``, ``mean``, ``median``, ``p90``.
     """
-    res = np.asarray(residual, dtype=float)
-    if res.ndim != 4 or res.shape[-1] != 2:
-        raise ValueError(f"residual must have shape (frame, view, keypoint, 2), got {res.shape}")
-    norms = np.linalg.norm(res, axis=-1)
-    valid = np.isfinite(norms)
-    if likelihood is not None:
-        lik = np.asarray(likelihood, dtype=float)
-        if lik.shape != norms.shape:
-            raise ValueError(f"likelihood shape {lik.shape} does not match residual {norms.shape}")
-        with np.errstate(invalid="ignore"):
-            valid &= lik > threshold
-    n_views = res.shape[1]
+    norms, valid = _detection_errors(residual, likelihood, threshold)
+    n_views = norms.shape[1]
     names = [str(i) for i in range(n_views)] if views is None else [str(v) for v in views]
     if len(names) != n_views:
         raise ValueError(f"{len(names)} view names given for {n_views} views")

@@ -9,11 +9,16 @@
 - ``grf.mot`` (kinetic estimates): OpenSim external loads, per foot
   ``<foot>_ground_force_v{x,y,z}`` (N), ``<foot>_ground_force_p{x,y,z}`` (m, the foot's contact
   point) and ``<foot>_ground_torque_{x,y,z}`` (N m, zero: the contacts are points);
+- ``points3d.csv``: the marker positions as Anipose's 3D table (``<keypoint>_{x,y,z}`` in m,
+  ``<keypoint>_error`` the mean reprojection error in px, ``_ncams`` the cameras with a
+  detection above the likelihood threshold, ``_score`` their mean likelihood; ``fnum`` the
+  camera-1 video frame; ``M_ij`` identity and ``center_i`` zero, as no alignment was applied),
+  which Anipose's analysis scripts and ``movement.io.load_poses.from_anipose_file`` read;
 - ``estimate.csv``: one row per frame, ``frame``, ``time``, ``<keypoint>_{x,y,z}`` (m),
   ``<joint>_deg`` and, for kinetic estimates, ``<joint>_torque_Nm`` and ``<foot>_grf_{x,y,z}_N``.
 
 The OpenSim files are in OpenSim's axes, y up (:data:`OPENSIM_AXES`: x stays, y is the
-estimate's z, z is its -y); the CSV keeps the estimate's world axes (z up). Torques and GRF
+estimate's z, z is its -y); the CSV files keep the estimate's world axes (z up). Torques and GRF
 exist at the interior frames only (central differences), so ``joint_torques.sto`` and
 ``grf.mot`` leave out the two end frames, and the CSV has NaN there.
 """
@@ -28,11 +33,13 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from wildmotion.evaluation import keypoint_reprojection
+
 #: Rotation from the estimate's world frame (z up) to OpenSim's (y up): ``v_os = R @ v``.
 OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 #: Files :func:`export_estimate` writes (the kinetic ones only for kinetic estimates).
-EXPORT_FILES = ("markers.trc", "joint_angles.mot", "estimate.csv")
+EXPORT_FILES = ("markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv")
 KINETIC_EXPORT_FILES = ("joint_torques.sto", "grf.mot")
 
 
@@ -127,6 +134,31 @@ def _estimate_table(ds: xr.Dataset) -> pd.DataFrame:
     return pd.DataFrame(columns)
 
 
+def _anipose_table(ds: xr.Dataset) -> pd.DataFrame:
+    """The Anipose-style 3D table of an estimate (world axes)."""
+    error, n_views, score = keypoint_reprojection(
+        ds["reprojection_residual"].transpose("frame", "view", "keypoint", "uv").to_numpy(),
+        ds["likelihood"].transpose("frame", "view", "keypoint").to_numpy(),
+        float(ds.attrs.get("likelihood_threshold", 0.5)),
+    )
+    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    columns: dict[str, np.ndarray] = {}
+    for k, name in enumerate(ds["keypoint"].to_numpy()):
+        for c, axis in enumerate("xyz"):
+            columns[f"{name}_{axis}"] = position[:, k, c]
+        columns[f"{name}_error"] = error[:, k]
+        columns[f"{name}_ncams"] = n_views[:, k]
+        columns[f"{name}_score"] = score[:, k]
+    n = len(position)
+    for i in range(3):
+        for j in range(3):
+            columns[f"M_{i}{j}"] = np.full(n, float(i == j))
+    for i in range(3):
+        columns[f"center_{i}"] = np.zeros(n)
+    columns["fnum"] = ds["frame"].to_numpy()
+    return pd.DataFrame(columns)
+
+
 def _grf_table(ds: xr.Dataset, foot_points: np.ndarray, rows: np.ndarray) -> pd.DataFrame:
     """OpenSim external loads of the feet at ``rows`` (OpenSim axes)."""
     grf = _opensim(ds["grf"].transpose("frame", "foot", "space").to_numpy()[rows])
@@ -198,6 +230,7 @@ def export_estimate(
             columns=[str(j) for j in ds["joint"].to_numpy()],
         )
         write_opensim_table(staging / "joint_angles.mot", angles, in_degrees=True)
+        _anipose_table(ds).to_csv(staging / "points3d.csv", index=False, float_format="%.6f")
         _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
         names = list(EXPORT_FILES)
         if kinetic:
