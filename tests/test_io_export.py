@@ -15,7 +15,9 @@ import xarray as xr
 from typer.testing import CliRunner
 
 from wildmotion.io import export as export_module
+from wildmotion.io.estimate import rig_to_attr
 from wildmotion.io.export import OPENSIM_AXES, export_estimate
+from wildmotion.synthetic import virtual_rig
 
 runner = CliRunner()
 
@@ -44,7 +46,11 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
             "space": ["x", "y", "z"],
             "joint": ["hip", "knee"],
         },
-        attrs={"fps": 200.0, "likelihood_threshold": 0.5},
+        attrs={
+            "fps": 200.0,
+            "likelihood_threshold": 0.5,
+            "cameras": rig_to_attr(virtual_rig(np.zeros(3), n_cameras=2)),
+        },
     )
     if kinetic:
         torque = rng.normal(size=(5, 2))
@@ -76,9 +82,9 @@ def test_export_writes_trc_mot_sto_and_csv(tmp_path: Path):
     ds = _estimate()
     points = np.random.default_rng(1).normal(size=(5, 2, 3))
     written = export_estimate(ds, tmp_path, foot_points=points)
-    assert sorted(p.name for p in written) == sorted(
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in written) == sorted(
         ["markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv"]
-        + ["joint_torques.sto", "grf.mot"]
+        + ["reprojection/cam1.csv", "reprojection/cam2.csv", "joint_torques.sto", "grf.mot"]
     )
     position_os = ds["position"].to_numpy() @ OPENSIM_AXES.T
 
@@ -206,7 +212,14 @@ def test_points3d_csv_has_the_anipose_layout(tmp_path: Path):
 def test_kinematic_export_has_no_kinetic_files(tmp_path: Path):
     written = export_estimate(_estimate(kinetic=False), tmp_path)
     names = sorted(p.name for p in written)
-    assert names == ["estimate.csv", "joint_angles.mot", "markers.trc", "points3d.csv"]
+    assert names == [
+        "cam1.csv",
+        "cam2.csv",
+        "estimate.csv",
+        "joint_angles.mot",
+        "markers.trc",
+        "points3d.csv",
+    ]
     assert "hip_torque_Nm" not in pd.read_csv(tmp_path / "estimate.csv").columns
 
 
@@ -252,7 +265,33 @@ def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
         "joint_angles.mot",
         "markers.trc",
         "points3d.csv",
+        "reprojection",
     ]
+    # every marker projected into each camera, numbered by the camera's own video frames:
+    # where there is a detection, the projection is the detection plus the fit's residual
+    views = [str(v) for v in ds["view"].values]
+    assert sorted(p.name for p in (tmp_path / "a" / "reprojection").iterdir()) == sorted(
+        f"{v}.csv" for v in views
+    )
+    fitted = (ds["detection"] + ds["reprojection_residual"]).to_numpy()
+    for j, view in enumerate(views):
+        table = pd.read_csv(
+            tmp_path / "a" / "reprojection" / f"{view}.csv", header=[0, 1, 2], index_col=0
+        )
+        assert table.columns.get_level_values(1)[::3].tolist() == list(ds["keypoint"].values)
+        np.testing.assert_array_equal(table.index, ds["frame"])  # this trial has no sync offsets
+        uv = table.to_numpy().reshape(ds.sizes["frame"], -1, 3)[..., :2]
+        seen = np.isfinite(fitted[:, j, :, 0])
+        assert seen.sum() > 100
+        np.testing.assert_allclose(uv[seen], fitted[:, j][seen], atol=1e-6)
+        assert np.isfinite(uv).all()
+    # a camera 3 frames behind camera 1: its file is numbered by its own video frames
+    ds.attrs["frame_offsets"] = {views[1]: 3}
+    export_estimate(ds, tmp_path / "b")
+    table = pd.read_csv(
+        tmp_path / "b" / "reprojection" / f"{views[1]}.csv", header=[0, 1, 2], index_col=0
+    )
+    np.testing.assert_array_equal(table.index, ds["frame"].to_numpy() - 3)
     # the same estimate with forces (as a kinetic fit has them): grf.mot gets the feet
     skeleton = load_skeleton("cheetah")
     n = ds.sizes["frame"]

@@ -477,9 +477,10 @@ def export(
     """Export an estimate for OpenSim, Pose2Sim, Anipose/movement and spreadsheets.
 
     markers.trc (marker positions), joint_angles.mot (deg), points3d.csv (Anipose's 3D table),
-    estimate.csv (one row per frame); for kinetic estimates also joint_torques.sto (N m) and
+    estimate.csv (one row per frame), reprojection/<camera>.csv (the markers projected into
+    each camera, DeepLabCut CSV); for kinetic estimates also joint_torques.sto (N m) and
     grf.mot (OpenSim external loads at the feet's contact points). OpenSim files are y up; the
-    CSV files keep the estimate's z-up axes.
+    other files keep the estimate's z-up axes.
     """
     from wildmotion.io.estimate import read_estimate
     from wildmotion.io.export import export_estimate

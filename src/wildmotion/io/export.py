@@ -15,7 +15,11 @@
   camera-1 video frame; ``M_ij`` identity and ``center_i`` zero, as no alignment was applied),
   which Anipose's analysis scripts and ``movement.io.load_poses.from_anipose_file`` read;
 - ``estimate.csv``: one row per frame, ``frame``, ``time``, ``<keypoint>_{x,y,z}`` (m),
-  ``<joint>_deg`` and, for kinetic estimates, ``<joint>_torque_Nm`` and ``<foot>_grf_{x,y,z}_N``.
+  ``<joint>_deg`` and, for kinetic estimates, ``<joint>_torque_Nm`` and ``<foot>_grf_{x,y,z}_N``;
+- ``reprojection/<camera>.csv``: every marker projected into each camera, as a DeepLabCut CSV
+  numbered by that camera's own video frames (the trial's sync offsets applied), so that
+  labelling and video tools can draw them over the video; likelihood 1 inside the image, 0
+  outside it, and x, y NaN behind the camera.
 
 The OpenSim files are in OpenSim's axes, y up (:data:`OPENSIM_AXES`: x stays, y is the
 estimate's z, z is its -y); the CSV files keep the estimate's world axes (z up). Torques and GRF
@@ -34,6 +38,8 @@ import pandas as pd
 import xarray as xr
 
 from wildmotion.evaluation import keypoint_reprojection
+from wildmotion.io.estimate import rig_from_attr
+from wildmotion.io.trial_writer import write_deeplabcut_csv
 
 #: Rotation from the estimate's world frame (z up) to OpenSim's (y up): ``v_os = R @ v``.
 OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -159,6 +165,30 @@ def _anipose_table(ds: xr.Dataset) -> pd.DataFrame:
     return pd.DataFrame(columns)
 
 
+def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
+    """One DeepLabCut CSV per camera of the estimate's markers projected into it."""
+    folder.mkdir()
+    rig = rig_from_attr(ds.attrs["cameras"])
+    offsets = ds.attrs.get("frame_offsets") or {}
+    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    keypoints = [str(k) for k in ds["keypoint"].to_numpy()]
+    names = []
+    for camera in rig.cameras:
+        uv = camera.project(position)
+        depth = (position @ camera.rotation.T + camera.translation)[..., 2]
+        uv[depth <= 0] = np.nan
+        width, height = camera.image_size
+        u, v = uv[..., 0], uv[..., 1]
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        video_frames = ds["frame"].to_numpy() - int(offsets.get(camera.name, 0))
+        name = f"reprojection/{camera.name}.csv"
+        write_deeplabcut_csv(
+            folder.parent / name, video_frames, keypoints, uv, inside.astype(float), "wildmotion"
+        )
+        names.append(name)
+    return names
+
+
 def _grf_table(ds: xr.Dataset, foot_points: np.ndarray, rows: np.ndarray) -> pd.DataFrame:
     """OpenSim external loads of the feet at ``rows`` (OpenSim axes)."""
     grf = _opensim(ds["grf"].transpose("frame", "foot", "space").to_numpy()[rows])
@@ -232,7 +262,7 @@ def export_estimate(
         write_opensim_table(staging / "joint_angles.mot", angles, in_degrees=True)
         _anipose_table(ds).to_csv(staging / "points3d.csv", index=False, float_format="%.6f")
         _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
-        names = list(EXPORT_FILES)
+        names = list(EXPORT_FILES) + _write_reprojections(ds, staging / "reprojection")
         if kinetic:
             torque = ds["torque"].transpose("frame", "joint").to_numpy()
             rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
@@ -241,6 +271,7 @@ def export_estimate(
             loads = _grf_table(ds, np.asarray(foot_points, dtype=float), rows)
             write_opensim_table(staging / "grf.mot", loads, in_degrees=False)
             names += KINETIC_EXPORT_FILES
+        (folder / "reprojection").mkdir(exist_ok=True)
         for name in names:
             os.replace(staging / name, folder / name)
             written.append(folder / name)
