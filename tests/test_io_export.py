@@ -59,6 +59,7 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
         grf[[0, -1]] = np.nan
         ds["torque"] = (("frame", "joint"), torque)
         ds["grf"] = (("frame", "foot", "space"), grf)
+        ds["foot_position"] = (("frame", "foot", "space"), rng.normal(size=(5, 2, 3)))
         ds = ds.assign_coords(foot=["FL", "HL"])
     return ds
 
@@ -80,8 +81,8 @@ def test_opensim_axes_are_a_rotation_putting_z_up_to_y_up():
 
 def test_export_writes_trc_mot_sto_and_csv(tmp_path: Path):
     ds = _estimate()
-    points = np.random.default_rng(1).normal(size=(5, 2, 3))
-    written = export_estimate(ds, tmp_path, foot_points=points)
+    points = ds["foot_position"].to_numpy()
+    written = export_estimate(ds, tmp_path)
     assert sorted(p.relative_to(tmp_path).as_posix() for p in written) == sorted(
         ["markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv"]
         + ["reprojection/cam1.csv", "reprojection/cam2.csv", "joint_torques.sto", "grf.mot"]
@@ -170,7 +171,7 @@ def test_opensim_reads_the_exported_files(tmp_path: Path):
     the casadi package in one process.
     """
     ds = _estimate()
-    export_estimate(ds, tmp_path, foot_points=np.zeros((5, 2, 3)))
+    export_estimate(ds, tmp_path)
     run = subprocess.run(
         [sys.executable, "-c", _OPENSIM_READER, str(tmp_path)],
         capture_output=True,
@@ -224,8 +225,8 @@ def test_kinematic_export_has_no_kinetic_files(tmp_path: Path):
 
 
 def test_kinetic_export_needs_the_contact_points(tmp_path: Path):
-    with pytest.raises(ValueError, match=r"foot_points of shape \(5, 2, 3\), got None"):
-        export_estimate(_estimate(), tmp_path)
+    with pytest.raises(ValueError, match="no 'foot_position'.*fit it again"):
+        export_estimate(_estimate().drop_vars("foot_position"), tmp_path)
     assert not any(tmp_path.iterdir())
 
 
@@ -240,7 +241,7 @@ def test_a_failed_export_leaves_no_partial_set(tmp_path: Path, monkeypatch: pyte
 
     monkeypatch.setattr(export_module, "write_opensim_table", fail_on_grf)
     with pytest.raises(OSError, match="disk full"):
-        export_estimate(_estimate(), tmp_path, foot_points=np.zeros((5, 2, 3)))
+        export_estimate(_estimate(), tmp_path)
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
 

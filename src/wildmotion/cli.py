@@ -466,13 +466,6 @@ def report(
 def export(
     estimate: Annotated[Path, typer.Argument(help="An estimate.nc written by 'wildmotion fit'.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the exported files.")],
-    model: Annotated[
-        str | None,
-        typer.Option(
-            help="Body model (preset name or .toml/.yaml file) for the feet's contact points in "
-            "grf.mot. Default: the estimate's model."
-        ),
-    ] = None,
 ) -> None:
     """Export an estimate for OpenSim, Pose2Sim, Anipose/movement and spreadsheets.
 
@@ -486,22 +479,7 @@ def export(
     from wildmotion.io.export import export_estimate
 
     try:
-        ds = read_estimate(estimate)
-        points = None
-        if "grf" in ds:
-            from wildmotion.skeleton.kinematics import foot_positions
-            from wildmotion.skeleton.spec import load_skeleton
-
-            skeleton = load_skeleton(model or ds.attrs["model"])
-            if list(ds["foot"].values) != skeleton.foot_names:
-                raise ValueError(
-                    f"{estimate}: its feet {list(ds['foot'].values)} are not those of the model "
-                    f"{skeleton.name!r} ({skeleton.foot_names}); pass the model it was fitted "
-                    "with (--model)"
-                )
-            params = skeleton.parameters(ds.attrs["subject"])
-            points = foot_positions(skeleton, ds["q"].to_numpy(), params)
-        paths = export_estimate(ds, out, foot_points=points)
+        paths = export_estimate(read_estimate(estimate), out)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:

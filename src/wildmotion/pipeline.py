@@ -194,7 +194,8 @@ def estimate_dataset(
     Contains ``position(frame, keypoint, space)`` (m), ``q(frame, dof)``,
     ``joint_angle(frame, joint)`` (rad), ``reprojection_residual(frame, view, keypoint, uv)``
     (px, projection minus detection), the detections and likelihoods, the triangulated initial
-    points, and provenance attributes. With ``kinetics``: ``torque(frame, joint)`` (N m),
+    points, ``foot_position(frame, foot, space)`` (m, the feet's contact points) and provenance
+    attributes. With ``kinetics``: ``torque(frame, joint)`` (N m),
     ``grf(frame, foot, space)`` (N), ``dynamics_slack(frame, base_dof)``, ``contact(frame, foot)``,
     ``grf_prior`` (sinusoidal prior) and the kinematic FTE's positions as ``fte_position``.
     """
@@ -214,6 +215,7 @@ def estimate_dataset(
         "uv": ["u", "v"],
         "dof": skeleton.dof_names,
         "joint": skeleton.joint_angle_names,
+        "foot": skeleton.foot_names,
     }
     stats = result.stats if kinetics is None else kinetics.stats
     build = result.timings["build_s"] + (0.0 if kinetics is None else kinetics.timings["build_s"])
@@ -265,9 +267,13 @@ def estimate_dataset(
             result.initial_points,
             {"units": "m", "description": "robust triangulation used to initialise"},
         ),
+        "foot_position": (
+            ("frame", "foot", "space"),
+            foot_positions(skeleton, q, params),
+            {"units": "m", "description": "contact point of each foot (where its GRF acts)"},
+        ),
     }
     if kinetics is not None:
-        coords["foot"] = skeleton.foot_names
         coords["base_dof"] = skeleton.dof_names[:6]
         nan_note = "NaN at the first and last frame (dynamics not evaluated there)"
         data.update(

@@ -4,11 +4,13 @@ An estimate is an :class:`xarray.Dataset` with
 
 - coordinates ``frame`` (camera-1 video frame, int), ``time`` (s, along ``frame``), ``keypoint``
   (model marker names), ``space`` (``x``, ``y``, ``z``), ``view`` (camera names), ``uv``
-  (``u``, ``v``), ``dof`` (generalised coordinate names) and ``joint`` (joint angle names);
+  (``u``, ``v``), ``dof`` (generalised coordinate names), ``joint`` (joint angle names) and
+  ``foot`` (contact points of the model);
 - data variables ``position(frame, keypoint, space)`` (m, world frame, z up), ``q(frame, dof)``,
   ``joint_angle(frame, joint)`` (rad), ``reprojection_residual(frame, view, keypoint, uv)`` (px,
   projection minus detection, NaN where there is no detection), ``detection(frame, view, keypoint,
-  uv)`` (px) and ``likelihood(frame, view, keypoint)``;
+  uv)`` (px), ``likelihood(frame, view, keypoint)`` and ``foot_position(frame, foot, space)`` (m,
+  the feet's contact points);
 - attributes ``trial``, ``subject``, ``fps``, ``method``, ``options`` (dict),
   ``likelihood_threshold``, ``solver_status``, ``success``, ``iterations``, ``objective``,
   ``build_time_s``, ``solve_time_s``, ``total_time_s``, ``versions`` (dict) and ``cameras`` (list of

@@ -189,10 +189,10 @@ def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
     return names
 
 
-def _grf_table(ds: xr.Dataset, foot_points: np.ndarray, rows: np.ndarray) -> pd.DataFrame:
+def _grf_table(ds: xr.Dataset, rows: np.ndarray) -> pd.DataFrame:
     """OpenSim external loads of the feet at ``rows`` (OpenSim axes)."""
     grf = _opensim(ds["grf"].transpose("frame", "foot", "space").to_numpy()[rows])
-    point = _opensim(foot_points[rows])
+    point = _opensim(ds["foot_position"].transpose("frame", "foot", "space").to_numpy()[rows])
     columns: dict[str, np.ndarray] = {}
     for f, foot in enumerate(ds["foot"].to_numpy()):
         for c, axis in enumerate("xyz"):
@@ -204,9 +204,7 @@ def _grf_table(ds: xr.Dataset, foot_points: np.ndarray, rows: np.ndarray) -> pd.
     return pd.DataFrame(columns, index=ds["time"].to_numpy()[rows])
 
 
-def export_estimate(
-    ds: xr.Dataset, folder: Path, foot_points: np.ndarray | None = None
-) -> list[Path]:
+def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     """Write an estimate's OpenSim and CSV files (see the module docstring) into ``folder``.
 
     All files are written to a temporary folder first and then moved into ``folder``, so an
@@ -218,9 +216,6 @@ def export_estimate(
         An estimate (:func:`wildmotion.io.estimate.read_estimate`).
     folder : pathlib.Path
         Output folder, created if needed.
-    foot_points : numpy.ndarray, optional
-        ``(n_frames, n_feet, 3)`` contact points of the feet (m, world frame), the points of
-        application in ``grf.mot``; required for a kinetic estimate (one with ``grf``).
 
     Returns
     -------
@@ -230,14 +225,16 @@ def export_estimate(
     Raises
     ------
     ValueError
-        If a kinetic estimate comes without ``foot_points`` of the right shape.
+        If a kinetic estimate has no ``foot_position`` (the points of application in
+        ``grf.mot``; estimates written before wildmotion wrote it).
     """
     kinetic = "grf" in ds
     if kinetic:
-        expected = (ds.sizes["frame"], ds.sizes["foot"], 3)
-        if foot_points is None or np.shape(foot_points) != expected:
-            got = None if foot_points is None else np.shape(foot_points)
-            raise ValueError(f"a kinetic estimate needs foot_points of shape {expected}, got {got}")
+        if "foot_position" not in ds:
+            raise ValueError(
+                "the estimate has GRF but no 'foot_position' (the feet's contact points, where "
+                "grf.mot applies the forces): fit it again with this version of wildmotion"
+            )
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     frames = ds["frame"].to_numpy()
@@ -268,7 +265,7 @@ def export_estimate(
             rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
             torques = pd.DataFrame(torque[rows], index=time[rows], columns=angles.columns)
             write_opensim_table(staging / "joint_torques.sto", torques, in_degrees=False)
-            loads = _grf_table(ds, np.asarray(foot_points, dtype=float), rows)
+            loads = _grf_table(ds, rows)
             write_opensim_table(staging / "grf.mot", loads, in_degrees=False)
             names += KINETIC_EXPORT_FILES
         (folder / "reprojection").mkdir(exist_ok=True)
