@@ -111,6 +111,7 @@ def test_fit_and_evaluate_a_shared_trial(tmp_path, shared_data: Path):
         "uv": 2,
         "dof": 28,
         "joint": 22,
+        "foot": 4,
     }
     for attr in (
         "method",

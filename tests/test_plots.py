@@ -124,7 +124,11 @@ def make_estimate(kinetic: bool = True) -> xr.Dataset:
         torque = 20.0 * np.cos(np.linspace(0, 3 * np.pi, N_FRAMES))[:, None] * np.ones(len(joints))
         torque[[0, -1]] = np.nan
         coords["foot"] = FEET
+        paws = [
+            markers.index(m) for m in ("l_front_paw", "r_front_paw", "l_back_paw", "r_back_paw")
+        ]
         data |= {
+            "foot_position": (("frame", "foot", "space"), position[:, paws], {"units": "m"}),
             "torque": (("frame", "joint"), torque, {"units": "N m"}),
             "grf": (("frame", "foot", "space"), grf, {"units": "N"}),
             "grf_prior": (("frame", "foot", "space"), prior, {"units": "N"}),
@@ -282,6 +286,38 @@ def test_plot_reprojection_other_animal(kinetic: xr.Dataset) -> None:
     assert len(fig.axes) == 2
 
 
+def test_plot_stick_figures(kinetic: xr.Dataset, kinematic: xr.Dataset) -> None:
+    from wildmotion.plots import plot_stick_figures
+
+    fig = plot_stick_figures(kinetic, n_poses=5)
+    assert_labelled(fig)
+    side, top = fig.axes
+    assert side.get_aspect() == top.get_aspect() == 1.0  # to scale
+    picks = np.round(np.linspace(0, N_FRAMES - 1, 5)).astype(int)
+    down = (kinetic["contact"].to_numpy()[picks] > 0) & np.isfinite(kinetic["grf"][picks, :, 2])
+    arrows = [
+        c for c in side.get_children() if getattr(c, "get_gid", lambda: None)() == "grf_arrow"
+    ]
+    assert len(arrows) == int(down.sum()) > 0  # one arrow per foot in contact at a drawn frame
+    # an arrow starts at the contact point and rises by 0.25 m per body weight of Fz
+    i, f = next((i, f) for i in range(5) for f in range(4) if down[i, f])
+    force = kinetic["grf"].to_numpy()[picks[i], f] / BODY_WEIGHT
+    first = arrows[0]
+    (x0, z0), (x1, z1) = first.xyann, first.xy
+    assert z0 == pytest.approx(kinetic["foot_position"].to_numpy()[picks[i], f, 2])
+    assert z1 - z0 == pytest.approx(0.25 * force[2])
+    assert x1 - x0 == pytest.approx(-0.25 * force[0])  # the animal runs along -x
+    labels = [t.get_text() for t in side.texts]
+    assert any("frame 100" in t for t in labels) and any("frame 129" in t for t in labels)
+    still = plot_stick_figures(kinematic)  # no forces: no arrows, still both views
+    assert len(still.axes) == 2
+    assert not [
+        c
+        for c in still.axes[0].get_children()
+        if getattr(c, "get_gid", lambda: None)() == "grf_arrow"
+    ]
+
+
 def test_reprojection_errors(kinetic: xr.Dataset) -> None:
     errors = reprojection_errors(kinetic)
     assert list(errors) == ["cam1", "cam2"]
@@ -302,6 +338,7 @@ def test_write_report(tmp_path: Path, kinetic: xr.Dataset) -> None:
         "joint_kinetics",
         "reprojection_errors",
         "reprojection_frame115",
+        "stick_figures",
         "vertical_grf_bw",
     ]
     assert names == sorted(f"{s}.{f}" for s in stems for f in ("png", "pdf"))
@@ -318,6 +355,7 @@ def test_write_report_kinematic(tmp_path: Path, kinematic: xr.Dataset) -> None:
         "joint_kinetics.png",
         "reprojection_errors.png",
         "reprojection_frame103.png",
+        "stick_figures.png",
     ]
     assert all(p.stat().st_size > 1000 for p in paths)
 

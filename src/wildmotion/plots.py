@@ -1,4 +1,4 @@
-"""Publication figures of an estimate: ground reaction forces, joint kinetics and reprojection.
+"""Publication figures of an estimate: GRF, joint kinetics, stick figures and reprojection.
 
 Every plotting function takes an estimate dataset (the ``estimate.nc`` layout, see
 :mod:`wildmotion.io.estimate`) and returns a :class:`matplotlib.figure.Figure` built without
@@ -35,6 +35,7 @@ CHEETAH_SEGMENTS: tuple[tuple[str, str], ...] = (
     ("nose", "r_eye"),
     ("nose", "l_eye"),
     ("r_eye", "l_eye"),
+    ("neck_base", "nose"),
     ("neck_base", "spine"),
     ("spine", "tail_base"),
     ("tail_base", "tail1"),
@@ -82,6 +83,7 @@ _MIDLINE_COLOUR = "0.25"
 _USED_COLOUR = "tab:green"
 _REJECTED_COLOUR = "tab:purple"
 _CONTACT_COLOUR = "0.88"
+_GRF_COLOUR = "0.1"
 _PNG_DPI = 200
 
 
@@ -822,6 +824,149 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     return fig
 
 
+def _running_axes(ds: xr.Dataset) -> tuple[np.ndarray, np.ndarray]:
+    """Unit horizontal running direction and the horizontal direction to its left.
+
+    The K-FTE's ``running_direction`` attribute where there is one, else the keypoints' mean
+    horizontal displacement from the first frame to the last (x where the animal stands still).
+    """
+    if "running_direction" in ds.attrs:
+        heading = np.asarray(ds.attrs["running_direction"], dtype=float)[:2]
+    else:
+        centroid = np.nanmean(ds["position"].transpose("frame", "keypoint", "space"), axis=1)
+        heading = centroid[-1, :2] - centroid[0, :2]
+    norm = float(np.linalg.norm(heading))
+    heading = heading / norm if norm > 1e-9 else np.array([1.0, 0.0])
+    return heading, np.array([-heading[1], heading[0]])
+
+
+def plot_stick_figures(
+    ds: xr.Dataset, n_poses: int = 6, metres_per_body_weight: float = 0.25
+) -> Figure:
+    """Side and top views of the 3D estimate: the animal at evenly spaced frames, in a row.
+
+    The side view is the vertical plane of the running direction with the height above the
+    ground plane (attribute ``ground_height_m``), the top view the horizontal plane with the
+    lateral offset (left positive), both to scale. Each pose is centred on its own keypoint
+    centroid along the run and the poses are laid out left to right in time, one body length
+    apart, so that they do not overlap. Left limbs are blue, right limbs red. For a kinetic
+    estimate, the GRF of every foot in contact at a drawn frame is an arrow from its contact
+    point (``foot_position``), ``metres_per_body_weight`` long per body weight of force.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        An estimate with ``position`` (and, for the GRF arrows, ``grf``, ``contact``,
+        ``foot_position`` and a body weight).
+    n_poses : int, optional
+        Number of frames drawn (at most all of them), evenly spaced from first to last.
+    metres_per_body_weight : float, optional
+        Arrow length per body weight of GRF (m).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes: side view, top view.
+    """
+    _require(ds, "position")
+    heading, left = _running_axes(ds)
+    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    ground = float(ds.attrs.get("ground_height_m", 0.0))
+    n_frames = position.shape[0]
+    picks = np.unique(np.round(np.linspace(0, n_frames - 1, min(n_poses, n_frames))).astype(int))
+    centroid = np.nanmean(position[picks], axis=1)  # (pose, 3)
+    ahead = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], heading)
+    spacing = 1.15 * float(np.nanmax(ahead) - np.nanmin(ahead))
+
+    keypoints = [str(k) for k in ds["keypoint"].values]
+    segments = [
+        (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
+        for a, b in CHEETAH_SEGMENTS
+        if a in keypoints and b in keypoints
+    ]
+    weight = _body_weight(ds)
+    arrows = weight is not None and all(v in ds for v in ("grf", "contact", "foot_position"))
+    height = position[picks, :, 2] - ground
+    lateral = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], left)
+    x_lim = (float(np.nanmin(ahead)) - 0.1, (len(picks) - 1) * spacing + float(np.nanmax(ahead)))
+    z_lim = (min(-0.1, float(np.nanmin(height)) - 0.05), float(np.nanmax(height)) + 0.35)
+    y_lim = (float(np.nanmin(lateral)) - 0.1, float(np.nanmax(lateral)) + 0.1)
+    inches_per_m = 11.0 / (x_lim[1] - x_lim[0])  # both views to scale, 11 in wide
+    fig = Figure(
+        figsize=(12.0, inches_per_m * (z_lim[1] - z_lim[0] + y_lim[1] - y_lim[0]) + 2.2),
+        layout="constrained",
+    )
+    side, top = fig.subplots(
+        2, 1, sharex=True, height_ratios=(z_lim[1] - z_lim[0], y_lim[1] - y_lim[0])
+    )
+    frames = ds["frame"].to_numpy()
+    tx = _TimeAxis(ds)
+    for rank, i in enumerate(picks):
+
+        def along(points: np.ndarray, rank: int = rank) -> np.ndarray:
+            return (points[..., :2] - centroid[rank, :2]) @ heading + rank * spacing
+
+        x, z = along(position[i]), position[i, :, 2] - ground
+        y = (position[i, :, :2] - centroid[rank, :2]) @ left
+        for a, b, colour in segments:
+            for ax, v in ((side, z), (top, y)):
+                ax.plot(x[[a, b]], v[[a, b]], color=colour, lw=1.5, solid_capstyle="round")
+        side.plot(x, z, ls="none", marker="o", ms=2.0, color="k")
+        when = f"{float(tx(frames[i])):.0f} ms" if tx.fps is not None else f"frame {frames[i]}"
+        side.annotate(
+            f"{when}\n(frame {frames[i]})" if tx.fps is not None else when,
+            (rank * spacing, np.nanmax(z)),
+            xytext=(0, 8),
+            textcoords="offset points",
+            ha="center",
+            fontsize="x-small",
+            color="0.3",
+        )
+        if arrows:
+            force = ds["grf"].isel(frame=i).transpose("foot", "space").to_numpy() / weight
+            point = ds["foot_position"].isel(frame=i).transpose("foot", "space").to_numpy()
+            down = (ds["contact"].isel(frame=i).to_numpy() > 0) & np.isfinite(force).all(axis=1)
+            for f in np.flatnonzero(down):
+                scaled = metres_per_body_weight * force[f]
+                side.annotate(
+                    "",
+                    xy=(along(point[f]) + scaled[:2] @ heading, point[f, 2] - ground + scaled[2]),
+                    xytext=(along(point[f]), point[f, 2] - ground),
+                    arrowprops={"arrowstyle": "-|>", "color": _GRF_COLOUR, "lw": 1.3},
+                    gid="grf_arrow",
+                )
+    side.axhline(0.0, color="0.5", lw=1.0, zorder=0)
+    side.set_ylabel("Height (m)")
+    top.set_ylabel("Left (m)")
+    top.set_xlabel(f"Along the run (m; the poses are set {spacing:.2f} m apart)")
+    side.set_xlim(*x_lim)
+    side.set_ylim(*z_lim)
+    top.set_ylim(*y_lim)
+    for ax in (side, top):
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(True, color="0.92", lw=0.6)
+    handles = [
+        Line2D([], [], color=_LEFT_COLOUR, lw=1.5, label="left limbs"),
+        Line2D([], [], color=_RIGHT_COLOUR, lw=1.5, label="right limbs"),
+        Line2D([], [], color=_MIDLINE_COLOUR, lw=1.5, label="midline"),
+    ]
+    if arrows:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=_GRF_COLOUR,
+                lw=1.3,
+                marker=">",
+                ms=5,
+                label=f"GRF of feet in contact ({metres_per_body_weight:g} m = 1 body weight)",
+            )
+        )
+    fig.legend(handles=handles, loc="outside lower center", fontsize="small", ncols=len(handles))
+    fig.suptitle(f"Stick figures, frames {frames[picks[0]]}-{frames[picks[-1]]}: {_describe(ds)}")
+    return fig
+
+
 def reprojection_errors(ds: xr.Dataset) -> dict[str, np.ndarray]:
     """Reprojection error (px) of each used detection, per camera.
 
@@ -934,8 +1079,8 @@ def write_report(
     """Write every figure that applies to an estimate.
 
     Figures (file stems): ``grf`` and ``vertical_grf_bw`` (kinetic estimates, the latter with a
-    known body weight), ``joint_kinetics``, ``reprojection_frame<N>`` (with the cameras and
-    detections) and ``reprojection_errors``. Each file is written atomically.
+    known body weight), ``joint_kinetics``, ``stick_figures``, ``reprojection_frame<N>`` (with
+    the cameras and detections) and ``reprojection_errors``. Each file is written atomically.
 
     Parameters
     ----------
@@ -973,6 +1118,8 @@ def write_report(
     if "joint_angle" in ds.data_vars:
         torque = None if truth is None else truth["torque"]
         figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds, torque)))
+    if "position" in ds.data_vars:
+        figures.append(("stick_figures", lambda: plot_stick_figures(ds)))
     if "cameras" in ds.attrs and all(v in ds.data_vars for v in ("detection", "likelihood")):
         chosen = _resolve_frame(ds, frame)
         figures.append((f"reprojection_frame{chosen}", lambda: plot_reprojection(ds, chosen)))
