@@ -89,3 +89,14 @@ def test_rig_project_shape_and_lookup() -> None:
     out = rig.project(points)
     assert out.shape == (3, 4, 5, 2)
     np.testing.assert_array_equal(out[1], rig["cam2"].project(points))
+
+
+def test_depth_along_the_optical_axis() -> None:
+    rng = np.random.default_rng(3)
+    camera = random_camera(rng, "pinhole")
+    points = points_in_front(rng, camera, 20)
+    expected = (points @ camera.rotation.T + camera.translation)[:, 2]  # camera-frame z
+    np.testing.assert_allclose(camera.depth(points), expected, rtol=1e-12)
+    assert (camera.depth(points) >= 2.0).all()
+    behind = 2 * camera.center - points  # mirrored through the camera centre
+    assert (camera.depth(behind) < 0).all()

@@ -69,6 +69,10 @@ class Camera:
         """Camera centre in world coordinates (m)."""
         return -self.rotation.T @ self.translation
 
+    def depth(self, points: np.ndarray) -> np.ndarray:
+        """Depth (m) of world points ``(..., 3)`` along the optical axis; <= 0 behind the camera."""
+        return np.asarray(points) @ self.rotation[2] + self.translation[2]
+
     def params(self) -> np.ndarray:
         """Flat parameter vector used by :func:`project_with_params`."""
         k = self.matrix

@@ -751,7 +751,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     views = []
     for name in names:
         cam = rig[name]
-        depth = position @ cam.rotation[2] + cam.translation[2]
+        depth = cam.depth(position)
         proj = cam.project(position)
         proj[~(depth > 0)] = np.nan  # behind the camera
         det = at["detection"].sel(view=name).transpose("keypoint", "uv").to_numpy()

@@ -686,9 +686,7 @@ def dlc_like_detections(
     n, m = positions.shape[:2]
     c = len(rig)
     truth = np.moveaxis(rig.project(positions), 0, 1)  # (n, c, m, 2)
-    depth = np.stack(
-        [positions @ cam.rotation[2] + cam.translation[2] for cam in rig.cameras], axis=1
-    )
+    depth = np.stack([cam.depth(positions) for cam in rig.cameras], axis=1)
     detections = truth + rng.normal(0.0, noise_px, truth.shape)
     likelihood = rng.uniform(0.7, 1.0, (n, c, m))
     total = n * c * m

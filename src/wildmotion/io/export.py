@@ -175,7 +175,7 @@ def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
     names = []
     for camera in rig.cameras:
         uv = camera.project(position)
-        depth = (position @ camera.rotation.T + camera.translation)[..., 2]
+        depth = camera.depth(position)
         uv[depth <= 0] = np.nan
         width, height = camera.image_size
         u, v = uv[..., 0], uv[..., 1]
