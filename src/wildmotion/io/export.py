@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -119,48 +120,52 @@ def _opensim(vectors: np.ndarray) -> np.ndarray:
     return vectors @ OPENSIM_AXES.T
 
 
+def _values(ds: xr.Dataset, name: str, *dims: str) -> np.ndarray:
+    """Variable ``name`` of the estimate as an array with the axes ``dims``."""
+    return ds[name].transpose(*dims).to_numpy()
+
+
+def _xyz_columns(names: Sequence[str], vectors: np.ndarray, template: str) -> dict[str, np.ndarray]:
+    """Columns ``template.format(name=, axis=)`` of ``vectors (frame, name, 3)``, name-major."""
+    return {
+        template.format(name=name, axis=axis): vectors[:, k, c]
+        for k, name in enumerate(names)
+        for c, axis in enumerate("xyz")
+    }
+
+
 def _estimate_table(ds: xr.Dataset) -> pd.DataFrame:
     """The per-frame CSV table of an estimate (world axes)."""
     columns = {"frame": ds["frame"].to_numpy(), "time": ds["time"].to_numpy()}
-    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
-    for k, name in enumerate(ds["keypoint"].to_numpy()):
-        for c, axis in enumerate("xyz"):
-            columns[f"{name}_{axis}"] = position[:, k, c]
-    angles = np.degrees(ds["joint_angle"].transpose("frame", "joint").to_numpy())
-    for j, name in enumerate(ds["joint"].to_numpy()):
-        columns[f"{name}_deg"] = angles[:, j]
+    position = _values(ds, "position", "frame", "keypoint", "space")
+    columns |= _xyz_columns(ds["keypoint"].to_numpy(), position, "{name}_{axis}")
+    joints = ds["joint"].to_numpy()
+    angles = np.degrees(_values(ds, "joint_angle", "frame", "joint"))
+    columns |= {f"{name}_deg": angles[:, j] for j, name in enumerate(joints)}
     if "torque" in ds:
-        torque = ds["torque"].transpose("frame", "joint").to_numpy()
-        for j, name in enumerate(ds["joint"].to_numpy()):
-            columns[f"{name}_torque_Nm"] = torque[:, j]
-        grf = ds["grf"].transpose("frame", "foot", "space").to_numpy()
-        for f, foot in enumerate(ds["foot"].to_numpy()):
-            for c, axis in enumerate("xyz"):
-                columns[f"{foot}_grf_{axis}_N"] = grf[:, f, c]
+        torque = _values(ds, "torque", "frame", "joint")
+        columns |= {f"{name}_torque_Nm": torque[:, j] for j, name in enumerate(joints)}
+        grf = _values(ds, "grf", "frame", "foot", "space")
+        columns |= _xyz_columns(ds["foot"].to_numpy(), grf, "{name}_grf_{axis}_N")
     return pd.DataFrame(columns)
 
 
 def _anipose_table(ds: xr.Dataset) -> pd.DataFrame:
     """The Anipose-style 3D table of an estimate (world axes)."""
     error, n_views, score = keypoint_reprojection(
-        ds["reprojection_residual"].transpose("frame", "view", "keypoint", "uv").to_numpy(),
-        ds["likelihood"].transpose("frame", "view", "keypoint").to_numpy(),
+        _values(ds, "reprojection_residual", "frame", "view", "keypoint", "uv"),
+        _values(ds, "likelihood", "frame", "view", "keypoint"),
         float(ds.attrs.get("likelihood_threshold", 0.5)),
     )
-    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    position = _values(ds, "position", "frame", "keypoint", "space")
     columns: dict[str, np.ndarray] = {}
     for k, name in enumerate(ds["keypoint"].to_numpy()):
-        for c, axis in enumerate("xyz"):
-            columns[f"{name}_{axis}"] = position[:, k, c]
-        columns[f"{name}_error"] = error[:, k]
-        columns[f"{name}_ncams"] = n_views[:, k]
+        columns |= _xyz_columns([name], position[:, k : k + 1], "{name}_{axis}")
+        columns |= {f"{name}_error": error[:, k], f"{name}_ncams": n_views[:, k]}
         columns[f"{name}_score"] = score[:, k]
     n = len(position)
-    for i in range(3):
-        for j in range(3):
-            columns[f"M_{i}{j}"] = np.full(n, float(i == j))
-    for i in range(3):
-        columns[f"center_{i}"] = np.zeros(n)
+    columns |= {f"M_{i}{j}": np.full(n, float(i == j)) for i in range(3) for j in range(3)}
+    columns |= {f"center_{i}": np.zeros(n) for i in range(3)}
     columns["fnum"] = ds["frame"].to_numpy()
     return pd.DataFrame(columns)
 
@@ -170,13 +175,12 @@ def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
     folder.mkdir()
     rig = rig_from_attr(ds.attrs["cameras"])
     offsets = ds.attrs.get("frame_offsets") or {}
-    position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+    position = _values(ds, "position", "frame", "keypoint", "space")
     keypoints = [str(k) for k in ds["keypoint"].to_numpy()]
     names = []
     for camera in rig.cameras:
         uv = camera.project(position)
-        depth = camera.depth(position)
-        uv[depth <= 0] = np.nan
+        uv[camera.depth(position) <= 0] = np.nan
         width, height = camera.image_size
         u, v = uv[..., 0], uv[..., 1]
         inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
@@ -191,16 +195,13 @@ def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
 
 def _grf_table(ds: xr.Dataset, rows: np.ndarray) -> pd.DataFrame:
     """OpenSim external loads of the feet at ``rows`` (OpenSim axes)."""
-    grf = _opensim(ds["grf"].transpose("frame", "foot", "space").to_numpy()[rows])
-    point = _opensim(ds["foot_position"].transpose("frame", "foot", "space").to_numpy()[rows])
+    grf = _opensim(_values(ds, "grf", "frame", "foot", "space")[rows])
+    point = _opensim(_values(ds, "foot_position", "frame", "foot", "space")[rows])
     columns: dict[str, np.ndarray] = {}
     for f, foot in enumerate(ds["foot"].to_numpy()):
-        for c, axis in enumerate("xyz"):
-            columns[f"{foot}_ground_force_v{axis}"] = grf[:, f, c]
-        for c, axis in enumerate("xyz"):
-            columns[f"{foot}_ground_force_p{axis}"] = point[:, f, c]
-        for axis in "xyz":
-            columns[f"{foot}_ground_torque_{axis}"] = np.zeros(len(grf))
+        columns |= _xyz_columns([foot], grf[:, f : f + 1], "{name}_ground_force_v{axis}")
+        columns |= _xyz_columns([foot], point[:, f : f + 1], "{name}_ground_force_p{axis}")
+        columns |= {f"{foot}_ground_torque_{axis}": np.zeros(len(rows)) for axis in "xyz"}
     return pd.DataFrame(columns, index=ds["time"].to_numpy()[rows])
 
 
@@ -242,7 +243,7 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     written = []
     with tempfile.TemporaryDirectory(dir=folder, prefix=".export-") as tmp:
         staging = Path(tmp)
-        position = ds["position"].transpose("frame", "keypoint", "space").to_numpy()
+        position = _values(ds, "position", "frame", "keypoint", "space")
         write_trc(
             staging / "markers.trc",
             [str(k) for k in ds["keypoint"].to_numpy()],
@@ -252,7 +253,7 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
             float(ds.attrs["fps"]),
         )
         angles = pd.DataFrame(
-            np.degrees(ds["joint_angle"].transpose("frame", "joint").to_numpy()),
+            np.degrees(_values(ds, "joint_angle", "frame", "joint")),
             index=time,
             columns=[str(j) for j in ds["joint"].to_numpy()],
         )
@@ -261,7 +262,7 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
         _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
         names = list(EXPORT_FILES) + _write_reprojections(ds, staging / "reprojection")
         if kinetic:
-            torque = ds["torque"].transpose("frame", "joint").to_numpy()
+            torque = _values(ds, "torque", "frame", "joint")
             rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
             torques = pd.DataFrame(torque[rows], index=time[rows], columns=angles.columns)
             write_opensim_table(staging / "joint_torques.sto", torques, in_degrees=False)
