@@ -902,19 +902,17 @@ def plot_stick_figures(
     frames = ds["frame"].to_numpy()
     tx = _TimeAxis(ds)
     for rank, i in enumerate(picks):
-
-        def along(points: np.ndarray, rank: int = rank) -> np.ndarray:
-            return (points[..., :2] - centroid[rank, :2]) @ heading + rank * spacing
-
-        x, z = along(position[i]), position[i, :, 2] - ground
-        y = (position[i, :, :2] - centroid[rank, :2]) @ left
+        shift = rank * spacing - centroid[rank, :2] @ heading  # pose centred at rank * spacing
+        x, z = position[i, :, :2] @ heading + shift, position[i, :, 2] - ground
         for a, b, colour in segments:
-            for ax, v in ((side, z), (top, y)):
+            for ax, v in ((side, z), (top, lateral[rank])):
                 ax.plot(x[[a, b]], v[[a, b]], color=colour, lw=1.5, solid_capstyle="round")
         side.plot(x, z, ls="none", marker="o", ms=2.0, color="k")
-        when = f"{float(tx(frames[i])):.0f} ms" if tx.fps is not None else f"frame {frames[i]}"
+        label = f"frame {frames[i]}"
+        if tx.fps is not None:
+            label = f"{float(tx(frames[i])):.0f} ms\n({label})"
         side.annotate(
-            f"{when}\n(frame {frames[i]})" if tx.fps is not None else when,
+            label,
             (rank * spacing, np.nanmax(z)),
             xytext=(0, 8),
             textcoords="offset points",
@@ -928,10 +926,11 @@ def plot_stick_figures(
             down = (ds["contact"].isel(frame=i).to_numpy() > 0) & np.isfinite(force).all(axis=1)
             for f in np.flatnonzero(down):
                 scaled = metres_per_body_weight * force[f]
+                start = (point[f, :2] @ heading + shift, point[f, 2] - ground)
                 side.annotate(
                     "",
-                    xy=(along(point[f]) + scaled[:2] @ heading, point[f, 2] - ground + scaled[2]),
-                    xytext=(along(point[f]), point[f, 2] - ground),
+                    xy=(start[0] + scaled[:2] @ heading, start[1] + scaled[2]),
+                    xytext=start,
                     arrowprops={"arrowstyle": "-|>", "color": _GRF_COLOUR, "lw": 1.3},
                     gid="grf_arrow",
                 )
