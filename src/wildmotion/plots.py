@@ -888,7 +888,10 @@ def plot_stick_figures(
     arrows = weight is not None and all(v in ds for v in ("grf", "contact", "foot_position"))
     height = position[picks, :, 2] - ground
     lateral = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], left)
-    x_lim = (float(np.nanmin(ahead)) - 0.1, (len(picks) - 1) * spacing + float(np.nanmax(ahead)))
+    x_lim = (
+        float(np.nanmin(ahead)) - 0.1,
+        (len(picks) - 1) * spacing + float(np.nanmax(ahead)) + 0.1,
+    )
     z_lim = (min(-0.1, float(np.nanmin(height)) - 0.05), float(np.nanmax(height)) + 0.35)
     y_lim = (float(np.nanmin(lateral)) - 0.1, float(np.nanmax(lateral)) + 0.1)
     inches_per_m = 11.0 / (x_lim[1] - x_lim[0])  # both views to scale, 11 in wide
@@ -931,7 +934,13 @@ def plot_stick_figures(
                     "",
                     xy=(start[0] + scaled[:2] @ heading, start[1] + scaled[2]),
                     xytext=start,
-                    arrowprops={"arrowstyle": "-|>", "color": _GRF_COLOUR, "lw": 1.3},
+                    arrowprops={
+                        "arrowstyle": "-|>,head_length=0.4,head_width=0.2",
+                        "color": _GRF_COLOUR,
+                        "lw": 1.3,
+                        "shrinkA": 0.0,  # from the contact point to the tip, short ones too
+                        "shrinkB": 0.0,
+                    },
                     gid="grf_arrow",
                 )
     side.axhline(0.0, color="0.5", lw=1.0, zorder=0)
