@@ -84,7 +84,7 @@ def test_export_writes_trc_mot_sto_and_csv(tmp_path: Path):
     points = ds["foot_position"].to_numpy()
     written = export_estimate(ds, tmp_path)
     assert sorted(p.relative_to(tmp_path).as_posix() for p in written) == sorted(
-        ["markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv"]
+        ["markers.trc", "markers.c3d", "joint_angles.mot", "points3d.csv", "estimate.csv"]
         + ["reprojection/cam1.csv", "reprojection/cam2.csv", "joint_torques.sto", "grf.mot"]
     )
     position_os = ds["position"].to_numpy() @ OPENSIM_AXES.T
@@ -190,6 +190,22 @@ def test_opensim_reads_the_exported_files(tmp_path: Path):
     np.testing.assert_allclose(read["vy"], ds["grf"].to_numpy()[1:-1, 1, 2], atol=1e-6)  # world z
 
 
+def test_c3d_read_back_with_ezc3d(tmp_path: Path):
+    """markers.c3d: labels, rate, units, first frame and positions (mm, z up) read back."""
+    import ezc3d
+
+    ds = _estimate(kinetic=False)
+    export_estimate(ds, tmp_path)
+    c3d = ezc3d.c3d(str(tmp_path / "markers.c3d"))
+    point = c3d["parameters"]["POINT"]
+    assert list(point["LABELS"]["value"]) == ["nose", "paw"]
+    assert point["UNITS"]["value"] == ["mm"] and point["RATE"]["value"][0] == 200.0
+    assert c3d["header"]["points"]["first_frame"] == 100
+    assert c3d["header"]["points"]["last_frame"] == 104
+    xyz = c3d["data"]["points"][:3].transpose(2, 1, 0)  # (frame, marker, xyz)
+    np.testing.assert_allclose(xyz, 1000.0 * ds["position"].to_numpy(), atol=1e-3)  # float32
+
+
 def test_points3d_csv_has_the_anipose_layout(tmp_path: Path):
     """The columns Anipose writes (and movement's Anipose loader checks), values by hand."""
     ds = _estimate(kinetic=False)
@@ -218,6 +234,7 @@ def test_kinematic_export_has_no_kinetic_files(tmp_path: Path):
         "cam2.csv",
         "estimate.csv",
         "joint_angles.mot",
+        "markers.c3d",
         "markers.trc",
         "points3d.csv",
     ]
@@ -264,6 +281,7 @@ def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == [
         "estimate.csv",
         "joint_angles.mot",
+        "markers.c3d",
         "markers.trc",
         "points3d.csv",
         "reprojection",

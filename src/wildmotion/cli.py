@@ -469,11 +469,10 @@ def export(
 ) -> None:
     """Export an estimate for OpenSim, Pose2Sim, Anipose/movement and spreadsheets.
 
-    markers.trc (marker positions), joint_angles.mot (deg), points3d.csv (Anipose's 3D table),
-    estimate.csv (one row per frame), reprojection/<camera>.csv (the markers projected into
-    each camera, DeepLabCut CSV); for kinetic estimates also joint_torques.sto (N m) and
-    grf.mot (OpenSim external loads at the feet's contact points). OpenSim files are y up; the
-    other files keep the estimate's z-up axes.
+    Markers: markers.trc (OpenSim, y up), markers.c3d (mm, z up), points3d.csv (Anipose, z up).
+    Joint angles: joint_angles.mot (deg). One row per frame of everything: estimate.csv.
+    K-FTE estimates: joint_torques.sto (N m), grf.mot (OpenSim external loads, y up).
+    The markers projected into each camera: reprojection/<camera>.csv (DeepLabCut CSV).
     """
     from wildmotion.io.estimate import read_estimate
     from wildmotion.io.export import export_estimate

@@ -4,6 +4,9 @@
 
 - ``markers.trc``: marker positions (m) as OpenSim's TRC (``PathFileType 4``, X/Y/Z), which
   OpenSim, Pose2Sim and most motion-capture tools read; ``Frame#`` is the camera-1 video frame;
+- ``markers.c3d``: the same positions as a C3D file (mm, the estimate's z-up axes; written
+  with ezc3d) for Visual3D, Mokka, Vicon Nexus and other C3D readers; its first frame is the
+  camera-1 video frame;
 - ``joint_angles.mot``: the joint angles (deg, ``inDegrees=yes``);
 - ``joint_torques.sto`` (kinetic estimates): the joint torques (N m);
 - ``grf.mot`` (kinetic estimates): OpenSim external loads, per foot
@@ -34,6 +37,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+import ezc3d
 import numpy as np
 import pandas as pd
 import xarray as xr
@@ -46,7 +50,7 @@ from wildmotion.io.trial_writer import write_deeplabcut_csv
 OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 #: Files :func:`export_estimate` writes (the kinetic ones only for kinetic estimates).
-EXPORT_FILES = ("markers.trc", "joint_angles.mot", "points3d.csv", "estimate.csv")
+EXPORT_FILES = ("markers.trc", "markers.c3d", "joint_angles.mot", "points3d.csv", "estimate.csv")
 KINETIC_EXPORT_FILES = ("joint_torques.sto", "grf.mot")
 
 
@@ -88,6 +92,35 @@ def write_trc(
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write("\n".join(header) + "\n")
         table.to_csv(f, sep="\t", header=False, index=False, float_format="%.6f", na_rep="NaN")
+
+
+def write_c3d(
+    path: Path, marker_names: list[str], positions: np.ndarray, first_frame: int, fps: float
+) -> None:
+    """Write marker positions as a C3D file (stored in mm, axes as given), with ezc3d.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Destination ``.c3d`` file.
+    marker_names : list of str
+        Point labels.
+    positions : numpy.ndarray
+        ``(n_frames, n_markers, 3)`` positions (m) of consecutive frames.
+    first_frame : int
+        Frame number of the first row (the header's first frame).
+    fps : float
+        Frame rate (Hz).
+    """
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(fps)]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = tuple(marker_names)
+    c3d["parameters"]["POINT"]["UNITS"]["value"] = ["mm"]
+    c3d["header"]["points"]["first_frame"] = int(first_frame)
+    points = np.ones((4, positions.shape[1], positions.shape[0]))
+    points[:3] = 1000.0 * np.transpose(positions, (2, 1, 0))
+    c3d["data"]["points"] = points
+    c3d.write(str(path))
 
 
 def write_opensim_table(path: Path, table: pd.DataFrame, in_degrees: bool) -> None:
@@ -244,14 +277,9 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     with tempfile.TemporaryDirectory(dir=folder, prefix=".export-") as tmp:
         staging = Path(tmp)
         position = _values(ds, "position", "frame", "keypoint", "space")
-        write_trc(
-            staging / "markers.trc",
-            [str(k) for k in ds["keypoint"].to_numpy()],
-            _opensim(position),
-            frames,
-            time,
-            float(ds.attrs["fps"]),
-        )
+        markers, fps = [str(k) for k in ds["keypoint"].to_numpy()], float(ds.attrs["fps"])
+        write_trc(staging / "markers.trc", markers, _opensim(position), frames, time, fps)
+        write_c3d(staging / "markers.c3d", markers, position, int(frames[0]), fps)
         angles = pd.DataFrame(
             np.degrees(_values(ds, "joint_angle", "frame", "joint")),
             index=time,
