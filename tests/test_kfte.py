@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from wildmotion.estimation.contact import (
@@ -175,8 +176,13 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_kfte_on_force_plate_trial(shared_data: Path, caplog: pytest.LogCaptureFixture):
-    """Kinetic T1: GRF against the force plates and every contact constraint at the solution."""
+def test_kfte_on_force_plate_trial(
+    shared_data: Path, caplog: pytest.LogCaptureFixture, tmp_path: Path
+):
+    """Kinetic T1: GRF against the force plates and every contact constraint at the solution.
+
+    Then its report and its exports, as a user makes them from such an estimate.
+    """
     from wildmotion.evaluation import mpe
     from wildmotion.pipeline import fit_trial
     from wildmotion.skeleton.kinematics import foot_positions
@@ -233,6 +239,21 @@ def test_kfte_on_force_plate_trial(shared_data: Path, caplog: pytest.LogCaptureF
     assert "vertical GRF of HFL (floor," in caplog.text
     meta = json.loads((folder / "metadata.json").read_text())
     assert ds.attrs["body_weight_N"] == pytest.approx(meta["body_weight_N"], rel=1e-6)
+    np.testing.assert_allclose(ds["foot_position"].to_numpy(), feet, atol=1e-12)
+
+    from wildmotion.io.export import export_estimate
+    from wildmotion.plots import write_report
+
+    figures = write_report(ds, tmp_path / "report", trial.force_plates, formats=("png",))
+    assert {p.stem for p in figures} >= {"grf", "joint_kinetics", "stick_figures"}
+    assert all(p.stat().st_size > 10_000 for p in figures)
+    exported = {p.name for p in export_estimate(ds, tmp_path / "export")}
+    assert {"markers.trc", "markers.c3d", "grf.mot", "joint_torques.sto", "cam3.csv"} <= exported
+    loads = pd.read_csv(tmp_path / "export" / "grf.mot", sep="\t", skiprows=6, index_col="time")
+    assert len(loads) == ds.sizes["frame"] - 2
+    np.testing.assert_allclose(  # OpenSim's y is the world's z
+        loads["HBR_ground_force_vy"], ds["grf"].sel(foot="HBR", space="z")[1:-1], atol=1e-5
+    )
 
 
 @pytest.mark.slow

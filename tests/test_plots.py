@@ -11,7 +11,7 @@ from wildmotion.calibration.report import (
     write_camera_layout,
 )
 from wildmotion.cameras import Camera, CameraRig
-from wildmotion.io.estimate import read_estimate, rig_to_attr
+from wildmotion.io.estimate import rig_to_attr
 from wildmotion.plots import (
     plot_grf,
     plot_joint_kinetics,
@@ -23,7 +23,6 @@ from wildmotion.plots import (
 )
 from wildmotion.skeleton.spec import load_skeleton
 
-REAL_ESTIMATE = Path("/tmp/kfte_arabia/estimate.nc")
 FEET = ["HFL", "HFR", "HBL", "HBR"]
 FPS = 200.0
 N_FRAMES = 30
@@ -358,14 +357,6 @@ def test_write_report_kinematic(tmp_path: Path, kinematic: xr.Dataset) -> None:
         "stick_figures.png",
     ]
     assert all(p.stat().st_size > 1000 for p in paths)
-
-
-def test_real_estimate(tmp_path: Path) -> None:
-    if not REAL_ESTIMATE.is_file():
-        pytest.skip(f"{REAL_ESTIMATE} not found")
-    ds = read_estimate(REAL_ESTIMATE)
-    paths = write_report(ds, tmp_path, formats=("png",))
-    assert paths and all(p.stat().st_size > 1000 for p in paths)
 
 
 # --- camera layout (top view) ------------------------------------------------------------
