@@ -1,9 +1,9 @@
-"""Export an estimate to files that other tools open: OpenSim's TRC and storage files, and CSV.
+"""Export an estimate to files that other tools open: OpenSim, C3D, Anipose and DeepLabCut CSV.
 
 :func:`export_estimate` writes, into one folder:
 
 - ``markers.trc``: marker positions (m) as OpenSim's TRC (``PathFileType 4``, X/Y/Z), which
-  OpenSim, Pose2Sim and most motion-capture tools read; ``Frame#`` is the camera-1 video frame;
+  OpenSim and Pose2Sim read; ``Frame#`` is the camera-1 video frame;
 - ``markers.c3d``: the same positions as a C3D file (mm, the estimate's z-up axes; written
   with ezc3d) for Visual3D, Mokka, Vicon Nexus and other C3D readers; its first frame is the
   camera-1 video frame;
@@ -24,8 +24,9 @@
   labelling and video tools can draw them over the video; likelihood 1 inside the image, 0
   outside it, and x, y NaN behind the camera.
 
-The OpenSim files are in OpenSim's axes, y up (:data:`OPENSIM_AXES`: x stays, y is the
-estimate's z, z is its -y); the CSV files keep the estimate's world axes (z up). Torques and GRF
+The OpenSim files (``.trc``, ``.mot``, ``.sto``) are in OpenSim's axes, y up
+(:data:`OPENSIM_AXES`: x stays, y is the estimate's z, z is its -y); the C3D and CSV files keep
+the estimate's world axes (z up). Torques and GRF
 exist at the interior frames only (central differences), so ``joint_torques.sto`` and
 ``grf.mot`` leave out the two end frames, and the CSV has NaN there.
 """
