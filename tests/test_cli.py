@@ -89,6 +89,9 @@ def test_kinetic_demo_end_to_end(tmp_path):
         assert list(ds["frame"].values) == list(truth["frames"])
         assert np.isnan(ds["grf"].values[[0, -1]]).all()
         assert np.isfinite(ds["grf"].values[1:-1]).all()
+        exported = tmp_path / f"export_{method}"
+        assert {"markers.trc", "markers.c3d", "grf.mot"} <= {p.name for p in exported.iterdir()}
+    assert "export_kfte-freeform" in "".join(result.output.split())
     ds = read_estimate(tmp_path / "estimate_kfte-freeform.nc")
     inner = slice(1, -1)
     err = ds["grf"].values[inner, :, 2] - truth["grf_N"][inner, :, 2]

@@ -410,6 +410,8 @@ def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:
     console.print(f"kinetic trial folder: {bold(kin.trial_folder)}, estimates: {bold(paths)}")
     figures = ", ".join(str(p) for p in kin.report_dirs.values())
     console.print(f"figures against the truth (GRF, joint torques): {bold(figures)}")
+    exports = ", ".join(str(p) for p in kin.export_dirs.values())
+    console.print(f"files for OpenSim, C3D readers and Anipose: {bold(exports)}")
 
 
 @app.command()

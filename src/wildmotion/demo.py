@@ -15,6 +15,7 @@ import xarray as xr
 
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate
 from wildmotion.io.estimate import read_reference_npz, write_estimate
+from wildmotion.io.export import export_estimate
 from wildmotion.io.trial_writer import (
     read_kinetic_truth,
     write_kinetic_synthetic_trial,
@@ -114,6 +115,9 @@ class KineticDemoResult:
     report_dirs : dict of str to pathlib.Path
         Figures (PNG) of each method's estimate against the truth
         (:func:`wildmotion.plots.write_report`).
+    export_dirs : dict of str to pathlib.Path
+        Each method's estimate exported for OpenSim, C3D readers and Anipose
+        (:func:`wildmotion.io.export.export_estimate`).
     errors : dict of str to dict
         Errors of each method against the truth (see
         :func:`wildmotion.synthetic_kinetics.kinetic_errors`).
@@ -124,6 +128,7 @@ class KineticDemoResult:
     trial_folder: Path
     estimate_paths: dict[str, Path]
     report_dirs: dict[str, Path]
+    export_dirs: dict[str, Path]
     errors: dict[str, dict[str, float]]
     timings: dict[str, float]
 
@@ -165,6 +170,7 @@ def run_kinetic_demo(
     truth = read_kinetic_truth(folder)
     paths: dict[str, Path] = {}
     reports: dict[str, Path] = {}
+    exports: dict[str, Path] = {}
     errors: dict[str, dict[str, float]] = {}
     for method in KINETIC_METHODS:
         step(f"fitting {method} (FTE, then K-FTE)")
@@ -177,4 +183,6 @@ def run_kinetic_demo(
         step(f"drawing the figures of {method} against the truth")
         reports[method] = Path(out) / f"report_{method}"
         write_report(estimate, reports[method], formats=("png",), truth=truth)
-    return KineticDemoResult(folder, paths, reports, errors, timings)
+        exports[method] = Path(out) / f"export_{method}"
+        export_estimate(estimate, exports[method])
+    return KineticDemoResult(folder, paths, reports, exports, errors, timings)
