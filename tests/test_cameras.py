@@ -100,3 +100,17 @@ def test_depth_along_the_optical_axis() -> None:
     assert (camera.depth(points) >= 2.0).all()
     behind = 2 * camera.center - points  # mirrored through the camera centre
     assert (camera.depth(behind) < 0).all()
+
+
+def test_project_in_front_and_in_image() -> None:
+    rng = np.random.default_rng(4)
+    camera = random_camera(rng, "pinhole")
+    points = points_in_front(rng, camera, 10)
+    behind = 2 * camera.center - points
+    uv = camera.project_in_front(np.concatenate([points, behind]))
+    np.testing.assert_array_equal(uv[:10], camera.project(points))
+    assert np.isnan(uv[10:]).all()
+    inside = camera.in_image(
+        np.array([[0.0, 0.0], [1919.9, 1079.9], [1920.0, 5.0], [-1, 5], [np.nan, 1]])
+    )
+    assert inside.tolist() == [True, True, False, False, False]

@@ -86,6 +86,18 @@ class Camera:
         """Project world points ``(..., 3)`` to pixels ``(..., 2)``."""
         return project_with_params(points, self.params(), self.model)
 
+    def project_in_front(self, points: np.ndarray) -> np.ndarray:
+        """:meth:`project`, with NaN pixels for the points not in front of the camera."""
+        uv = self.project(points)
+        uv[~(self.depth(points) > 0)] = np.nan
+        return uv
+
+    def in_image(self, uv: np.ndarray) -> np.ndarray:
+        """Whether pixels ``(..., 2)`` are finite and inside the image (``[0, w) x [0, h)``)."""
+        width, height = self.image_size
+        u, v = uv[..., 0], uv[..., 1]
+        return np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+
 
 @dataclass
 class CameraRig:

@@ -576,6 +576,15 @@ def _segment_colour(a: str, b: str) -> str:
     return _MIDLINE_COLOUR
 
 
+def _segments(keypoints: Sequence[str]) -> list[tuple[int, int, str]]:
+    """Stick-figure segments among ``keypoints``: index pairs and colours (both ends present)."""
+    return [
+        (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
+        for a, b in CHEETAH_SEGMENTS
+        if a in keypoints and b in keypoints
+    ]
+
+
 def _axis_limits(size: float, values: np.ndarray) -> tuple[float, float]:
     """Limits covering the image extent ``[0, size]`` and the points (up to one image beyond)."""
     lo, hi = 0.0, float(size)
@@ -743,17 +752,11 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
         raise ValueError(f"no camera in the 'cameras' attribute for views {missing}")
     at = ds.sel(frame=frame)
     position = at["position"].transpose("keypoint", "space").to_numpy()
-    segments = [
-        (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
-        for a, b in CHEETAH_SEGMENTS
-        if a in keypoints and b in keypoints
-    ]
+    segments = _segments(keypoints)
     views = []
     for name in names:
         cam = rig[name]
-        depth = cam.depth(position)
-        proj = cam.project(position)
-        proj[~(depth > 0)] = np.nan  # behind the camera
+        proj = cam.project_in_front(position)
         det = at["detection"].sel(view=name).transpose("keypoint", "uv").to_numpy()
         lik = at["likelihood"].sel(view=name).transpose("keypoint").to_numpy()
         seen = np.isfinite(det).all(axis=1)
@@ -878,12 +881,7 @@ def plot_stick_figures(
     ahead = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], heading)
     spacing = 1.15 * float(np.nanmax(ahead) - np.nanmin(ahead))
 
-    keypoints = [str(k) for k in ds["keypoint"].values]
-    segments = [
-        (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
-        for a, b in CHEETAH_SEGMENTS
-        if a in keypoints and b in keypoints
-    ]
+    segments = _segments([str(k) for k in ds["keypoint"].values])
     weight = _body_weight(ds)
     arrows = weight is not None and all(v in ds for v in ("grf", "contact", "foot_position"))
     height = position[picks, :, 2] - ground

@@ -636,12 +636,6 @@ def virtual_rig(
     return CameraRig(cameras)
 
 
-def _in_image(camera: Camera, uv: np.ndarray) -> np.ndarray:
-    width, height = camera.image_size
-    u, v = uv[..., 0], uv[..., 1]
-    return np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-
-
 def dlc_like_detections(
     rig: CameraRig,
     positions: np.ndarray,
@@ -698,7 +692,7 @@ def dlc_like_detections(
         cam = rig.cameras[j]
         offsets = truth[f, j] - truth[f, j, k]
         dist = np.linalg.norm(offsets, axis=-1)
-        swap = np.flatnonzero((dist >= 30) & (dist <= 200) & _in_image(cam, truth[f, j]))
+        swap = np.flatnonzero((dist >= 30) & (dist <= 200) & cam.in_image(truth[f, j]))
         if swap.size and rng.random() < 0.5:
             other = rng.choice(swap)
             detections[f, j, k] = truth[f, j, other] + rng.normal(0.0, noise_px, 2)
@@ -707,14 +701,14 @@ def dlc_like_detections(
                 angle = rng.uniform(0, 2 * np.pi)
                 shift = rng.uniform(30.0, 200.0) * np.array([np.cos(angle), np.sin(angle)])
                 detections[f, j, k] = truth[f, j, k] + shift
-                if _in_image(cam, detections[f, j, k]):
+                if cam.in_image(detections[f, j, k]):
                     break
         likelihood[f, j, k] = 1.0
     missing = np.zeros(total, dtype=bool)
     missing[order[n_out : n_out + n_miss]] = True
     missing = missing.reshape(n, c, m)
     for j, cam in enumerate(rig.cameras):
-        missing[:, j] |= ~_in_image(cam, detections[:, j]) | (depth[:, j] <= 0)
+        missing[:, j] |= ~cam.in_image(detections[:, j]) | (depth[:, j] <= 0)
     detections[missing] = np.nan
     likelihood[missing] = 0.0
     return detections, likelihood

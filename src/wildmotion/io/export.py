@@ -213,11 +213,8 @@ def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
     keypoints = [str(k) for k in ds["keypoint"].to_numpy()]
     names = []
     for camera in rig.cameras:
-        uv = camera.project(position)
-        uv[camera.depth(position) <= 0] = np.nan
-        width, height = camera.image_size
-        u, v = uv[..., 0], uv[..., 1]
-        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        uv = camera.project_in_front(position)
+        inside = camera.in_image(uv)
         video_frames = ds["frame"].to_numpy() - int(offsets.get(camera.name, 0))
         name = f"reprojection/{camera.name}.csv"
         write_deeplabcut_csv(
