@@ -41,12 +41,13 @@ from scipy.optimize import least_squares  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from wildmotion.calibration.from_animal import pose_difference, recover_cameras  # noqa: E402
-from wildmotion.cameras import Camera  # noqa: E402
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.estimation.fte import fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
-from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
-from wildmotion.trial import Trial, load_trial  # noqa: E402
+from wildmotion.io.skeleton import load_skeleton  # noqa: E402
+from wildmotion.io.trial import load_trial  # noqa: E402
+from wildmotion.model.cameras import Camera  # noqa: E402
+from wildmotion.model.trial import Trial  # noqa: E402
 
 THRESHOLD = 0.5
 

@@ -31,11 +31,11 @@ from _common import benchmark_parser, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from wildmotion.api import fit_trial  # noqa: E402
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
-from wildmotion.pipeline import fit_trial  # noqa: E402
-from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
-from wildmotion.trial import load_trial  # noqa: E402
+from wildmotion.io.skeleton import load_skeleton  # noqa: E402
+from wildmotion.io.trial import load_trial  # noqa: E402
 
 
 def write_cut(source: Path, target: Path, at: str, frames: int) -> None:

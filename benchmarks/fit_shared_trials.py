@@ -34,11 +34,11 @@ from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from wildmotion.api import fit_trial  # noqa: E402
 from wildmotion.estimation.nlp import clear_solver_cache  # noqa: E402
 from wildmotion.evaluation import align_grf, grf_errors, mpe  # noqa: E402
-from wildmotion.pipeline import fit_trial  # noqa: E402
-from wildmotion.skeleton.spec import load_skeleton  # noqa: E402
-from wildmotion.trial import load_trial  # noqa: E402
+from wildmotion.io.skeleton import load_skeleton  # noqa: E402
+from wildmotion.io.trial import load_trial  # noqa: E402
 
 
 def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:

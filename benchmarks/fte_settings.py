@@ -43,11 +43,12 @@ from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from wildmotion.api import fit_trial  # noqa: E402
 from wildmotion.estimation.fte import FteOptions  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
-from wildmotion.pipeline import fit_trial  # noqa: E402
-from wildmotion.skeleton.spec import Skeleton, load_skeleton, skeleton_from_dict  # noqa: E402
-from wildmotion.trial import load_trial  # noqa: E402
+from wildmotion.io.skeleton import load_skeleton, skeleton_from_dict  # noqa: E402
+from wildmotion.io.trial import load_trial  # noqa: E402
+from wildmotion.model.skeleton import Skeleton  # noqa: E402
 
 #: Joint limits (rad) the reference imposed on the kinetic dataset only, by joint and axis.
 KINETIC_LIMITS = {

@@ -43,9 +43,11 @@ from rich.table import Table  # noqa: E402
 
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
+from wildmotion.io.skeleton import load_skeleton  # noqa: E402
+from wildmotion.io.trial import load_trial  # noqa: E402
+from wildmotion.model.skeleton import Skeleton  # noqa: E402
+from wildmotion.model.trial import Trial  # noqa: E402
 from wildmotion.skeleton.kinematics import coordinates_from_euler_angles  # noqa: E402
-from wildmotion.skeleton.spec import Skeleton, load_skeleton  # noqa: E402
-from wildmotion.trial import Trial, load_trial  # noqa: E402
 
 #: The solves compared, in table order (see the module docstring).
 SOLVES = ("shipped", "shipped, from ref", "ref settings, from ref")

@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/synthetic_kinetics.py [--truths arabia:0,arabia:1,shiraz:0,jules:0]
 
-Each truth is the kinetic demo's gallop (:func:`wildmotion.synthetic_kinetics.
+Each truth is the kinetic demo's gallop (:func:`wildmotion.synthetic.kinetics.
 make_kinetic_synthetic_trial`, 1 kHz simulation, 4 cameras at 200 fps) of one subject's model
 and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
 
@@ -14,7 +14,7 @@ and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
   right about the peaks, so that what is left is the shape of its half-sine and Fx spline;
 - ``freeform``: no GRF profile.
 
-Errors as the demo prints them (:func:`wildmotion.synthetic_kinetics.kinetic_errors`): vertical
+Errors as the demo prints them (:func:`wildmotion.synthetic.kinetics.kinetic_errors`): vertical
 GRF RMSE in % of the true peak, joint torque RMSE in % of each group's true peak, MPE in mm.
 "floor" counts the stance frames whose vertical GRF the band's floor set (fore feet, hind
 feet). About 2 minutes per truth on the 2-core VM.
@@ -30,12 +30,12 @@ import xarray as xr
 from rich.console import Console
 from rich.table import Table
 
+from wildmotion.api import fit_trial
 from wildmotion.estimation.kfte import KfteOptions
-from wildmotion.io.trial_writer import write_kinetic_synthetic_trial
-from wildmotion.pipeline import fit_trial
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic_kinetics import kinetic_errors, make_kinetic_synthetic_trial
-from wildmotion.trial import load_trial
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.trial import load_trial
+from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
+from wildmotion.synthetic.kinetics import kinetic_errors, make_kinetic_synthetic_trial
 
 
 def _floor_counts(estimate: xr.Dataset, fore: list[str]) -> str:

@@ -24,9 +24,9 @@ from wildmotion.estimation.contact import Stance
 from wildmotion.estimation.fte import fit_fte
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.evaluation import mpe
+from wildmotion.io.skeleton import load_skeleton
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic import (
+from wildmotion.synthetic.gallop import (
     contact_windows,
     dlc_like_detections,
     gallop_trajectory,
@@ -62,10 +62,11 @@ def main() -> None:
         windows = contact_windows(foot_positions(skeleton, q, params)[..., 2], skeleton.foot_names)
         stances = [Stance(w.foot, w.start, w.end) for ws in windows.values() for w in ws]
         for method in (m for m in methods if m.startswith("kfte-")):
-            options = KfteOptions(grf_prior=method.removeprefix("kfte-"))
+            prior = method.removeprefix("kfte-")
             t0 = time.perf_counter()
             kin = fit_kfte(
-                skeleton, params, rig, detections, likelihood, FPS, fte.q, stances, 0.0, options
+                skeleton, params, rig, detections, likelihood, FPS, fte.q, stances, 0.0,
+                KfteOptions(), prior=prior,
             )
             wall = time.perf_counter() - t0
             timings = {"build_s": kin.stats.build_time_s, "solve_s": wall - kin.stats.build_time_s}

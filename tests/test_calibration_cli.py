@@ -6,7 +6,6 @@ import pytest
 from typer.testing import CliRunner
 
 from wildmotion.calibration import parse_board
-from wildmotion.calibration.cli import calibrate_app
 from wildmotion.calibration.geometry import rotation_angle_deg
 from wildmotion.calibration.render import (
     board_in_camera,
@@ -15,9 +14,10 @@ from wildmotion.calibration.render import (
     render_board,
     synthetic_rig,
 )
-from wildmotion.cameras import Camera, CameraRig
+from wildmotion.cli.calibrate import calibrate_app
 from wildmotion.io.calibration import read_calibration, write_anipose_toml, write_opencv_yaml
 from wildmotion.io.estimate import write_estimate
+from wildmotion.model.cameras import Camera, CameraRig
 
 runner = CliRunner()
 BOARD_SPEC = "checkerboard:9x6:0.05"

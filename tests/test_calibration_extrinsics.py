@@ -28,7 +28,7 @@ from wildmotion.calibration.render import (
     render_board,
     synthetic_rig,
 )
-from wildmotion.cameras import Camera, CameraRig
+from wildmotion.model.cameras import Camera, CameraRig
 
 BOARD = parse_board("checkerboard:9x6:0.05")
 

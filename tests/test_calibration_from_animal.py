@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from wildmotion.calibration.cli import calibrate_app
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.from_animal import (
     FromAnimalReport,
     pose_difference,
     recover_cameras,
 )
-from wildmotion.cameras import Camera, CameraRig
+from wildmotion.cli.calibrate import calibrate_app
+from wildmotion.errors import CalibrationError
 from wildmotion.io.calibration import read_calibration
-from wildmotion.io.trial_writer import write_synthetic_trial
-from wildmotion.synthetic import dlc_like_detections, make_synthetic_trial
+from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.synthetic.folder import write_synthetic_trial
+from wildmotion.synthetic.gallop import dlc_like_detections, make_synthetic_trial
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 runner = CliRunner()
@@ -203,7 +203,7 @@ def test_collinear_keypoints_are_degenerate(synthetic):
 
 
 def test_focal_length_of_a_distant_telephoto_is_not_determined(synthetic):
-    from wildmotion.synthetic import look_at_rotation
+    from wildmotion.synthetic.gallop import look_at_rotation
 
     centre = synthetic.positions_true.reshape(-1, 3).mean(axis=0)
     where = centre + np.array([0.0, -60.0, 0.5])
@@ -238,7 +238,7 @@ def test_pose_difference():
 
 
 def _skeleton_and_params(synthetic):
-    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.io.skeleton import load_skeleton
 
     skeleton = load_skeleton(synthetic.skeleton)
     return skeleton, skeleton.parameters(synthetic.subject)
@@ -380,8 +380,8 @@ ACINOSET = "acinoset/2017_08_29_top_phantom_run1_1"
 
 
 def _load(folder: str):
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.trial import load_trial
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
 
     path = SHARED / folder
     if not (path / "metadata.json").is_file():
@@ -422,7 +422,7 @@ def test_kinetic_recovery_runs(kinetic_recovery):
 def kinetic_trajectory(kinetic_recovery):
     """The far-side cameras of the kinetic trial refined jointly with the full trajectory."""
     from wildmotion.calibration.trajectory import refine_with_trajectory
-    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.io.skeleton import load_skeleton
 
     trial, rig, _ = kinetic_recovery
     skeleton = load_skeleton("cheetah")

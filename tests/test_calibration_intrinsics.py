@@ -20,7 +20,7 @@ from wildmotion.calibration.render import (
     random_board_poses,
     render_board,
 )
-from wildmotion.cameras import Camera
+from wildmotion.model.cameras import Camera
 
 BOARD = parse_board("checkerboard:9x6:0.04")
 CAMERAS = {

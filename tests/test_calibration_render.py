@@ -15,7 +15,7 @@ from wildmotion.calibration.render import (
     render_board,
     synthetic_rig,
 )
-from wildmotion.cameras import Camera
+from wildmotion.model.cameras import Camera
 
 PINHOLE = Camera(
     "p",

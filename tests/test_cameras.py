@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from wildmotion.cameras import Camera, CameraRig, project_xyz
+from wildmotion.model.cameras import Camera, CameraRig, project_xyz
 
 
 def random_camera(rng: np.random.Generator, model: str) -> Camera:

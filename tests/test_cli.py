@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from wildmotion.cli import app
+from wildmotion.cli.main import app
 from wildmotion.io.estimate import read_estimate
-from wildmotion.io.trial_writer import write_synthetic_trial
-from wildmotion.synthetic import make_synthetic_trial
+from wildmotion.synthetic.folder import write_synthetic_trial
+from wildmotion.synthetic.gallop import make_synthetic_trial
 
 runner = CliRunner()
 
@@ -44,12 +44,13 @@ def test_messages_keep_their_brackets(tmp_path):
     """Paths and error text are printed as they are, not read as rich markup ("[run1]")."""
     result = runner.invoke(app, ["fit", str(tmp_path / "trial[run1]"), "--out", str(tmp_path)])
     assert result.exit_code == 1
-    assert "trial[run1]: trial folder not found" in "".join(result.output.split("\n"))
+    # one line, not wrapped at the console's width whatever the temporary path's length
+    assert f"{tmp_path / 'trial[run1]'}: trial folder not found" in result.output.splitlines()[-1]
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
     out = tmp_path / "out[run1]"
     result = runner.invoke(app, ["fit", str(folder), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert f"{out}/estimate.nc" in "".join(result.output.split("\n"))
+    assert any(line.endswith(f"{out}/estimate.nc") for line in result.output.splitlines())
 
 
 def test_non_convergence_writes_nothing(tmp_path):

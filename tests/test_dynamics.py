@@ -6,6 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.skeleton import evaluate_expression
 from wildmotion.skeleton.dynamics import (
     centre_of_mass,
     dynamics_functions,
@@ -14,7 +16,6 @@ from wildmotion.skeleton.dynamics import (
     total_mass,
 )
 from wildmotion.skeleton.kinematics import foot_positions, kinematic_functions, marker_positions
-from wildmotion.skeleton.spec import evaluate_expression, load_skeleton
 
 pin = pytest.importorskip("pinocchio")
 

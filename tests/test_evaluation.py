@@ -7,7 +7,6 @@ import pytest
 import xarray as xr
 from rich.console import Console
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.evaluation import (
     EvaluationReport,
     align_frames,
@@ -19,6 +18,7 @@ from wildmotion.evaluation import (
     reprojection_stats,
 )
 from wildmotion.io.estimate import read_reference_npz, rig_to_attr
+from wildmotion.model.cameras import Camera, CameraRig
 
 SHARED_CHEETAH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 

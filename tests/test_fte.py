@@ -8,16 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wildmotion.cameras import CameraRig
 from wildmotion.errors import SolverError
 from wildmotion.estimation import fte
 from wildmotion.estimation.fte import FteOptions, fit_fte
 from wildmotion.estimation.hessian import triu_hessian_function
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.evaluation import mpe
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.cameras import CameraRig
 from wildmotion.skeleton.kinematics import marker_positions
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic import make_synthetic_trial, virtual_rig
+from wildmotion.synthetic.gallop import make_synthetic_trial, virtual_rig
 
 
 @pytest.fixture(scope="module")
@@ -196,8 +196,8 @@ def test_reprojection_weights(cheetah, synthetic):
 
 @pytest.mark.slow
 def test_fte_on_a_shared_trial_matches_the_reference(cheetah, shared_data: Path):
-    from wildmotion.pipeline import fit_trial
-    from wildmotion.trial import load_trial
+    from wildmotion.api import fit_trial
+    from wildmotion.io.trial import load_trial
 
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
     trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)

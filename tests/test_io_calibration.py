@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
 from wildmotion.io.calibration import (
     read_calibration,
@@ -19,6 +18,7 @@ from wildmotion.io.calibration import (
     write_calibration,
     write_opencv_yaml,
 )
+from wildmotion.model.cameras import Camera, CameraRig
 
 
 def make_rig(model: str, n: int = 3, seed: int = 0) -> CameraRig:

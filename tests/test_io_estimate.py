@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.io.estimate import (
     read_estimate,
     read_reference_npz,
@@ -13,6 +12,7 @@ from wildmotion.io.estimate import (
     rig_to_attr,
     write_estimate,
 )
+from wildmotion.model.cameras import Camera, CameraRig
 
 SHARED_CHEETAH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 

@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from wildmotion.io import export as export_module
 from wildmotion.io.estimate import rig_to_attr
 from wildmotion.io.export import OPENSIM_AXES, export_estimate
-from wildmotion.synthetic import virtual_rig
+from wildmotion.synthetic.gallop import virtual_rig
 
 runner = CliRunner()
 
@@ -264,12 +264,12 @@ def test_a_failed_export_leaves_no_partial_set(tmp_path: Path, monkeypatch: pyte
 
 def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
     """`wildmotion export` of a (kinetic) estimate: GRF applied at the model's contact points."""
-    from wildmotion.cli import app
+    from wildmotion.cli.main import app
     from wildmotion.io.estimate import read_estimate, write_estimate
-    from wildmotion.io.trial_writer import write_synthetic_trial
+    from wildmotion.io.skeleton import load_skeleton
     from wildmotion.skeleton.kinematics import foot_positions
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.synthetic import make_synthetic_trial
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
 
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=20), tmp_path / "trial")
     assert runner.invoke(app, ["fit", str(folder), "--out", str(tmp_path / "fit")]).exit_code == 0
@@ -327,7 +327,7 @@ def test_export_command_puts_forces_at_the_model_feet(tmp_path: Path):
 
 
 def test_export_command_reports_a_missing_estimate(tmp_path: Path):
-    from wildmotion.cli import app
+    from wildmotion.cli.main import app
 
     result = runner.invoke(app, ["export", str(tmp_path / "nope.nc"), "--out", str(tmp_path / "o")])
     assert result.exit_code == 1

@@ -11,9 +11,9 @@ from typer.testing import CliRunner
 
 from wildmotion.errors import TrialError
 from wildmotion.io.keypoints import is_sleap_analysis_file, read_deeplabcut, read_pose_file
-from wildmotion.io.trial_writer import write_synthetic_trial
-from wildmotion.synthetic import make_synthetic_trial
-from wildmotion.trial import load_trial
+from wildmotion.io.trial import load_trial
+from wildmotion.synthetic.folder import write_synthetic_trial
+from wildmotion.synthetic.gallop import make_synthetic_trial
 
 sio = pytest.importorskip("sleap_io", reason="sleap-io (the 'sleap' extra) is not installed")
 
@@ -125,7 +125,7 @@ def test_missing_sleap_io_is_a_clear_error(tmp_path: Path, monkeypatch) -> None:
 
 
 def test_fit_a_sleap_trial_from_the_command_line(tmp_path: Path) -> None:
-    from wildmotion.cli import app
+    from wildmotion.cli.main import app
 
     _, sleap = sleap_trial(tmp_path, "slp")
     out = tmp_path / "out"

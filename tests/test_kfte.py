@@ -81,7 +81,7 @@ def test_sinusoidal_prior_continues_stances_cut_by_the_trial():
     """A stance cut by the trial end gets the start of a full-length half-sine."""
     from wildmotion.estimation.contact import stance_frames
     from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.io.skeleton import load_skeleton
 
     cheetah = load_skeleton("cheetah")
     n, fps, speed = 40, 200.0, 12.0
@@ -146,11 +146,11 @@ def test_retime_stance_moves_a_window_to_where_the_foot_is_down():
 
 
 def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
-    from wildmotion.io.trial_writer import write_synthetic_trial
-    from wildmotion.pipeline import kinematic_foot_heights, trial_stances
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.synthetic import make_synthetic_trial
-    from wildmotion.trial import load_trial
+    from wildmotion.api import kinematic_foot_heights, trial_stances
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
 
     cheetah = load_skeleton("cheetah")
     synthetic = make_synthetic_trial(n_frames=30, seed=1)
@@ -183,11 +183,11 @@ def test_kfte_on_force_plate_trial(
 
     Then its report and its exports, as a user makes them from such an estimate.
     """
+    from wildmotion.api import fit_trial
     from wildmotion.evaluation import mpe
-    from wildmotion.pipeline import fit_trial
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
     from wildmotion.skeleton.kinematics import foot_positions
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.trial import load_trial
 
     cheetah = load_skeleton("cheetah")
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
@@ -242,7 +242,7 @@ def test_kfte_on_force_plate_trial(
     np.testing.assert_allclose(ds["foot_position"].to_numpy(), feet, atol=1e-12)
 
     from wildmotion.io.export import export_estimate
-    from wildmotion.plots import write_report
+    from wildmotion.viz.estimate import write_report
 
     figures = write_report(ds, tmp_path / "report", trial.force_plates, formats=("png",))
     assert {p.stem for p in figures} >= {"grf", "joint_kinetics", "stick_figures"}
@@ -259,9 +259,9 @@ def test_kfte_on_force_plate_trial(
 @pytest.mark.slow
 def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp_path: Path):
     """Kinetic T1 without its contact windows: found on the FTE within 2 frames of the plates."""
-    from wildmotion.pipeline import fit_trial
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.trial import load_trial
+    from wildmotion.api import fit_trial
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
 
     cheetah = load_skeleton("cheetah")
     source = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
@@ -336,7 +336,7 @@ def test_prior_bound_frames_counts_stance_frames_on_each_edge():
 def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
     """Over several strides each stance gets its half-sine (the reference profiled the first)."""
     from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.io.skeleton import load_skeleton
 
     cheetah = load_skeleton("cheetah")
     stances = [
@@ -355,7 +355,7 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
 def test_given_peak_forces_replace_the_speed_regression():
     """A foot's given peak sets its half-sine; a foot not given keeps the regression."""
     from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.skeleton.spec import load_skeleton
+    from wildmotion.io.skeleton import load_skeleton
 
     cheetah = load_skeleton("cheetah")
     stances = [Stance("HFL", 2, 9, None), Stance("HBL", 20, 29, "leading")]

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.estimation.contact import Stance
 from wildmotion.estimation.fte import fit_fte
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
+from wildmotion.io.skeleton import skeleton_from_dict
+from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.skeleton.kinematics import marker_positions
-from wildmotion.skeleton.spec import skeleton_from_dict
 
 TINY = {
     "model": {"name": "tiny", "default_subject": "s"},
@@ -117,7 +117,7 @@ def test_standing_still_weight_is_carried_by_the_feet(prior):
     np.testing.assert_allclose(kin.positions, truth, atol=1e-3)
     stances = [Stance("L", 0, n - 1), Stance("R", 0, n - 1)]
     res = fit_kfte(
-        model, params, rig, det, lik, 100.0, kin.q, stances, 0.0, KfteOptions(grf_prior=prior)
+        model, params, rig, det, lik, 100.0, kin.q, stances, 0.0, KfteOptions(), prior=prior
     )
     weight = params.total_mass * model.gravity
     grf = res.grf[1:-1]
@@ -152,7 +152,8 @@ def test_flight_frames_carry_no_force():
         kin.q,
         [Stance("L", 4, 5)],
         -0.5,
-        KfteOptions(grf_prior="freeform", foot_band=1.0),
+        KfteOptions(foot_band=1.0),
+        prior="freeform",
     )
     grf = res.grf[1:-1]
     flight = ~res.contact[1:-1]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from wildmotion.estimation import nlp
-from wildmotion.skeleton.spec import load_skeleton
+from wildmotion.io.skeleton import load_skeleton
 
 
 def test_thread_count_from_the_environment(monkeypatch):

@@ -5,14 +5,15 @@ import pytest
 import xarray as xr
 from matplotlib.figure import Figure
 
-from wildmotion.calibration.report import (
+from wildmotion.io.estimate import rig_to_attr
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.viz.calibration import (
     keypoint_centroid_track,
     plot_camera_layout,
     write_camera_layout,
 )
-from wildmotion.cameras import Camera, CameraRig
-from wildmotion.io.estimate import rig_to_attr
-from wildmotion.plots import (
+from wildmotion.viz.estimate import (
     plot_grf,
     plot_joint_kinetics,
     plot_reprojection,
@@ -21,7 +22,6 @@ from wildmotion.plots import (
     reprojection_errors,
     write_report,
 )
-from wildmotion.skeleton.spec import load_skeleton
 
 FEET = ["HFL", "HFR", "HBL", "HBR"]
 FPS = 200.0
@@ -286,7 +286,7 @@ def test_plot_reprojection_other_animal(kinetic: xr.Dataset) -> None:
 
 
 def test_plot_stick_figures(kinetic: xr.Dataset, kinematic: xr.Dataset) -> None:
-    from wildmotion.plots import plot_stick_figures
+    from wildmotion.viz.estimate import plot_stick_figures
 
     fig = plot_stick_figures(kinetic, n_poses=5)
     assert_labelled(fig)
@@ -472,7 +472,7 @@ def test_report_command_draws_the_fitted_trials_force_plates(
     import pandas as pd
     from typer.testing import CliRunner
 
-    from wildmotion.cli import app
+    from wildmotion.cli.main import app
     from wildmotion.io.estimate import write_estimate
 
     trial = tmp_path / "trial"
@@ -498,7 +498,7 @@ def test_report_command_draws_the_fitted_trials_force_plates(
 def test_report_command_draws_a_synthetic_trials_truth(tmp_path: Path, kinetic: xr.Dataset) -> None:
     from typer.testing import CliRunner
 
-    from wildmotion.cli import app
+    from wildmotion.cli.main import app
     from wildmotion.io.estimate import write_estimate
 
     trial = tmp_path / "trial"

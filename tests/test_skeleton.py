@@ -12,6 +12,8 @@ import pytest
 import yaml
 
 from wildmotion.errors import ModelError
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.skeleton import evaluate_expression
 from wildmotion.skeleton.kinematics import (
     coordinates_from_euler_angles,
     foot_positions,
@@ -19,7 +21,6 @@ from wildmotion.skeleton.kinematics import (
     marker_positions,
     marker_positions_from_rotations,
 )
-from wildmotion.skeleton.spec import evaluate_expression, load_skeleton
 
 # Total masses (kg) of the reference parameter sets (kfte-reference.md section 1.3).
 TOTAL_MASS = {

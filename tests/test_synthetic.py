@@ -10,10 +10,11 @@ import pytest
 
 from wildmotion.io.estimate import read_reference_npz
 from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_deeplabcut
-from wildmotion.io.trial_writer import write_deeplabcut_csv, write_synthetic_trial
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.trial import load_trial
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic import (
+from wildmotion.synthetic.folder import write_deeplabcut_csv, write_synthetic_trial
+from wildmotion.synthetic.gallop import (
     CONTACT_HEIGHT,
     SyntheticTrial,
     dlc_like_detections,
@@ -21,7 +22,6 @@ from wildmotion.synthetic import (
     make_synthetic_trial,
     virtual_rig,
 )
-from wildmotion.trial import load_trial
 
 
 @pytest.fixture(scope="module")

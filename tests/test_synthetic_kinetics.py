@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wildmotion.io.trial_writer import read_kinetic_truth, write_kinetic_synthetic_trial
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.trial import load_trial
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic_kinetics import (
+from wildmotion.synthetic.folder import read_kinetic_truth, write_kinetic_synthetic_trial
+from wildmotion.synthetic.kinetics import (
     JOINT_GROUPS,
     KineticSyntheticTrial,
     balanced_gallop,
@@ -21,7 +22,6 @@ from wildmotion.synthetic_kinetics import (
     project_to_dynamics,
     tile_stride,
 )
-from wildmotion.trial import load_trial
 
 FRICTION = 1.3
 
@@ -262,7 +262,7 @@ KINETIC_BOUNDS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["kfte-freeform", "kfte-sinusoidal"])
 def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path):
-    from wildmotion.pipeline import fit_trial
+    from wildmotion.api import fit_trial
 
     folder = write_kinetic_synthetic_trial(fine, tmp_path / fine.name)
     trial = load_trial(folder, keypoint_names=skeleton.marker_names)
@@ -292,9 +292,9 @@ def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
     """
     from dataclasses import replace
 
-    from wildmotion.cameras import CameraRig
+    from wildmotion.api import fit_trial
     from wildmotion.io.calibration import write_anipose_toml
-    from wildmotion.pipeline import fit_trial
+    from wildmotion.model.cameras import CameraRig
 
     c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
     turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> turned world

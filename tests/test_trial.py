@@ -9,7 +9,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
 from wildmotion.io.calibration import (
     read_anipose_toml,
@@ -19,7 +18,9 @@ from wildmotion.io.calibration import (
 )
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.keypoints import read_deeplabcut
-from wildmotion.trial import ContactWindow, load_trial
+from wildmotion.io.trial import load_trial
+from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.trial import ContactWindow
 
 SCORER = "DLC_resnet50_synthOct1shuffle1_1000"
 BODYPARTS = ["nose", "spine", "tail_base", "l_paw", "r_paw"]
@@ -620,9 +621,9 @@ def test_shared_reference_projection(trial_dir: Path) -> None:
 
 
 def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
-    from wildmotion.io.trial_writer import write_synthetic_trial
-    from wildmotion.synthetic import make_synthetic_trial
-    from wildmotion.trial import read_labels
+    from wildmotion.io.trial import read_labels
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
 
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=12), tmp_path / "trial")
     trial = load_trial(folder)
@@ -641,8 +642,8 @@ def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
 
 def test_read_labels_follow_the_camera_sync(tmp_path: Path) -> None:
     """Label rows are a camera's own video frames: camera-1 frame f is row f - frame_offset."""
-    from wildmotion.io.trial_writer import write_deeplabcut_csv
-    from wildmotion.trial import read_labels
+    from wildmotion.io.trial import read_labels
+    from wildmotion.synthetic.folder import write_deeplabcut_csv
 
     (tmp_path / "labels").mkdir()
     video = np.arange(40, 50)  # cam2's video frames 40..49
@@ -657,7 +658,7 @@ def test_read_labels_follow_the_camera_sync(tmp_path: Path) -> None:
 
 
 def test_read_labels_errors_name_the_folder(tmp_path: Path) -> None:
-    from wildmotion.trial import read_labels
+    from wildmotion.io.trial import read_labels
 
     frames = np.arange(10)
     with pytest.raises(TrialError, match="labels folder not found"):

@@ -18,3 +18,12 @@ class ModelError(WildmotionError, ValueError):
 
 class SolverError(WildmotionError, RuntimeError):
     """The trajectory optimisation did not converge (nothing is written)."""
+
+
+class CalibrationError(WildmotionError, ValueError):
+    """Invalid calibration input or a calibration that cannot be trusted.
+
+    Raised for too few detections, degenerate views, inconsistent image sizes, a target file
+    that does not match its labels, or a bundle adjustment that diverged. The message says
+    what was found and what is needed.
+    """

@@ -4,8 +4,8 @@
 - :mod:`~wildmotion.calibration.render`: synthetic calibration images with known truth.
 - :mod:`~wildmotion.calibration.intrinsics`: detection and OpenCV intrinsic calibration.
 - :mod:`~wildmotion.calibration.extrinsics`: bundle adjustment of a rig; world frame.
-- :mod:`~wildmotion.calibration.report`: camera layout (top view) and reprojection-error figures.
-- :mod:`~wildmotion.calibration.cli`: the ``wildmotion calibrate`` commands.
+- :mod:`~wildmotion.viz.calibration`: camera layout (top view) and reprojection-error figures.
+- :mod:`~wildmotion.cli.calibrate`: the ``wildmotion calibrate`` commands.
 """
 
 from wildmotion.calibration.boards import (
@@ -15,7 +15,6 @@ from wildmotion.calibration.boards import (
     parse_board,
     read_target,
 )
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.extrinsics import (
     ExtrinsicsReport,
     WorldReport,
@@ -34,6 +33,7 @@ from wildmotion.calibration.intrinsics import (
     read_labels,
 )
 from wildmotion.calibration.observations import Observations
+from wildmotion.errors import CalibrationError
 
 __all__ = [
     "CalibrationError",

@@ -32,7 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from wildmotion.calibration.errors import CalibrationError
+from wildmotion.errors import CalibrationError
 
 #: Fewest ChArUco corners accepted in one view.
 MIN_CHARUCO_CORNERS = 6

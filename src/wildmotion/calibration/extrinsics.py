@@ -25,7 +25,6 @@ from scipy.optimize import OptimizeResult, least_squares
 from scipy.sparse import coo_matrix
 
 from wildmotion.calibration.boards import Board, Checkerboard
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.geometry import (
     compose_poses,
     invert_pose,
@@ -42,7 +41,8 @@ from wildmotion.calibration.intrinsics import (
     iter_frames,
 )
 from wildmotion.calibration.observations import Observations
-from wildmotion.cameras import Camera, CameraRig
+from wildmotion.errors import CalibrationError
+from wildmotion.model.cameras import Camera, CameraRig
 
 log = logging.getLogger(__name__)
 

@@ -36,7 +36,6 @@ from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix, csc_matrix, csr_matrix, diags
 from scipy.sparse.linalg import splu
 
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.geometry import (
     cv_message,
     distort,
@@ -45,8 +44,9 @@ from wildmotion.calibration.geometry import (
     rotation_vector,
     undistort,
 )
-from wildmotion.cameras import Camera, CameraRig
+from wildmotion.errors import CalibrationError
 from wildmotion.estimation.initialise import triangulate
+from wildmotion.model.cameras import Camera, CameraRig
 
 #: Robust losses accepted by :func:`recover_cameras`.
 LOSSES = ("soft_l1", "huber", "cauchy", "linear")

@@ -1,6 +1,6 @@
 """Geometry shared by the calibration tools: lens models, accurate undistortion, rotations.
 
-The lens models are those of :func:`wildmotion.cameras.project_xyz` (OpenCV's pinhole
+The lens models are those of :func:`wildmotion.model.cameras.project_xyz` (OpenCV's pinhole
 ``[k1, k2, p1, p2, k3]`` and fisheye ``[k1, k2, k3, k4]``), written here for intrinsics only
 and vectorised over many points.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from wildmotion.cameras import Camera
+from wildmotion.model.cameras import Camera
 
 #: Round-trip tolerance (px) below which an undistorted pixel counts as a valid ray.
 RAY_TOLERANCE_PX = 1e-3

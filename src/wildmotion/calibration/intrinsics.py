@@ -27,9 +27,9 @@ from wildmotion.calibration.boards import (
     PlanarTarget,
     _is_collinear,
 )
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.geometry import cv_message, project_camera_frame, rodrigues
-from wildmotion.cameras import Camera, CameraModel
+from wildmotion.errors import CalibrationError
+from wildmotion.model.cameras import Camera, CameraModel
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv", ".webm"}

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.intrinsics import Detections
+from wildmotion.errors import CalibrationError
 
 
 @dataclass

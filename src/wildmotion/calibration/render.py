@@ -3,8 +3,8 @@
 Images are drawn by inverse mapping: every output pixel is undistorted to a ray, the ray is
 intersected with the board plane and the board texture is sampled there (``cv2.remap``),
 with supersampling against aliasing, then blurred and given sensor noise. The distortion
-is exactly that of :func:`wildmotion.cameras.project_xyz`, so the images are consistent with
-:meth:`wildmotion.cameras.Camera.project`.
+is exactly that of :func:`wildmotion.model.cameras.project_xyz`, so the images are consistent with
+:meth:`wildmotion.model.cameras.Camera.project`.
 
 Poses here map board coordinates to camera coordinates: ``x_cam = R x_board + t``.
 """
@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 
 from wildmotion.calibration.boards import Board, BoardTexture, PlanarTarget
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.geometry import to_pixels, undistort
-from wildmotion.cameras import Camera, CameraModel, CameraRig
+from wildmotion.errors import CalibrationError
+from wildmotion.model.cameras import Camera, CameraModel, CameraRig
 
 
 @dataclass(frozen=True)

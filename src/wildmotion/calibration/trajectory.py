@@ -24,9 +24,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from wildmotion.calibration.errors import CalibrationError
-from wildmotion.cameras import CameraRig
-from wildmotion.errors import SolverError
+from wildmotion.errors import CalibrationError, SolverError
 from wildmotion.estimation.fte import (
     FteOptions,
     coordinate_bounds,
@@ -37,8 +35,9 @@ from wildmotion.estimation.fte import (
     reprojection_weights,
 )
 from wildmotion.estimation.nlp import frame_map, ipopt_options
+from wildmotion.model.cameras import CameraRig
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.kinematics import marker_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
 log = logging.getLogger(__name__)
 

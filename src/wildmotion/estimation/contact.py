@@ -180,7 +180,7 @@ def infer_limb_roles(
     stances : sequence of Stance
         Contact windows; those with a role keep it.
     pairs : mapping of str to tuple of str
-        Feet by limb (:meth:`~wildmotion.skeleton.spec.Skeleton.limb_pairs`), e.g.
+        Feet by limb (:meth:`~wildmotion.model.skeleton.Skeleton.limb_pairs`), e.g.
         ``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}``; roles are inferred within limbs
         of exactly two feet.
     n_frames : int, optional

@@ -17,7 +17,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from wildmotion.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
 from wildmotion.errors import SolverError
 from wildmotion.estimation.costs import robust_loss, third_difference
 from wildmotion.estimation.hessian import (
@@ -33,8 +32,9 @@ from wildmotion.estimation.nlp import (
     frame_map,
     ipopt_options,
 )
+from wildmotion.model.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
 log = logging.getLogger(__name__)
 

@@ -7,8 +7,8 @@ from itertools import combinations
 
 import numpy as np
 
-from wildmotion.cameras import CameraRig, undistort_pixels
-from wildmotion.skeleton.spec import Skeleton
+from wildmotion.model.cameras import CameraRig, undistort_pixels
+from wildmotion.model.skeleton import Skeleton
 
 
 def _dlt(projections: np.ndarray, xy: np.ndarray, weights: np.ndarray) -> np.ndarray:

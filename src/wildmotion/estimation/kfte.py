@@ -24,7 +24,6 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from wildmotion.cameras import CameraRig
 from wildmotion.errors import SolverError
 from wildmotion.estimation.contact import (
     Stance,
@@ -56,9 +55,10 @@ from wildmotion.estimation.nlp import (
     frame_map,
     ipopt_options,
 )
+from wildmotion.model.cameras import CameraRig
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +80,6 @@ class KfteOptions:
 
     Attributes
     ----------
-    grf_prior : {"sinusoidal", "freeform"}
-        Sinusoidal: GRF within ``sinusoidal_band`` of the speed-based half-sine profile.
-        Freeform: GRF free inside the contact windows.
     friction : float
         Friction coefficient of the pyramid ``|F_fore-aft|, |F_lateral| <= mu Fz`` (track
         axes; the paper's 1.3).
@@ -121,18 +118,20 @@ class KfteOptions:
         fall smoothly, as force plates show, instead of absorbing marker noise as spikes. Too
         large a weight biases the impulse low (100 underestimated the vertical impulse of a
         synthetic gallop by 37 %; 10 by 3 %).
-    motion_prior_weight : float
-        Multiplier of the kinematic constant-acceleration prior.
+    motion_prior_scale : float
+        Multiplier of ``fte.motion_prior_weight`` in the K-FTE: the equations of motion carry
+        most of the smoothing there, so its constant-acceleration prior is weaker than the
+        kinematic FTE's.
     retime_auto_contacts : bool
         Shift contact windows whose source is ``auto_detected`` (found on another
         reconstruction) by up to half their length to where the kinematic FTE has the foot
         down (:func:`~wildmotion.estimation.contact.retime_stance`); measured windows (e.g.
         ``force_plate``) are never moved.
     fte : FteOptions
-        Options of the kinematic part (reprojection cost, pose prior, initial FTE).
+        Options of the kinematic part (detection filter, reprojection cost, pose prior, the
+        initial FTE) and the IPOPT iteration limit and tolerance of every solve.
     """
 
-    grf_prior: GrfPrior = "sinusoidal"
     friction: float = 1.3
     no_slip_speed: float = 1.0
     foot_band: float = 0.05
@@ -144,10 +143,8 @@ class KfteOptions:
     slack_weight: float = 1e4
     initial_slack_weight: float | None = 1e2
     grf_rate_weight: float = 10.0
-    motion_prior_weight: float = 0.1
+    motion_prior_scale: float = 0.1
     retime_auto_contacts: bool = True
-    max_iter: int = 1000
-    tol: float = 1e-6
     fte: FteOptions = field(default_factory=FteOptions)
 
     def to_dict(self) -> dict[str, Any]:
@@ -571,6 +568,7 @@ def fit_kfte(
     ground_height: float,
     options: KfteOptions | None = None,
     verbose: bool = False,
+    prior: GrfPrior = "sinusoidal",
 ) -> KfteResult:
     """K-FTE of one trial, initialised from a kinematic solution.
 
@@ -588,6 +586,9 @@ def fit_kfte(
         Estimator options.
     verbose : bool
         Print IPOPT's per-iteration log.
+    prior : {"sinusoidal", "freeform"}
+        GRF prior. Sinusoidal: GRF within ``options.sinusoidal_band`` of the speed-based
+        half-sine profile. Freeform: GRF free inside the contact windows.
 
     Raises
     ------
@@ -597,6 +598,7 @@ def fit_kfte(
         If the contact windows cannot be used.
     """
     options = options or KfteOptions()
+    max_iter, tol = options.fte.max_iter, options.fte.tol
     n_frames, n_dof, n_feet = q_init.shape[0], skeleton.n_dof, len(skeleton.feet)
     if n_frames < 5:
         raise ValueError("K-FTE needs at least 5 frames")
@@ -618,11 +620,11 @@ def fit_kfte(
     to_world = track_rotation(heading)
     mask = contact_mask(stances, skeleton.foot_names, n_frames)
     profile = None
-    if options.grf_prior == "sinusoidal":
+    if prior == "sinusoidal":
         profile = grf_profile(skeleton, stances, n_frames, speed, fps, options.peak_grf_bw)
         mask = mask & (profile[..., 2] > 0)
-    elif options.grf_prior != "freeform":
-        raise ValueError(f"unknown GRF prior {options.grf_prior!r}; sinusoidal or freeform")
+    elif prior != "freeform":
+        raise ValueError(f"unknown GRF prior {prior!r}; sinusoidal or freeform")
     lo_f, hi_f = _grf_bounds(mask, profile, options)
     support = weight_support(lo_f, hi_f)
     if not support[0] - WEIGHT_SUPPORT_TOLERANCE <= 1.0 <= support[1] + WEIGHT_SUPPORT_TOLERANCE:
@@ -630,19 +632,19 @@ def fit_kfte(
             "the contact windows and the %s GRF prior let the feet carry %.2f-%.2f body weights "
             "on average over the trial, far from the animal's 1: check the contact windows; "
             "the K-FTE will bend the motion to fit them",
-            options.grf_prior,
+            prior,
             *support,
         )
 
-    ipopt = ipopt_options(options.max_iter, options.tol, verbose)
+    ipopt = ipopt_options(max_iter, tol, verbose)
     key = (
         "kfte",
         skeleton.name,
         n_frames,
         rig.models,
         options.fte.loss_thresholds,
-        options.max_iter,
-        options.tol,
+        max_iter,
+        tol,
         verbose,
     )
     solver = cached_solver(
@@ -658,7 +660,11 @@ def fit_kfte(
 
     inner = slice(1, n_frames - 1)
     prior_w = prior_weights(
-        skeleton, replace(options.fte, motion_prior_weight=options.motion_prior_weight)
+        skeleton,
+        replace(
+            options.fte,
+            motion_prior_weight=options.fte.motion_prior_weight * options.motion_prior_scale,
+        ),
     )
     fixed = [
         reprojection_parameters(skeleton, params, rig, detections, likelihood, options.fte),
@@ -711,7 +717,7 @@ def fit_kfte(
     if not stats.success:
         raise SolverError(
             f"K-FTE did not converge: IPOPT returned {stats.status} after {stats.iterations} "
-            f"iterations (max_iter={options.max_iter}); nothing was written"
+            f"iterations (max_iter={max_iter}); nothing was written"
         )
     q = x[: n_dof * n_frames].reshape(n_frames, n_dof)
     f_in = x[n_dof * n_frames :].reshape(n_frames - 2, n_feet, 3)

@@ -11,7 +11,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from wildmotion.skeleton.spec import Skeleton
+from wildmotion.model.skeleton import Skeleton
 
 
 @dataclass

@@ -34,9 +34,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.errors import TrialError
 from wildmotion.io.files import atomic_write
+from wildmotion.model.cameras import Camera, CameraRig
 
 #: Tolerance on ``R R^T = I`` for a calibration's rotation matrices.
 ROTATION_TOLERANCE = 1e-6

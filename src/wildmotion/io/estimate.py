@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.io.files import atomic_write
+from wildmotion.model.cameras import Camera, CameraRig
 
 #: Attribute naming the attributes that were JSON-encoded on write.
 JSON_ATTRS_KEY = "wildmotion_json_attrs"
@@ -187,7 +187,7 @@ def rig_to_attr(rig: CameraRig) -> list[dict[str, Any]]:
 
     Parameters
     ----------
-    rig : wildmotion.cameras.CameraRig
+    rig : wildmotion.model.cameras.CameraRig
         The calibrated cameras.
 
     Returns
@@ -221,7 +221,7 @@ def rig_from_attr(obj: list[dict[str, Any]] | str) -> CameraRig:
 
     Returns
     -------
-    wildmotion.cameras.CameraRig
+    wildmotion.model.cameras.CameraRig
         The cameras, in the stored order.
     """
     if isinstance(obj, str):

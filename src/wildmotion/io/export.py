@@ -45,7 +45,7 @@ import xarray as xr
 
 from wildmotion.evaluation import keypoint_reprojection
 from wildmotion.io.estimate import rig_from_attr
-from wildmotion.io.trial_writer import write_deeplabcut_csv
+from wildmotion.synthetic.folder import write_deeplabcut_csv
 
 #: Rotation from the estimate's world frame (z up) to OpenSim's (y up): ``v_os = R @ v``.
 OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])

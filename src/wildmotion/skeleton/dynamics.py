@@ -1,4 +1,4 @@
-"""Inverse dynamics of a :class:`~wildmotion.skeleton.spec.Skeleton` by recursive Newton-Euler.
+"""Inverse dynamics of a :class:`~wildmotion.model.skeleton.Skeleton` by recursive Newton-Euler.
 
 The pass is written with CasADi SX (3x3 rotations and 3-vectors, world frame) in the model's
 own generalised coordinates: base position, base Z-Y-X Euler angles, then the joint angles. It
@@ -15,8 +15,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from wildmotion.model.skeleton import AXES, Skeleton
 from wildmotion.skeleton.kinematics import axis_rotation, link_frames
-from wildmotion.skeleton.spec import AXES, Skeleton
 
 _UNIT = {a: ca.DM([1.0 if j == i else 0.0 for j in range(3)]) for a, i in AXES.items()}
 

@@ -1,4 +1,4 @@
-"""Forward kinematics of a :class:`~wildmotion.skeleton.spec.Skeleton`, written once in CasADi.
+"""Forward kinematics of a :class:`~wildmotion.model.skeleton.Skeleton`, written once in CasADi.
 
 The symbolic expressions are wrapped in :class:`casadi.Function` objects that are evaluated
 numerically too, so the optimiser and the numeric code use the same formula.
@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from wildmotion.skeleton.spec import AXES, Skeleton, evaluate_expression
+from wildmotion.model.skeleton import AXES, Skeleton, evaluate_expression
 
 
 def axis_rotation(axis: str, angle: Any) -> ca.SX:

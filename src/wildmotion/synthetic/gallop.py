@@ -4,8 +4,8 @@ A synthetic trial is a rotary-gallop trajectory of the body model's generalised 
 its marker positions, a virtual rig of pinhole cameras around the running path and
 DeepLabCut-like detections: pixel noise, confident gross outliers and missing detections. It
 tests the estimators against a known answer;
-:func:`wildmotion.io.trial_writer.write_synthetic_trial` writes it as a trial folder that
-:func:`wildmotion.trial.load_trial` reads.
+:func:`wildmotion.synthetic.folder.write_synthetic_trial` writes it as a trial folder that
+:func:`wildmotion.io.trial.load_trial` reads.
 
 The trajectory is built from the gait rather than from joint-angle curves: the trunk, neck and
 tail follow smooth periodic profiles of the stride phase, each paw is fixed on the ground
@@ -29,11 +29,12 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from wildmotion.cameras import Camera, CameraRig
 from wildmotion.estimation.contact import stances_from_mask
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.trial import ContactWindow
 from wildmotion.skeleton.kinematics import foot_positions, link_frames, marker_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton, load_skeleton
-from wildmotion.trial import ContactWindow
 
 #: Footfall pattern of the rotary gallop: touchdown phase (fraction of the stride, 0 = front
 #: right touchdown) and duty factor of each foot.

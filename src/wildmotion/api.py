@@ -6,7 +6,6 @@ import logging
 import platform
 import time
 from collections.abc import Mapping
-from dataclasses import replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -29,9 +28,9 @@ from wildmotion.estimation.kfte import (
     running_speed,
 )
 from wildmotion.io.estimate import rig_to_attr
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.trial import Trial
 from wildmotion.skeleton.kinematics import foot_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton
-from wildmotion.trial import Trial
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +125,6 @@ def fit_trial(
     kinetic = method.startswith("kfte")
     if kinetic:
         kopts = options if isinstance(options, KfteOptions) else KfteOptions()
-        kopts = replace(kopts, grf_prior=method.removeprefix("kfte-"))
         check_peak_grf(skeleton, kopts.peak_grf_bw)  # before the FTE, not after it
         fte_options = kopts.fte
     else:
@@ -173,6 +171,7 @@ def fit_trial(
             trial.ground_height,
             kopts,
             verbose,
+            prior=method.removeprefix("kfte-"),
         )
     total = time.perf_counter() - t0
     used = kopts if kinetic else fte_options

@@ -13,23 +13,23 @@ from pathlib import Path
 
 import xarray as xr
 
+from wildmotion.api import fit_trial
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate
 from wildmotion.io.estimate import read_reference_npz, write_estimate
 from wildmotion.io.export import export_estimate
-from wildmotion.io.trial_writer import (
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.trial import load_trial
+from wildmotion.synthetic.folder import (
     read_kinetic_truth,
     write_kinetic_synthetic_trial,
     write_synthetic_trial,
 )
-from wildmotion.pipeline import fit_trial
-from wildmotion.plots import write_report
-from wildmotion.skeleton.spec import load_skeleton
-from wildmotion.synthetic import make_synthetic_trial
-from wildmotion.synthetic_kinetics import (
+from wildmotion.synthetic.gallop import make_synthetic_trial
+from wildmotion.synthetic.kinetics import (
     kinetic_errors,
     make_kinetic_synthetic_trial,
 )
-from wildmotion.trial import load_trial
+from wildmotion.viz.estimate import write_report
 
 
 @dataclass
@@ -114,13 +114,13 @@ class KineticDemoResult:
         ``estimate.nc`` of each method.
     report_dirs : dict of str to pathlib.Path
         Figures (PNG) of each method's estimate against the truth
-        (:func:`wildmotion.plots.write_report`).
+        (:func:`wildmotion.viz.estimate.write_report`).
     export_dirs : dict of str to pathlib.Path
         Each method's estimate exported for OpenSim, C3D readers and Anipose
         (:func:`wildmotion.io.export.export_estimate`).
     errors : dict of str to dict
         Errors of each method against the truth (see
-        :func:`wildmotion.synthetic_kinetics.kinetic_errors`).
+        :func:`wildmotion.synthetic.kinetics.kinetic_errors`).
     timings : dict of str to float
         ``generate_s`` and ``fit_s_<method>`` wall times (s).
     """

@@ -10,8 +10,10 @@ from rich.console import Console
 from rich.logging import RichHandler
 from rich.markup import escape
 
-#: The console every command prints to.
-console = Console()
+#: The console every command prints to. Text is never hard-wrapped (``soft_wrap``): a long path
+#: or message stays on one line whatever the terminal's width, in logs and CI output too; only
+#: tables are laid out to the width.
+console = Console(soft_wrap=True)
 
 
 def bold(value: Any) -> str:

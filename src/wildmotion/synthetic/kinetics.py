@@ -1,6 +1,6 @@
 """Synthetic gallops with true joint torques and ground reaction forces (GRF).
 
-The kinematic gallop of :mod:`wildmotion.synthetic` has no kinetic truth, and no set of
+The kinematic gallop of :mod:`wildmotion.synthetic.gallop` has no kinetic truth, and no set of
 forces could produce it: its centre of mass falls at about twice g in flight, it runs at a
 constant speed although a front paw planted far ahead of the centre of mass brakes and
 pitches the body, and its paws hit the ground at several m/s. The real trials have no torque
@@ -31,7 +31,7 @@ and GRF:
    simulation rate gives zero base forces (to rounding) with the GRF, and the joint torques.
 3. **Rendering** (:func:`make_kinetic_synthetic_trial`): the simulation is sampled at the
    camera rate, seen by a virtual rig and detected with DeepLabCut-like noise, outliers and
-   missing detections; :func:`wildmotion.io.trial_writer.write_kinetic_synthetic_trial`
+   missing detections; :func:`wildmotion.synthetic.folder.write_kinetic_synthetic_trial`
    writes it as a trial folder with the kinetic truth in ``truth/kinetics.npz``.
 
 Nothing is cached on disk. A one-stride trial at 1 kHz takes about 40 s to generate on one
@@ -54,10 +54,11 @@ from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.estimation.fte import FteOptions
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.evaluation import grf_errors, mpe
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.dynamics import dynamics_functions, inverse_dynamics
 from wildmotion.skeleton.kinematics import link_frames, marker_positions
-from wildmotion.skeleton.spec import SegmentParameters, Skeleton, load_skeleton
-from wildmotion.synthetic import (
+from wildmotion.synthetic.gallop import (
     LIMIT_MARGIN,
     SyntheticTrial,
     gallop_trajectory,
@@ -284,7 +285,7 @@ def _leg_ik(
     """Leg angles putting every paw on its target, keeping the distal segment's direction.
 
     Damped Gauss-Newton on each leg's pitch joints (steps of at most 0.1 rad, joint limits
-    with :data:`~wildmotion.synthetic.LIMIT_MARGIN`); ``targets`` is ``(n, n_feet, 6)``:
+    with :data:`~wildmotion.synthetic.gallop.LIMIT_MARGIN`); ``targets`` is ``(n, n_feet, 6)``:
     paw position (m) and distal segment axis (unit vector), both in the world frame.
     """
     fn = _paw_function(skeleton)
@@ -582,7 +583,7 @@ def balanced_gallop(
 ) -> BalancedStride:
     """One stride of the kinematic gallop, made nearly consistent with rigid-body dynamics.
 
-    Starts from :func:`~wildmotion.synthetic.gallop_trajectory` sampled over exactly one
+    Starts from :func:`~wildmotion.synthetic.gallop.gallop_trajectory` sampled over exactly one
     stride (its stance paws, exactly on the ground, give the stance schedule), then
     alternates the balance QP (:class:`_BalanceQP`: capped corrections of the six base
     coordinates and smooth GRF of the stance paws within a friction pyramid, balancing the
@@ -602,7 +603,7 @@ def balanced_gallop(
     fps : float, optional
         Sampling rate (Hz); ``fps / stride_frequency`` must be a whole number of frames.
     speed, heading, stride_frequency, max_reach, seed
-        As for :func:`~wildmotion.synthetic.gallop_trajectory` (``max_reach`` a little lower
+        As for :func:`~wildmotion.synthetic.gallop.gallop_trajectory` (``max_reach`` a little lower
         than its default, so that the legs are less straight at touchdown).
     options : BalanceOptions, optional
         Weights of the design.
@@ -742,7 +743,6 @@ def simulation_options() -> KfteOptions:
     as spikes at 1 kHz. The slack weight is set by :func:`simulate_gallop`.
     """
     return KfteOptions(
-        grf_prior="freeform",
         friction=1.3,
         no_slip_speed=0.05,
         foot_band=0.002,
@@ -750,10 +750,10 @@ def simulation_options() -> KfteOptions:
         torque_weight=1e-4,
         slack_weight=1e2,
         grf_rate_weight=1.0,
-        motion_prior_weight=1e-3,
-        max_iter=3000,
-        tol=1e-6,
-        fte=FteOptions(pose_prior_weight=0.0, loss_thresholds=(1e3, 2e3, 3e3)),
+        motion_prior_scale=1e-3,
+        fte=FteOptions(
+            pose_prior_weight=0.0, loss_thresholds=(1e3, 2e3, 3e3), max_iter=3000, tol=1e-6
+        ),
     )
 
 
@@ -872,6 +872,7 @@ def simulate_gallop(
             0.0,
             replace(options, slack_weight=float(weight_k)),
             verbose,
+            prior="freeform",
         )
         q = result.q
         solve_s += result.timings["solve_s"] + result.timings["build_s"]
@@ -924,8 +925,8 @@ def make_kinetic_synthetic_trial(
 
     The gallop is simulated at ``sim_fps`` (:func:`simulate_gallop`) over the camera frames
     plus ``margin`` simulation frames at each end, sampled at ``camera_fps``, seen by a
-    virtual rig (:func:`~wildmotion.synthetic.virtual_rig`) and detected with
-    :func:`~wildmotion.synthetic.dlc_like_detections` (3 px noise, 5 % confident outliers,
+    virtual rig (:func:`~wildmotion.synthetic.gallop.virtual_rig`) and detected with
+    :func:`~wildmotion.synthetic.gallop.dlc_like_detections` (3 px noise, 5 % confident outliers,
     10 % missing). The contact windows are the camera frames at which a foot is in stance in
     the simulation (where its true GRF may be non-zero).
 
@@ -1030,7 +1031,7 @@ def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[s
     Parameters
     ----------
     estimate : xarray.Dataset
-        A K-FTE estimate (:func:`wildmotion.pipeline.fit_trial`).
+        A K-FTE estimate (:func:`wildmotion.api.fit_trial`).
     trial : KineticSyntheticTrial
         The trial it estimates.
 

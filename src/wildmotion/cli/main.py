@@ -16,11 +16,11 @@ from typing import TYPE_CHECKING, Annotated  # noqa: E402
 import typer  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging  # noqa: E402
 from wildmotion.errors import WildmotionError  # noqa: E402
-from wildmotion.terminal import bold, console, error_text, fail, setup_logging  # noqa: E402
 
 if TYPE_CHECKING:
-    from wildmotion.demo import KineticDemoResult
+    from wildmotion.synthetic.demo import KineticDemoResult
 
 app = typer.Typer(
     help="wildmotion: 3D kinematics, joint torques and ground reaction forces of animals from "
@@ -32,7 +32,7 @@ app = typer.Typer(
 
 
 def _mount_calibration() -> None:
-    from wildmotion.calibration.cli import calibrate_app
+    from wildmotion.cli.calibrate import calibrate_app
 
     app.add_typer(calibrate_app, name="calibrate")
 
@@ -182,12 +182,12 @@ def fit(
     a trial that fails is reported and the others are still fitted.
     """
     setup_logging(verbose)
+    from wildmotion.api import fit_trial
     from wildmotion.estimation.fte import FteOptions
     from wildmotion.estimation.kfte import KfteOptions
     from wildmotion.io.estimate import write_estimate
-    from wildmotion.pipeline import fit_trial
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.trial import load_trial
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
 
     names = [t.resolve().name for t in trials]
     twice = sorted({n for n in names if names.count(n) > 1})
@@ -205,7 +205,6 @@ def fit(
                 fte=options,
                 friction=friction,
                 peak_grf_bw=_parse_named_values(peak_grf, "FOOT=BW"),
-                max_iter=max_iter,
             )
     except (WildmotionError, ValueError) as err:
         fail(err)
@@ -286,7 +285,7 @@ def evaluate(
             )
         label_da = None
         if labels is not None:
-            from wildmotion.trial import read_labels
+            from wildmotion.io.trial import read_labels
 
             label_da = read_labels(
                 labels,
@@ -346,7 +345,7 @@ def demo(
     GRF, torque and position errors.
     """
     setup_logging(False)
-    from wildmotion.demo import run_demo, run_kinetic_demo
+    from wildmotion.synthetic.demo import run_demo, run_kinetic_demo
 
     with console.status("starting", spinner="dots") as status:
         result = run_demo(out, seed=seed, step=lambda text: status.update(text))
@@ -437,9 +436,9 @@ def report(
     errors per camera.
     """
     from wildmotion.io.estimate import read_estimate
-    from wildmotion.io.trial_writer import KINETIC_TRUTH_FILE, read_kinetic_truth
-    from wildmotion.plots import write_report
-    from wildmotion.trial import FORCE_PLATE_FILE
+    from wildmotion.io.trial import FORCE_PLATE_FILE
+    from wildmotion.synthetic.folder import KINETIC_TRUTH_FILE, read_kinetic_truth
+    from wildmotion.viz.estimate import write_report
 
     try:
         ds = read_estimate(estimate)

@@ -18,10 +18,10 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
-from wildmotion.calibration.errors import CalibrationError
 from wildmotion.calibration.extrinsics import reprojection_residuals
 from wildmotion.calibration.observations import Observations
-from wildmotion.cameras import Camera, CameraRig, undistort_pixels
+from wildmotion.errors import CalibrationError
+from wildmotion.model.cameras import Camera, CameraRig, undistort_pixels
 
 #: File name of the camera layout figure in a report folder.
 LAYOUT_FILE = "camera_layout.png"

@@ -17,9 +17,9 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from wildmotion.cameras import CameraRig
+from wildmotion.cli.terminal import bold, console, fail, setup_logging
 from wildmotion.errors import WildmotionError
-from wildmotion.terminal import bold, console, fail, setup_logging
+from wildmotion.model.cameras import CameraRig
 
 calibrate_app = typer.Typer(
     help="Calibrate cameras: intrinsics from board or labelled views, rig extrinsics by "
@@ -220,9 +220,9 @@ def extrinsics(
     """Calibrate the camera poses of a rig by bundle adjustment over board views."""
     _check_out(out)
     from wildmotion.calibration.boards import parse_board
-    from wildmotion.calibration.errors import CalibrationError
     from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
     from wildmotion.calibration.observations import Observations, observations_path
+    from wildmotion.errors import CalibrationError
     from wildmotion.io.calibration import read_calibration
 
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):
@@ -323,13 +323,13 @@ def report(
 ) -> None:
     """Write the camera layout (top view) and per-camera reprojection-error figures and tables."""
     from wildmotion.calibration.observations import Observations, observations_path
-    from wildmotion.calibration.report import (
+    from wildmotion.io.calibration import read_calibration
+    from wildmotion.io.estimate import read_estimate
+    from wildmotion.viz.calibration import (
         keypoint_centroid_track,
         write_camera_layout,
         write_report,
     )
-    from wildmotion.io.calibration import read_calibration
-    from wildmotion.io.estimate import read_estimate
 
     try:
         rig = read_calibration(rig_file, units=units)
@@ -435,8 +435,8 @@ def from_animal(
         pose_difference,
         recover_cameras,
     )
-    from wildmotion.skeleton.spec import load_skeleton
-    from wildmotion.trial import load_trial
+    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.io.trial import load_trial
 
     _check_out(out)
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):

@@ -1102,7 +1102,7 @@ def write_report(
         File formats (extensions) understood by matplotlib, e.g. ``"png"``, ``"pdf"``, ``"svg"``.
     truth : xarray.Dataset, optional
         A synthetic trial's kinetic truth (``grf`` and ``torque``, see
-        :func:`wildmotion.io.trial_writer.read_kinetic_truth`): its GRF is drawn in place of
+        :func:`wildmotion.synthetic.folder.read_kinetic_truth`): its GRF is drawn in place of
         force plates (when none are given) and its torques with the estimated ones.
 
     Returns
