@@ -45,7 +45,7 @@ from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.estimation.fte import fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
+from wildmotion.io.trial import read_trial  # noqa: E402
 from wildmotion.model.cameras import Camera  # noqa: E402
 from wildmotion.model.trial import Trial  # noqa: E402
 
@@ -98,7 +98,7 @@ def main() -> None:
     rows = []
     for entry in entries:
         folder = args.data / entry["dir"]
-        trial = load_trial(folder, skeleton.marker_names, THRESHOLD)
+        trial = read_trial(folder, skeleton.marker_names)
         ref = np.load(folder / "reference" / "fte.npz")
         det, lik = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
         kinetic = entry["dir"].startswith("kinetic")

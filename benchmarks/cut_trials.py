@@ -31,11 +31,10 @@ from _common import benchmark_parser, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from wildmotion.api import fit_trial  # noqa: E402
+from wildmotion.api import fit, load_trial  # noqa: E402
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
 
 
 def write_cut(source: Path, target: Path, at: str, frames: int) -> None:
@@ -70,12 +69,12 @@ def main() -> None:
             for at in ("start", "end"):
                 folder = Path(tmp) / f"{Path(entry['dir']).name}_cut_{at}"
                 write_cut(args.data / entry["dir"], folder, at, args.frames)
-                trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+                trial = load_trial(folder, skeleton)
                 for method in args.methods.split(","):
                     row = {"trial": Path(entry["dir"]).name, "cut": at, "method": method}
                     t0 = time.perf_counter()
                     try:
-                        ds = fit_trial(trial, skeleton, method)
+                        ds = fit(trial, method)
                     except (WildmotionError, ValueError) as err:
                         row["error"] = str(err).splitlines()[0]
                     else:

@@ -25,11 +25,10 @@ from _common import benchmark_parser, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from wildmotion.api import fit_trial  # noqa: E402
+from wildmotion.api import fit, load_trial  # noqa: E402
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
 
 
 def main() -> None:
@@ -47,9 +46,9 @@ def main() -> None:
     for entry in entries:
         name = Path(entry["dir"]).name
         folder = args.data / entry["dir"]
-        trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+        trial = load_trial(folder, skeleton)
         with console.status(f"{name}: full rig"):
-            full = fit_trial(trial, skeleton, "fte")["position"].to_numpy()
+            full = fit(trial, "fte")["position"].to_numpy()
         seen = trial.likelihood > trial.likelihood_threshold
         counts = seen.sum(dim=[d for d in seen.dims if d != "view"])
         camera = str(counts.idxmax().item())
@@ -59,7 +58,7 @@ def main() -> None:
             t0 = time.perf_counter()
             with console.status(f"{name} without {camera}: {method}"):
                 try:
-                    ds = fit_trial(trial, skeleton, method)
+                    ds = fit(trial, method)
                 except (WildmotionError, ValueError) as err:
                     row = ["failed: " + str(err).splitlines()[0][:50], "", ""]
                 else:

@@ -34,19 +34,18 @@ from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from wildmotion.api import fit_trial  # noqa: E402
+from wildmotion.api import fit, load_trial  # noqa: E402
 from wildmotion.estimation.nlp import clear_solver_cache  # noqa: E402
 from wildmotion.evaluation import align_grf, grf_errors, mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
 
 
 def fit_row(folder: Path, name: str, method: str, skeleton, warm: bool) -> dict:
     if not warm:
         clear_solver_cache()
     t0 = time.perf_counter()
-    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
-    ds = fit_trial(trial, skeleton, method)
+    trial = load_trial(folder, skeleton)
+    ds = fit(trial, method)
     total = time.perf_counter() - t0
     ref = np.load(folder / "reference" / "fte.npz")
     median, ref_median = median_residuals(ds, ref)

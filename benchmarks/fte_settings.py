@@ -43,11 +43,10 @@ from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from wildmotion.api import fit_trial  # noqa: E402
+from wildmotion.api import fit, load_trial  # noqa: E402
 from wildmotion.estimation.fte import FteOptions  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton, skeleton_from_dict  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
 from wildmotion.model.skeleton import Skeleton  # noqa: E402
 
 #: Joint limits (rad) the reference imposed on the kinetic dataset only, by joint and axis.
@@ -105,8 +104,8 @@ def variants(cameras_far: tuple[str, ...] = ("cam3", "cam4")) -> dict[str, Varia
 
 def fit_one(folder: Path, skeleton: Skeleton, options: FteOptions) -> tuple[float, float, float]:
     """MPE vs the reference (mm), our median residual and the reference's (px)."""
-    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
-    ds = fit_trial(trial, skeleton, "fte", options=options)
+    trial = load_trial(folder, skeleton)
+    ds = fit(trial, "fte", options=options)
     ref = np.load(folder / "reference" / "fte.npz")
     return (mpe(ds["position"].to_numpy(), ref["positions"]), *median_residuals(ds, ref))
 

@@ -41,10 +41,10 @@ from fte_settings import variants  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
+from wildmotion.api import load_trial  # noqa: E402
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
 from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import load_trial  # noqa: E402
 from wildmotion.model.skeleton import Skeleton  # noqa: E402
 from wildmotion.model.trial import Trial  # noqa: E402
 from wildmotion.skeleton.kinematics import coordinates_from_euler_angles  # noqa: E402
@@ -96,7 +96,7 @@ def main() -> None:
             "shipped, from ref": (preset, FteOptions(), start),
             "ref settings, from ref": (ref_model, ref_options, start),
         }
-        trial = load_trial(folder, preset.marker_names, 0.5, preset.foot_names)
+        trial = load_trial(folder, preset)
         cells, row = [], []
         for name, (model, options, q0) in setups.items():
             result = solve(trial, model, options, q0)

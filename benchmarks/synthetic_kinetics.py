@@ -30,10 +30,9 @@ import xarray as xr
 from rich.console import Console
 from rich.table import Table
 
-from wildmotion.api import fit_trial
+from wildmotion.api import fit, load_trial
 from wildmotion.estimation.kfte import KfteOptions
 from wildmotion.io.skeleton import load_skeleton
-from wildmotion.io.trial import load_trial
 from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
 from wildmotion.synthetic.kinetics import kinetic_errors, make_kinetic_synthetic_trial
 
@@ -73,7 +72,7 @@ def main() -> None:
         true_peaks = {foot: float(grf_bw[:, j].max()) for j, foot in enumerate(truth.foot_names)}
         with tempfile.TemporaryDirectory() as tmp:
             folder = write_kinetic_synthetic_trial(truth, Path(tmp) / "trial")
-            trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+            trial = load_trial(folder, skeleton)
             runs = (
                 ("sinusoidal", "kfte-sinusoidal", KfteOptions()),
                 ("sinusoidal, true peaks", "kfte-sinusoidal", KfteOptions(peak_grf_bw=true_peaks)),
@@ -81,7 +80,7 @@ def main() -> None:
             )
             for label, method, options in runs:
                 with console.status(f"{subject} seed {seed}: {label}"):
-                    estimate = fit_trial(trial, skeleton, method, options)
+                    estimate = fit(trial, method, options)
                 errors = kinetic_errors(estimate, truth)
                 prior = ""
                 if "grf_prior" in estimate:

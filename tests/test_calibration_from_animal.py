@@ -381,12 +381,12 @@ ACINOSET = "acinoset/2017_08_29_top_phantom_run1_1"
 
 def _load(folder: str):
     from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
+    from wildmotion.io.trial import read_trial
 
     path = SHARED / folder
     if not (path / "metadata.json").is_file():
         pytest.skip(f"shared cheetah data not found at {path}")
-    return load_trial(path, load_skeleton("cheetah").marker_names)
+    return read_trial(path, load_skeleton("cheetah").marker_names)
 
 
 @pytest.fixture(scope="module")

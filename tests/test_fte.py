@@ -196,12 +196,11 @@ def test_reprojection_weights(cheetah, synthetic):
 
 @pytest.mark.slow
 def test_fte_on_a_shared_trial_matches_the_reference(cheetah, shared_data: Path):
-    from wildmotion.api import fit_trial
-    from wildmotion.io.trial import load_trial
+    from wildmotion.api import fit, load_trial
 
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
-    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
-    ds = fit_trial(trial, cheetah)
+    trial = load_trial(folder, cheetah)
+    ds = fit(trial)
     ref = np.load(folder / "reference" / "fte.npz")
     assert ds.attrs["success"]
     assert mpe(ds["position"].to_numpy(), ref["positions"]) <= 30.0

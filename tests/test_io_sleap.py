@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from wildmotion.errors import TrialError
 from wildmotion.io.keypoints import is_sleap_analysis_file, read_deeplabcut, read_pose_file
-from wildmotion.io.trial import load_trial
+from wildmotion.io.trial import read_trial
 from wildmotion.synthetic.folder import write_synthetic_trial
 from wildmotion.synthetic.gallop import make_synthetic_trial
 
@@ -57,7 +57,7 @@ def sleap_trial(tmp_path: Path, fmt: str) -> tuple[Path, Path]:
 @pytest.mark.parametrize("fmt", ["slp", "analysis.h5"])
 def test_a_sleap_trial_loads_as_its_deeplabcut_twin(tmp_path: Path, fmt: str) -> None:
     dlc, sleap = sleap_trial(tmp_path, fmt)
-    a, b = load_trial(dlc), load_trial(sleap)
+    a, b = read_trial(dlc), read_trial(sleap)
     assert a.keypoints.dims == b.keypoints.dims
     np.testing.assert_allclose(b.keypoints.to_numpy(), a.keypoints.to_numpy(), atol=1e-3)
     np.testing.assert_allclose(b.likelihood.to_numpy(), a.likelihood.to_numpy(), atol=1e-6)

@@ -146,9 +146,8 @@ def test_retime_stance_moves_a_window_to_where_the_foot_is_down():
 
 
 def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
-    from wildmotion.api import kinematic_foot_heights, trial_stances
+    from wildmotion.api import kinematic_foot_heights, load_trial, trial_stances
     from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
     from wildmotion.synthetic.folder import write_synthetic_trial
     from wildmotion.synthetic.gallop import make_synthetic_trial
 
@@ -156,7 +155,7 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
     synthetic = make_synthetic_trial(n_frames=30, seed=1)
     folder = write_synthetic_trial(synthetic, tmp_path / "t")
     meta = json.loads((folder / "metadata.json").read_text())
-    trial0 = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    trial0 = load_trial(folder, cheetah)
     params = cheetah.parameters(trial0.subject)
     foot, windows = next((f, w) for f, w in meta["contacts"].items() if w)
     true = windows[0]
@@ -167,7 +166,7 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
     ):
         meta["contacts"] = {foot: [dict(early, source=source)]}
         (folder / "metadata.json").write_text(json.dumps(meta))
-        trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+        trial = load_trial(folder, cheetah)
         (stance,) = trial_stances(
             trial, kinematic_foot_heights(trial, cheetah, params, synthetic.q_true)
         )
@@ -183,17 +182,16 @@ def test_kfte_on_force_plate_trial(
 
     Then its report and its exports, as a user makes them from such an estimate.
     """
-    from wildmotion.api import fit_trial
+    from wildmotion.api import fit, load_trial
     from wildmotion.evaluation import mpe
     from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
     from wildmotion.skeleton.kinematics import foot_positions
 
     cheetah = load_skeleton("cheetah")
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
-    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    trial = load_trial(folder, cheetah)
     with caplog.at_level(logging.WARNING, logger="wildmotion.estimation.kfte"):
-        ds = fit_trial(trial, cheetah, "kfte-sinusoidal")
+        ds = fit(trial, "kfte-sinusoidal")
     assert ds.attrs["success"]
     grf = ds["grf"].to_numpy()
     plates = trial.force_plates.sel(foot=cheetah.foot_names).to_numpy()
@@ -259,9 +257,8 @@ def test_kfte_on_force_plate_trial(
 @pytest.mark.slow
 def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp_path: Path):
     """Kinetic T1 without its contact windows: found on the FTE within 2 frames of the plates."""
-    from wildmotion.api import fit_trial
+    from wildmotion.api import fit, load_trial
     from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
 
     cheetah = load_skeleton("cheetah")
     source = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
@@ -272,9 +269,9 @@ def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp
     meta = json.loads((source / "metadata.json").read_text())
     plates = {foot: windows[0] for foot, windows in meta.pop("contacts").items()}
     (folder / "metadata.json").write_text(json.dumps(meta))
-    trial = load_trial(folder, cheetah.marker_names, 0.5, cheetah.foot_names)
+    trial = load_trial(folder, cheetah)
     assert not any(trial.contacts.values())
-    ds = fit_trial(trial, cheetah, "kfte-freeform")
+    ds = fit(trial, "kfte-freeform")
     assert ds.attrs["success"]
     assert ds.attrs["contact_source"] == "detected on the kinematic FTE"
     found = {w["foot"]: w for w in ds.attrs["contacts"]}

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wildmotion.api import load_trial
 from wildmotion.io.estimate import read_reference_npz
 from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_deeplabcut
 from wildmotion.io.skeleton import load_skeleton
-from wildmotion.io.trial import load_trial
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
 from wildmotion.synthetic.folder import write_deeplabcut_csv, write_synthetic_trial
 from wildmotion.synthetic.gallop import (
@@ -190,7 +190,7 @@ def test_deeplabcut_csv_round_trip(tmp_path: Path):
 
 def test_written_trial_loads_and_round_trips(tmp_path: Path, skeleton, trial):
     folder = write_synthetic_trial(trial, tmp_path / "synthetic_trial")
-    loaded = load_trial(folder, keypoint_names=skeleton.marker_names, feet=skeleton.foot_names)
+    loaded = load_trial(folder, skeleton)
     assert loaded.camera_names == trial.camera_names
     np.testing.assert_array_equal(loaded.frames, trial.frames)
     np.testing.assert_array_equal(loaded.keypoints.values, trial.detections)

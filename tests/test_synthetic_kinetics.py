@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wildmotion.api import load_trial
 from wildmotion.io.skeleton import load_skeleton
-from wildmotion.io.trial import load_trial
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
 from wildmotion.synthetic.folder import read_kinetic_truth, write_kinetic_synthetic_trial
@@ -202,7 +202,7 @@ def test_coarse_trial_detections(skeleton, coarse):
 
 def test_write_and_load_kinetic_trial(skeleton, coarse, tmp_path: Path):
     folder = write_kinetic_synthetic_trial(coarse, tmp_path / "kinetic")
-    trial = load_trial(folder, keypoint_names=skeleton.marker_names)
+    trial = load_trial(folder, skeleton)
     assert trial.fps == coarse.fps and trial.n_frames == coarse.n_frames
     for foot in skeleton.foot_names:
         got = [(w.start, w.end) for w in trial.contacts.get(foot, [])]
@@ -262,11 +262,11 @@ KINETIC_BOUNDS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["kfte-freeform", "kfte-sinusoidal"])
 def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path):
-    from wildmotion.api import fit_trial
+    from wildmotion.api import fit
 
     folder = write_kinetic_synthetic_trial(fine, tmp_path / fine.name)
-    trial = load_trial(folder, keypoint_names=skeleton.marker_names)
-    estimate = fit_trial(trial, skeleton, method)
+    trial = load_trial(folder, skeleton)
+    estimate = fit(trial, method)
     errors = kinetic_errors(estimate, fine)
     print(method, {k: round(v, 2) for k, v in errors.items()})
     bounds = KINETIC_BOUNDS[method]
@@ -292,7 +292,7 @@ def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
     """
     from dataclasses import replace
 
-    from wildmotion.api import fit_trial
+    from wildmotion.api import fit
     from wildmotion.io.calibration import write_anipose_toml
     from wildmotion.model.cameras import CameraRig
 
@@ -304,7 +304,7 @@ def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
     write_anipose_toml(rig, turned / "calibration" / "calibration.toml")
 
     a, b = (
-        fit_trial(load_trial(folder, skeleton.marker_names), skeleton, method)
+        fit(load_trial(folder, skeleton), method)
         for folder in (straight, turned)
     )
     np.testing.assert_allclose(

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from wildmotion.api import check_detections
 from wildmotion.errors import TrialError
 from wildmotion.io.calibration import (
     read_anipose_toml,
@@ -18,7 +19,7 @@ from wildmotion.io.calibration import (
 )
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.keypoints import read_deeplabcut
-from wildmotion.io.trial import load_trial
+from wildmotion.io.trial import read_trial
 from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.model.trial import ContactWindow
 
@@ -182,7 +183,7 @@ def synthetic(tmp_path: Path) -> Path:
 @pytest.mark.parametrize(("pose_format", "calibration"), [("csv", "toml"), ("h5", "json")])
 def test_synthetic_trial(tmp_path: Path, pose_format: str, calibration: str) -> None:
     path, rig, points = write_trial(tmp_path, pose_format=pose_format, calibration=calibration)
-    trial = load_trial(path, keypoint_names=BODYPARTS)
+    trial = read_trial(path, keypoint_names=BODYPARTS)
     assert trial.name == "synthetic_trial"
     assert (trial.n_frames, trial.n_views) == (8, 3)
     assert trial.keypoints.dims == ("frame", "view", "keypoint", "uv")
@@ -203,7 +204,6 @@ def test_synthetic_trial(tmp_path: Path, pose_format: str, calibration: str) -> 
     np.testing.assert_allclose(trial.rig.project(points)[:, 0], rig.project(points)[:, 0])
     assert (trial.likelihood.to_numpy()[~finite] == 0).all()
     assert (trial.likelihood.to_numpy()[finite] == 0.9).all()
-    assert int(trial.valid.sum()) == finite.sum()
     assert trial.subject == "synthcat"
     assert trial.fps == 100.0
     assert trial.ground_height == 0.05
@@ -227,7 +227,7 @@ def test_jarvis_yaml_calibration_folder(synthetic: Path, units: str | None, scal
     write_opencv_yaml(rig, synthetic / "calibration", units=units or "mm")
     if units is not None:
         edit_metadata(synthetic, calibration_units=units)
-    trial = load_trial(synthetic, keypoint_names=BODYPARTS)
+    trial = read_trial(synthetic, keypoint_names=BODYPARTS)
     assert trial.calibration_file == synthetic / "calibration"
     points = np.array([[0.1, -0.2, 1.0], [0.3, 0.1, 0.5]])
     np.testing.assert_allclose(trial.rig.project(points), rig.project(points), atol=1e-6)
@@ -241,18 +241,18 @@ def test_jarvis_yaml_calibration_folder(synthetic: Path, units: str | None, scal
 def test_jarvis_calibration_units_must_be_a_unit(synthetic: Path) -> None:
     edit_metadata(synthetic, calibration_units=["mm"])
     with pytest.raises(TrialError, match=r"metadata.json: field 'calibration_units'"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_default_keypoints_first_file_order(synthetic: Path) -> None:
-    trial = load_trial(synthetic)
+    trial = read_trial(synthetic)
     assert trial.keypoint_names == [*BODYPARTS, "extra"]
     assert trial.keypoints.coords["keypoint"].values.tolist() == trial.keypoint_names
 
 
 def test_keypoint_subset_and_order(synthetic: Path) -> None:
-    full = load_trial(synthetic, keypoint_names=BODYPARTS)
-    sub = load_trial(synthetic, keypoint_names=["r_paw", "nose"])
+    full = read_trial(synthetic, keypoint_names=BODYPARTS)
+    sub = read_trial(synthetic, keypoint_names=["r_paw", "nose"])
     np.testing.assert_array_equal(
         sub.keypoints.to_numpy(), full.keypoints.sel(keypoint=["r_paw", "nose"]).to_numpy()
     )
@@ -261,7 +261,7 @@ def test_keypoint_subset_and_order(synthetic: Path) -> None:
 def test_missing_cam_sync_means_zero_offsets(tmp_path: Path) -> None:
     path, _, _ = write_trial(tmp_path, offsets=[0, 0, 0])
     edit_metadata(path, cam_sync=DELETE, contacts=None, ground_plane_height_m=DELETE)
-    trial = load_trial(path)
+    trial = read_trial(path)
     assert trial.frame_offsets == {"cam1": 0, "cam2": 0, "cam3": 0}
     assert trial.contacts == {}
     assert trial.ground_height == 0.0
@@ -269,7 +269,7 @@ def test_missing_cam_sync_means_zero_offsets(tmp_path: Path) -> None:
 
 def test_cam1_does_not_match_cam10(tmp_path: Path) -> None:
     path, _, _ = write_trial(tmp_path, cameras=["cam1", "cam10"], offsets=[0, 2])
-    trial = load_trial(path)
+    trial = read_trial(path)
     assert trial.pose_files["cam1"].name.startswith("cam1DLC")
     assert trial.pose_files["cam10"].name.startswith("cam10DLC")
     assert trial.frame_offsets == {"cam1": 0, "cam10": 2}
@@ -283,15 +283,15 @@ def test_four_cameras_h5_json(tmp_path: Path) -> None:
         calibration="json",
         force_plates=False,
     )
-    trial = load_trial(path)
+    trial = read_trial(path)
     assert trial.n_views == 4
     assert trial.force_plate_file is None and trial.force_plates is None
 
 
 def test_calibration_reordered_to_metadata(synthetic: Path) -> None:
-    reference = load_trial(synthetic, keypoint_names=BODYPARTS)
+    reference = read_trial(synthetic, keypoint_names=BODYPARTS)
     edit_metadata(synthetic, cameras=["cam3", "cam1", "cam2"])
-    trial = load_trial(synthetic, keypoint_names=BODYPARTS)
+    trial = read_trial(synthetic, keypoint_names=BODYPARTS)
     assert trial.rig.names == ["cam3", "cam1", "cam2"]
     assert trial.keypoints.coords["view"].values.tolist() == trial.rig.names
     for cam in trial.rig.names:
@@ -308,37 +308,37 @@ def test_calibration_reordered_to_metadata(synthetic: Path) -> None:
 
 def test_error_missing_trial_folder(tmp_path: Path) -> None:
     with pytest.raises(TrialError, match=r"nope: trial folder not found"):
-        load_trial(tmp_path / "nope")
+        read_trial(tmp_path / "nope")
 
 
 def test_error_missing_metadata(synthetic: Path) -> None:
     (synthetic / "metadata.json").unlink()
     with pytest.raises(TrialError, match=r"metadata\.json: metadata\.json not found"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_malformed_metadata(synthetic: Path) -> None:
     (synthetic / "metadata.json").write_text('{"fps": 100,')
     with pytest.raises(TrialError, match=r"metadata\.json: malformed JSON"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_missing_pose_folder(synthetic: Path) -> None:
     shutil.rmtree(synthetic / "pose_2d")
     with pytest.raises(TrialError, match=r"pose_2d: pose_2d folder not found"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_missing_calibration_folder(synthetic: Path) -> None:
     shutil.rmtree(synthetic / "calibration")
     with pytest.raises(TrialError, match=r"calibration: calibration folder not found"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_no_calibration_file(synthetic: Path) -> None:
     (synthetic / "calibration" / "calibration.toml").unlink()
     with pytest.raises(TrialError, match=r"calibration: expected exactly one .*found 0"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_two_calibration_files(synthetic: Path) -> None:
@@ -346,14 +346,14 @@ def test_error_two_calibration_files(synthetic: Path) -> None:
         synthetic / "calibration" / "calibration.toml", synthetic / "calibration" / "b.toml"
     )
     with pytest.raises(TrialError, match=r"expected exactly one .*found 2: \['b\.toml', 'cal"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 @pytest.mark.parametrize("field", ["fps", "start_frame", "end_frame", "cameras", "subject"])
 def test_error_missing_metadata_field(synthetic: Path, field: str) -> None:
     edit_metadata(synthetic, **{field: DELETE})
     with pytest.raises(TrialError, match=rf"metadata\.json: missing field '{field}'"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 @pytest.mark.parametrize(
@@ -380,31 +380,31 @@ def test_error_missing_metadata_field(synthetic: Path, field: str) -> None:
 def test_error_metadata_field_types(synthetic: Path, changes: dict, message: str) -> None:
     edit_metadata(synthetic, **changes)
     with pytest.raises(TrialError, match=rf"metadata\.json: field {message}"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_pose_file_missing_for_camera(synthetic: Path) -> None:
     pose_file(synthetic, "cam2").unlink()
     with pytest.raises(TrialError, match=r"pose_2d: no pose file for cameras \['cam2'\]"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_pose_file_for_unknown_camera(synthetic: Path) -> None:
     shutil.copy(pose_file(synthetic, "cam2"), synthetic / "pose_2d" / "cam7DLC_x.csv")
     with pytest.raises(TrialError, match=r"pose_2d: pose files for unknown cameras: \['cam7DLC_x"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_cam10_file_is_not_cam1(synthetic: Path) -> None:
     pose_file(synthetic, "cam1").rename(synthetic / "pose_2d" / "cam10DLC_x.csv")
     with pytest.raises(TrialError, match=r"no pose file for cameras \['cam1'\].*unknown.*cam10DLC"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_two_pose_files_for_camera(synthetic: Path) -> None:
     shutil.copy(pose_file(synthetic, "cam2"), synthetic / "pose_2d" / "cam2_filtered.csv")
     with pytest.raises(TrialError, match=r"several pose files for one camera: \{'cam2'"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_calibration_camera_count(tmp_path: Path) -> None:
@@ -412,7 +412,7 @@ def test_error_calibration_camera_count(tmp_path: Path) -> None:
     pose_file(path, "cam3").unlink()
     edit_metadata(path, cameras=["cam1", "cam2"], cam_sync=DELETE)
     with pytest.raises(TrialError, match=r"3_cam_scene_sba\.json: field 'cameras' has 3 cameras"):
-        load_trial(path)
+        read_trial(path)
 
 
 def test_error_calibration_camera_names(synthetic: Path) -> None:
@@ -422,14 +422,14 @@ def test_error_calibration_camera_names(synthetic: Path) -> None:
         TrialError,
         match=r"calibration\.toml: the 'name' fields .*missing: \['cam2'\], unexpected: \['camB'\]",
     ):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_missing_bodyparts(synthetic: Path) -> None:
     with pytest.raises(
         TrialError, match=r"cam1DLC\S*\.csv: body parts \['wing'\] requested .*available: \['nose'"
     ):
-        load_trial(synthetic, keypoint_names=["nose", "wing"])
+        read_trial(synthetic, keypoint_names=["nose", "wing"])
 
 
 def test_error_frames_outside_pose_file(synthetic: Path) -> None:
@@ -442,22 +442,28 @@ def test_error_frames_outside_pose_file(synthetic: Path) -> None:
         match=r"cam2DLC\S*\.csv: camera cam2 \(frame_offset -5 .*\) needs rows 25\.\.32 .*"
         r"the file has rows 15\.\.26",
     ):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_frames_outside_pose_file_end(synthetic: Path) -> None:
     edit_metadata(synthetic, end_frame=40, n_frames=DELETE, contacts=None)
     with pytest.raises(TrialError, match=r"cam1DLC\S*: camera cam1 .* needs rows 20\.\.40"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_camera_without_usable_detection(tmp_path: Path) -> None:
     path, _, _ = write_trial(tmp_path, likelihoods={"cam3": 0.3})
+    trial = read_trial(path)  # the reader takes every detection; the fit's threshold decides
     with pytest.raises(
         TrialError, match=r"cam3DLC\S*: camera cam3 has no usable detection \(likelihood > 0\.5\)"
     ):
-        load_trial(path)
-    assert load_trial(path, likelihood_threshold=0.2).n_views == 3
+        check_detections(trial, 0.5)
+    check_detections(trial, 0.2)
+    with pytest.raises(ValueError, match="likelihood_threshold"):
+        check_detections(trial, 1.5)
+    path, _, _ = write_trial(tmp_path / "none", likelihoods={"cam3": 0.0})
+    with pytest.raises(TrialError, match=r"cam3DLC\S*: camera cam3 has no detection"):
+        read_trial(path)
 
 
 @pytest.mark.parametrize(
@@ -473,27 +479,25 @@ def test_error_camera_without_usable_detection(tmp_path: Path) -> None:
 def test_error_contact_windows(synthetic: Path, window: dict, message: str) -> None:
     edit_metadata(synthetic, contacts={"HFL": [window]})
     with pytest.raises(TrialError, match=rf"metadata\.json: .*{message}"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_contact_windows_overlap(synthetic: Path) -> None:
     edit_metadata(synthetic, contacts={"HBL": [{"start": 24, "end": 26}, {"start": 21, "end": 24}]})
     with pytest.raises(TrialError, match=r"'contacts\.HBL': windows 21\.\.24 and 24\.\.26 overlap"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_error_unknown_foot(synthetic: Path) -> None:
     edit_metadata(synthetic, contacts={"HFX": [{"start": 21, "end": 22}]})
-    assert "HFX" in load_trial(synthetic).contacts  # any foot accepted without `feet`
+    assert "HFX" in read_trial(synthetic).contacts  # any foot accepted without `feet`
     with pytest.raises(TrialError, match=r"metadata\.json: field 'contacts': unknown foot 'HFX'"):
-        load_trial(synthetic, feet=FEET)
+        read_trial(synthetic, feet=FEET)
 
 
 def test_error_bad_arguments(synthetic: Path) -> None:
-    with pytest.raises(ValueError, match="likelihood_threshold"):
-        load_trial(synthetic, likelihood_threshold=1.5)
     with pytest.raises(ValueError, match="duplicates"):
-        load_trial(synthetic, keypoint_names=["nose", "nose"])
+        read_trial(synthetic, keypoint_names=["nose", "nose"])
 
 
 def test_error_force_plate_file(synthetic: Path) -> None:
@@ -501,7 +505,7 @@ def test_error_force_plate_file(synthetic: Path) -> None:
     table = pd.read_csv(grf).drop(columns=["HBR_Fz_N"])
     table.to_csv(grf, index=False)
     with pytest.raises(TrialError, match=r"grf\.csv: missing force columns HBR_Fz_N"):
-        load_trial(synthetic)
+        read_trial(synthetic)
 
 
 def test_force_plates_synthetic(synthetic: Path) -> None:
@@ -520,7 +524,7 @@ def test_force_plates_synthetic(synthetic: Path) -> None:
 
 def test_shared_trial(trial_dir: Path) -> None:
     meta = json.loads((trial_dir / "metadata.json").read_text())
-    trial = load_trial(trial_dir, feet=FEET)
+    trial = read_trial(trial_dir, feet=FEET)
     n = meta["end_frame"] - meta["start_frame"] + 1
     assert trial.n_frames == n == meta["n_frames"]
     assert trial.n_views == len(meta["cameras"])
@@ -550,7 +554,7 @@ def test_shared_trial(trial_dir: Path) -> None:
 
 def test_shared_sync_offset(shared_data: Path) -> None:
     path = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
-    trial = load_trial(path)
+    trial = read_trial(path)
     assert trial.frame_offsets["cam4"] == -48
     df = read_deeplabcut(trial.pose_files["cam4"])
     start = trial.start_frame
@@ -569,7 +573,7 @@ def test_shared_sync_offset(shared_data: Path) -> None:
 
 def test_shared_force_plates(shared_data: Path) -> None:
     path = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
-    trial = load_trial(path)
+    trial = read_trial(path)
     grf = trial.force_plates
     np.testing.assert_array_equal(grf.coords["frame"], trial.frames)
     assert grf.coords["foot"].values.tolist() == FEET
@@ -593,7 +597,7 @@ PROJECTION_TOLERANCE_PX = {
 def test_shared_reference_projection(trial_dir: Path) -> None:
     reference = np.load(trial_dir / "reference" / "fte.npz")
     names = [str(m) for m in reference["marker_names"]]
-    trial = load_trial(trial_dir, keypoint_names=names)
+    trial = read_trial(trial_dir, keypoint_names=names)
     projected = trial.rig.project(reference["positions"])  # (C, N, 24, 2)
     cams = [f"cam{int(c)}" for c in reference["residual_cams"]]
     assert cams == trial.rig.names
@@ -626,7 +630,7 @@ def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
     from wildmotion.synthetic.gallop import make_synthetic_trial
 
     folder = write_synthetic_trial(make_synthetic_trial(n_frames=12), tmp_path / "trial")
-    trial = load_trial(folder)
+    trial = read_trial(folder)
     views = list(trial.rig.names)
     keypoints = ["nose", "l_eye", "not_labelled"]
     frames = np.arange(trial.start_frame - 2, trial.start_frame + 12)  # two frames before

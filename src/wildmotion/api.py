@@ -1,24 +1,35 @@
-"""From a loaded trial to an estimate dataset (the ``estimate.nc`` contract)."""
+"""The Python API: load a model and trials, fit them, evaluate, draw and export the results.
+
+Every ``wildmotion`` command is a thin layer over these functions::
+
+    import wildmotion as wm
+
+    trial = wm.load_trial("trials/arabia06", model="cheetah")
+    estimate = wm.fit(trial, method="kfte-sinusoidal")
+    wm.save_estimate(estimate, "out/arabia06/estimate.nc")
+    report = wm.evaluate(estimate, force_plates=trial.force_plate_file)
+
+One options object per method holds every setting of that method: :class:`FteOptions` for
+``"fte"``, :class:`KfteOptions` (which nests the kinematic :class:`FteOptions`) for the kinetic
+methods; the method name alone chooses the GRF prior.
+"""
 
 from __future__ import annotations
 
 import logging
 import platform
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import xarray as xr
 
-from wildmotion.estimation.contact import (
-    DETECTION_HEIGHT_M,
-    Stance,
-    detect_stances,
-    retime_stance,
-)
+from wildmotion.errors import TrialError, WildmotionError
+from wildmotion.estimation.contact import kinematic_foot_heights, schedule_stances
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
 from wildmotion.estimation.kfte import (
     KfteOptions,
@@ -27,14 +38,23 @@ from wildmotion.estimation.kfte import (
     fit_kfte,
     running_speed,
 )
-from wildmotion.io.estimate import rig_to_attr
+from wildmotion.io.estimate import read_estimate, rig_to_attr, write_estimate
+from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.trial import read_trial
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.trial import Trial
 from wildmotion.skeleton.kinematics import foot_positions
 
+if TYPE_CHECKING:
+    from wildmotion.evaluation import EvaluationReport
+
 log = logging.getLogger(__name__)
 
+#: Estimators: the kinematic FTE and the K-FTE with each GRF prior.
 METHODS = ("fte", "kfte-sinusoidal", "kfte-freeform")
+
+#: The options object of a method (:class:`FteOptions` or :class:`KfteOptions`).
+Options = FteOptions | KfteOptions
 
 
 def package_versions() -> dict[str, str]:
@@ -48,48 +68,88 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def trial_stances(
-    trial: Trial, foot_heights: Mapping[str, np.ndarray] | None = None
-) -> list[Stance]:
-    """Contact windows of a trial as frame indices (roles kept where given).
+def load_model(model: str | Path | Skeleton = "cheetah") -> Skeleton:
+    """A body model: a preset name (``"cheetah"``), a ``.toml`` / ``.yaml`` model file, or a model.
 
-    With ``foot_heights`` (foot name to ``(n_frames,)`` height above the ground in a
-    kinematic solution, m), windows whose source is ``auto_detected`` are shifted by up to
-    half their length to where that solution has the foot down
-    (:func:`~wildmotion.estimation.contact.retime_stance`).
+    Raises
+    ------
+    ModelError
+        If the file is missing, malformed or inconsistent.
     """
-    out = []
-    for windows in trial.contacts.values():
-        for w in windows:
-            stance = Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
-            if foot_heights is not None and w.source == "auto_detected" and w.foot in foot_heights:
-                moved = retime_stance(stance, foot_heights[w.foot], max(1, w.n_frames // 2))
-                if moved != stance:
-                    log.info(
-                        "%s contact %d-%d re-timed by %+d frames to the kinematic solution",
-                        w.foot,
-                        w.start,
-                        w.end,
-                        moved.start - stance.start,
-                    )
-                stance = moved
-            out.append(stance)
-    return out
+    return model if isinstance(model, Skeleton) else load_skeleton(model)
 
 
-def kinematic_foot_heights(
-    trial: Trial, skeleton: Skeleton, params: SegmentParameters, q: np.ndarray
-) -> dict[str, np.ndarray]:
-    """Height above the trial's ground of every foot, ``(n_frames,)`` per foot name (m)."""
-    heights = foot_positions(skeleton, q, params)[..., 2] - trial.ground_height
-    return {foot: heights[:, j] for j, foot in enumerate(skeleton.foot_names)}
+def load_trial(path: str | Path, model: str | Path | Skeleton = "cheetah") -> Trial:
+    """Read and validate a trial folder for a body model.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Trial folder: ``metadata.json``, ``pose_2d/`` (one pose file per camera) and
+        ``calibration/`` (see :func:`wildmotion.io.trial.read_trial`).
+    model : str, pathlib.Path or Skeleton
+        Body model (see :func:`load_model`): its markers are read from the pose files by name
+        and its feet are the allowed names of contacts and force plates.
+
+    Returns
+    -------
+    Trial
+        The trial, with ``trial.model`` set.
+
+    Raises
+    ------
+    TrialError
+        If a file or field is missing or malformed (the message names the file and field).
+    """
+    skeleton = load_model(model)
+    trial = read_trial(path, skeleton.marker_names, skeleton.foot_names)
+    trial.model = skeleton
+    return trial
 
 
-def fit_trial(
+def _method_options(method: str, options: Options | None) -> Options:
+    """The options of ``method``: ``options`` checked against it, or the method's defaults."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    expected = FteOptions if method == "fte" else KfteOptions
+    if options is None:
+        return expected()
+    if not isinstance(options, expected):
+        raise TypeError(
+            f"method {method!r} takes {expected.__name__}, got {type(options).__name__}"
+            + ("; put the kinematic settings in KfteOptions(fte=...)" if method != "fte" else "")
+        )
+    return options
+
+
+def check_detections(trial: Trial, threshold: float) -> None:
+    """Check that every camera has a detection above the likelihood threshold.
+
+    Raises
+    ------
+    TrialError
+        Naming the camera's pose file, where a camera has none (the fit could not use it).
+    ValueError
+        If ``threshold`` is not in [0, 1).
+    """
+    if not 0 <= threshold < 1:
+        raise ValueError(f"likelihood_threshold must be in [0, 1), got {threshold}")
+    usable = (trial.likelihood.to_numpy() > threshold) & np.isfinite(
+        trial.keypoints.to_numpy()
+    ).all(axis=-1)
+    for i, cam in enumerate(trial.camera_names):
+        if not usable[:, i].any():
+            source = trial.pose_files.get(cam, trial.path)
+            raise TrialError(
+                f"{source}: camera {cam} has no usable detection (likelihood > {threshold}) of "
+                f"{trial.keypoint_names} in camera-1 frames {trial.start_frame}..{trial.end_frame}"
+            )
+
+
+def fit(
     trial: Trial,
-    skeleton: Skeleton,
     method: str = "fte",
-    options: FteOptions | KfteOptions | None = None,
+    options: Options | None = None,
     subject: str | None = None,
     verbose: bool = False,
 ) -> xr.Dataset:
@@ -98,14 +158,13 @@ def fit_trial(
     Parameters
     ----------
     trial : Trial
-        A trial loaded with ``keypoint_names=skeleton.marker_names``.
-    skeleton : Skeleton
-        Body model.
+        A trial read by :func:`load_trial` (it carries its body model).
     method : {"fte", "kfte-sinusoidal", "kfte-freeform"}
         Kinematic FTE, or K-FTE with the sinusoidal or the freeform GRF prior (both start from
         the kinematic FTE).
     options : FteOptions or KfteOptions, optional
-        Estimator options (:class:`FteOptions` for ``fte``, :class:`KfteOptions` otherwise).
+        The method's options (:class:`FteOptions` for ``"fte"``, :class:`KfteOptions`
+        otherwise); default the method's defaults.
     subject : str, optional
         Subject whose segment dimensions to use; default the trial's subject.
     verbose : bool
@@ -114,51 +173,34 @@ def fit_trial(
     Returns
     -------
     xarray.Dataset
-        The estimate (see :func:`estimate_dataset`).
+        The estimate (the ``estimate.nc`` contract, see :func:`estimate_dataset`).
+
+    Raises
+    ------
+    SolverError
+        If the solver does not converge.
+    TrialError, ModelError, ValueError, TypeError
+        If the trial, the model or the options cannot be used (checked before any solve).
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
-    if list(trial.keypoint_names) != skeleton.marker_names:
-        raise ValueError("the trial must be loaded with keypoint_names=skeleton.marker_names")
-    t0 = time.perf_counter()
+    if trial.model is None:
+        raise ValueError("the trial has no body model: read it with wildmotion.load_trial")
+    options = _method_options(method, options)
+    fte_options = options.fte if isinstance(options, KfteOptions) else options
+    check_detections(trial, fte_options.likelihood_threshold)
+    skeleton = trial.model
     params = skeleton.parameters(subject or trial.subject)
-    kinetic = method.startswith("kfte")
-    if kinetic:
-        kopts = options if isinstance(options, KfteOptions) else KfteOptions()
-        check_peak_grf(skeleton, kopts.peak_grf_bw)  # before the FTE, not after it
-        fte_options = kopts.fte
-    else:
-        fte_options = options if isinstance(options, FteOptions) else None
-        fte_options = fte_options or FteOptions(likelihood_threshold=trial.likelihood_threshold)
+    if isinstance(options, KfteOptions):
+        check_peak_grf(skeleton, options.peak_grf_bw)  # before the FTE, not after it
+    t0 = time.perf_counter()
     detections, likelihood = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
     result = fit_fte(
         skeleton, params, trial.rig, detections, likelihood, trial.fps, fte_options, verbose
     )
-    kinetics = None
-    if kinetic:
+    kinetics = source = None
+    if isinstance(options, KfteOptions):
         heights = kinematic_foot_heights(trial, skeleton, params, result.q)
-        stances = trial_stances(trial, heights if kopts.retime_auto_contacts else None)
-        if not stances:
-            stances = detect_stances(
-                np.stack([heights[foot] for foot in skeleton.foot_names], axis=1),
-                skeleton.foot_names,
-                running_speed(skeleton, params, result.q, trial.fps)[0],
-                trial.fps,
-            )
-            log.warning(
-                "%s: no contact windows in the metadata; %d detected on the kinematic FTE "
-                "(foot within %g cm of the ground, speed-based stance duration)",
-                trial.path / "metadata.json",
-                len(stances),
-                100 * DETECTION_HEIGHT_M,
-            )
-        if not stances:
-            raise ValueError(
-                f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows and "
-                f"the kinematic FTE has no foot within {100 * DETECTION_HEIGHT_M:g} cm of the "
-                f"ground (ground_plane_height_m {trial.ground_height} m); {method} needs the "
-                "stance frames of each foot"
-            )
+        speed = running_speed(skeleton, params, result.q, trial.fps)[0]
+        stances, source = schedule_stances(trial, heights, speed, options.retime_auto_contacts)
         kinetics = fit_kfte(
             skeleton,
             params,
@@ -169,13 +211,158 @@ def fit_trial(
             result.q,
             stances,
             trial.ground_height,
-            kopts,
+            options,
             verbose,
             prior=method.removeprefix("kfte-"),
         )
     total = time.perf_counter() - t0
-    used = kopts if kinetic else fte_options
-    return estimate_dataset(trial, skeleton, params, result, method, used, total, kinetics)
+    return estimate_dataset(
+        trial, skeleton, params, result, method, options, total, kinetics, source
+    )
+
+
+def save_estimate(estimate: xr.Dataset, path: str | Path) -> Path:
+    """Write an estimate to ``path`` (netCDF), atomically: a failed write leaves no file."""
+    path = Path(path)
+    write_estimate(estimate, path)
+    return path
+
+
+def open_estimate(estimate: str | Path | xr.Dataset) -> xr.Dataset:
+    """An estimate: ``estimate`` itself if it is a dataset, else the ``estimate.nc`` it names."""
+    return estimate if isinstance(estimate, xr.Dataset) else read_estimate(estimate)
+
+
+def fit_and_save(
+    trial: str | Path | Trial,
+    path: str | Path,
+    method: str = "fte",
+    options: Options | None = None,
+    model: str | Path | Skeleton = "cheetah",
+    subject: str | None = None,
+    verbose: bool = False,
+) -> xr.Dataset:
+    """Read a trial (unless given loaded), fit it and write its estimate to ``path``.
+
+    ``model`` is used only where ``trial`` is a folder. Returns the estimate.
+    """
+    loaded = trial if isinstance(trial, Trial) else load_trial(trial, model)
+    estimate = fit(loaded, method, options, subject, verbose)
+    save_estimate(estimate, path)
+    return estimate
+
+
+@dataclass
+class TrialFit:
+    """The outcome of one trial of :func:`fit_many`.
+
+    Attributes
+    ----------
+    name : str
+        Trial name (its folder's name).
+    estimate_path : pathlib.Path
+        Where its estimate is (or would have been) written.
+    error : str or None
+        Why it failed; None where it was fitted.
+    summary : dict
+        For a fitted trial: ``frames``, ``cameras``, ``solver_status``, ``iterations``,
+        ``build_time_s``, ``total_time_s`` and ``median_px`` (median reprojection residual of
+        the detections the fit used).
+    """
+
+    name: str
+    estimate_path: Path
+    error: str | None = None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the trial was fitted and written."""
+        return self.error is None
+
+
+def estimate_summary(estimate: xr.Dataset) -> dict[str, Any]:
+    """The figures of an estimate a batch table shows (see :class:`TrialFit`)."""
+    from wildmotion.evaluation import reprojection_stats
+
+    stats = reprojection_stats(
+        estimate["reprojection_residual"].to_numpy(),
+        estimate["likelihood"].to_numpy(),
+        estimate.attrs["likelihood_threshold"],
+        list(estimate["view"].values),
+    ).loc["all"]
+    return {
+        "frames": int(estimate.sizes["frame"]),
+        "cameras": int(estimate.sizes["view"]),
+        "solver_status": estimate.attrs["solver_status"],
+        "iterations": int(estimate.attrs["iterations"]),
+        "build_time_s": float(estimate.attrs["build_time_s"]),
+        "solve_time_s": float(estimate.attrs["solve_time_s"]),
+        "total_time_s": float(estimate.attrs["total_time_s"]),
+        "median_px": float(stats["median"]),
+        "mean_px": float(stats["mean"]),
+    }
+
+
+def _trial_name(trial: str | Path | Trial) -> str:
+    return trial.name if isinstance(trial, Trial) else Path(trial).resolve().name
+
+
+def fit_many(
+    trials: Iterable[str | Path | Trial],
+    out: str | Path,
+    method: str = "fte",
+    options: Options | None = None,
+    model: str | Path | Skeleton = "cheetah",
+    subject: str | None = None,
+    verbose: bool = False,
+    on_result: Callable[[TrialFit], None] | None = None,
+) -> list[TrialFit]:
+    """Fit several trials, one after another, writing ``out/<trial>/estimate.nc`` for each.
+
+    A trial that fails (bad input, no convergence) is reported in its :class:`TrialFit` and
+    the others are still fitted. Trials of the same structure (frame count, camera models)
+    share one solver, built once.
+
+    Parameters
+    ----------
+    trials : iterable of str, pathlib.Path or Trial
+        Trial folders or trials read by :func:`load_trial`; their names must differ.
+    out : str or pathlib.Path
+        Output folder.
+    method, options, subject, verbose
+        As for :func:`fit`.
+    model : str, pathlib.Path or Skeleton
+        Body model of the trials given as folders.
+    on_result : callable, optional
+        Called with each trial's :class:`TrialFit` as soon as it is done (progress).
+
+    Returns
+    -------
+    list of TrialFit
+        One per trial, in the order given.
+    """
+    trials = list(trials)
+    names = [_trial_name(t) for t in trials]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"trials share the names {twice}; fit them into separate folders")
+    options = _method_options(method, options)
+    skeleton = load_model(model)
+    outcomes = []
+    for trial, name in zip(trials, names, strict=True):
+        outcome = TrialFit(name, Path(out) / name / "estimate.nc")
+        try:
+            estimate = fit_and_save(
+                trial, outcome.estimate_path, method, options, skeleton, subject, verbose
+            )
+            outcome.summary = estimate_summary(estimate)
+        except (WildmotionError, ValueError) as err:
+            outcome.error = str(err)
+        outcomes.append(outcome)
+        if on_result is not None:
+            on_result(outcome)
+    return outcomes
 
 
 def estimate_dataset(
@@ -187,6 +374,7 @@ def estimate_dataset(
     options: FteOptions | KfteOptions,
     total_time_s: float,
     kinetics: KfteResult | None = None,
+    contact_source: str | None = None,
 ) -> xr.Dataset:
     """Assemble the estimate dataset of a fitted trial.
 
@@ -219,7 +407,7 @@ def estimate_dataset(
     stats = result.stats if kinetics is None else kinetics.stats
     build = result.timings["build_s"] + (0.0 if kinetics is None else kinetics.timings["build_s"])
     solve = result.timings["solve_s"] + (0.0 if kinetics is None else kinetics.timings["solve_s"])
-    fte_likelihood = options.fte.likelihood_threshold if isinstance(options, KfteOptions) else None
+    fte_options = options.fte if isinstance(options, KfteOptions) else options
     attrs: dict[str, Any] = {
         "trial": trial.name,
         "trial_path": str(Path(trial.path).resolve()),
@@ -228,9 +416,7 @@ def estimate_dataset(
         "fps": float(trial.fps),
         "method": method,
         "options": options.to_dict(),
-        "likelihood_threshold": float(
-            fte_likelihood or getattr(options, "likelihood_threshold", 0.5)
-        ),
+        "likelihood_threshold": float(fte_options.likelihood_threshold),
         "solver": "ipopt (CasADi, MUMPS)",
         "solver_status": stats.status,
         "success": stats.success,
@@ -306,9 +492,7 @@ def estimate_dataset(
             running_direction=[float(v) for v in kinetics.heading],
             grf_weight_support_bw=list(kinetics.weight_support),
             grf_prior=method.removeprefix("kfte-"),
-            contact_source="metadata"
-            if any(trial.contacts.values())
-            else "detected on the kinematic FTE",
+            contact_source=contact_source,
             contacts=[
                 {
                     "foot": s.foot,
@@ -320,3 +504,166 @@ def estimate_dataset(
             ],
         )
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def evaluate(
+    estimate: str | Path | xr.Dataset,
+    reference: str | Path | xr.Dataset | None = None,
+    labels: str | Path | None = None,
+    force_plates: str | Path | xr.DataArray | None = None,
+) -> EvaluationReport:
+    """Evaluate an estimate: reprojection, PCK, MPE/MPJPE and GRF against force plates.
+
+    Parameters
+    ----------
+    estimate : str, pathlib.Path or xarray.Dataset
+        An estimate or its ``estimate.nc``.
+    reference : str, pathlib.Path or xarray.Dataset, optional
+        Another estimate (``.nc``) or a reference solution (``.npz``) for MPE / MPJPE.
+    labels : str or pathlib.Path, optional
+        Folder of hand-labelled 2D keypoints for PCK (one pose file per camera, rows = that
+        camera's video frames).
+    force_plates : str, pathlib.Path or xarray.DataArray, optional
+        Force-plate table (``force_plates/grf.csv``) for GRF RMSE, % of peak and impulse.
+
+    Returns
+    -------
+    EvaluationReport
+        The metrics (``report.to_dict()`` for JSON).
+    """
+    from wildmotion.evaluation import evaluate_estimate
+    from wildmotion.io.estimate import read_reference_npz
+    from wildmotion.io.forceplates import load_force_plates
+    from wildmotion.io.trial import read_labels
+
+    ds = open_estimate(estimate)
+    ref = reference
+    if isinstance(reference, str | Path):
+        ref = (
+            read_reference_npz(reference)
+            if Path(reference).suffix == ".npz"
+            else read_estimate(reference)
+        )
+    label_da = None
+    if labels is not None:
+        label_da = read_labels(
+            labels,
+            [str(v) for v in ds["view"].values],
+            [str(k) for k in ds["keypoint"].values],
+            ds["frame"].to_numpy(),
+            ds.attrs.get("frame_offsets"),
+        )
+    plates = force_plates
+    if force_plates is not None:
+        if "grf" not in ds:
+            raise ValueError(
+                f"{_describe(estimate)}: has no 'grf' (method {ds.attrs.get('method')!r}); fit "
+                "with method kfte-sinusoidal or kfte-freeform to compare with force plates"
+            )
+        if isinstance(force_plates, str | Path):
+            plates = load_force_plates(force_plates)
+    return evaluate_estimate(
+        ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5), force_plates=plates
+    )
+
+
+def _describe(estimate: str | Path | xr.Dataset) -> str:
+    if isinstance(estimate, xr.Dataset):
+        return f"estimate of {estimate.attrs.get('trial', 'a trial')}"
+    return str(estimate)
+
+
+@dataclass
+class FittedTrialData:
+    """What a fitted trial's folder holds for comparison with its estimate.
+
+    Attributes
+    ----------
+    force_plate_file : pathlib.Path or None
+        The trial's ``force_plates/grf.csv``, where it has one.
+    kinetic_truth_file : pathlib.Path or None
+        A synthetic trial's true torques and GRF, where it is one.
+    """
+
+    force_plate_file: Path | None = None
+    kinetic_truth_file: Path | None = None
+
+
+def fitted_trial_data(estimate: xr.Dataset) -> FittedTrialData:
+    """The force plates or synthetic truth of the trial an estimate was fitted to, if any.
+
+    The trial is found through the estimate's ``trial_path`` attribute.
+    """
+    from wildmotion.io.trial import FORCE_PLATE_FILE
+    from wildmotion.synthetic.folder import KINETIC_TRUTH_FILE
+
+    found = FittedTrialData()
+    if "trial_path" not in estimate.attrs:
+        return found
+    folder = Path(estimate.attrs["trial_path"])
+    if (folder / FORCE_PLATE_FILE).is_file():
+        found.force_plate_file = folder / FORCE_PLATE_FILE
+    if (folder / KINETIC_TRUTH_FILE).is_file():
+        found.kinetic_truth_file = folder / KINETIC_TRUTH_FILE
+    return found
+
+
+def report(
+    estimate: str | Path | xr.Dataset,
+    out: str | Path,
+    force_plates: str | Path | xr.DataArray | None = None,
+    frame: int | None = None,
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[Path]:
+    """Draw the figures of an estimate into ``out`` (one file per figure and format).
+
+    GRF per foot, total vertical GRF in body weights, joint angles and torques, stick figures,
+    the skeleton reprojected into every camera and the reprojection errors per camera.
+
+    Parameters
+    ----------
+    estimate : str, pathlib.Path or xarray.Dataset
+        An estimate or its ``estimate.nc``.
+    out : str or pathlib.Path
+        Folder for the figures.
+    force_plates : str, pathlib.Path or xarray.DataArray, optional
+        Measured forces to draw with a kinetic estimate's GRF. Default: the fitted trial's
+        ``force_plates/grf.csv`` where it has one; for a synthetic trial, its true GRF and
+        torques (see :func:`fitted_trial_data`).
+    frame : int, optional
+        Camera-1 frame of the reprojection figure; default the middle frame.
+    formats : sequence of str
+        File formats matplotlib writes (``"png"``, ``"pdf"``, ``"svg"``, ...).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
+    from wildmotion.io.forceplates import load_force_plates
+    from wildmotion.synthetic.folder import read_kinetic_truth
+    from wildmotion.viz.estimate import write_report
+
+    ds = open_estimate(estimate)
+    truth = None
+    if force_plates is None and "grf" in ds:
+        found = fitted_trial_data(ds)
+        force_plates = found.force_plate_file
+        if force_plates is None and found.kinetic_truth_file is not None:
+            truth = read_kinetic_truth(Path(ds.attrs["trial_path"]))
+    if isinstance(force_plates, str | Path):
+        force_plates = load_force_plates(force_plates)
+    return write_report(
+        ds, out, force_plates=force_plates, frame=frame, formats=formats, truth=truth
+    )
+
+
+def export(estimate: str | Path | xr.Dataset, out: str | Path) -> list[Path]:
+    """Export an estimate for OpenSim, Pose2Sim, C3D readers, Anipose/movement and spreadsheets.
+
+    Writes the whole set into ``out`` atomically (a failed export leaves none of it); see
+    :func:`wildmotion.io.export.export_estimate` for the files. Returns their paths.
+    """
+    from wildmotion.io.export import export_estimate
+
+    return export_estimate(open_estimate(estimate), Path(out))

@@ -436,7 +436,7 @@ def from_animal(
         recover_cameras,
     )
     from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
+    from wildmotion.io.trial import read_trial
 
     _check_out(out)
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):
@@ -454,7 +454,7 @@ def from_animal(
         raise typer.BadParameter("--cameras needs at least one camera name, e.g. cam3,cam4")
     try:
         skeleton = load_skeleton(model)
-        trial = load_trial(trial_dir, skeleton.marker_names, likelihood_threshold)
+        trial = read_trial(trial_dir, skeleton.marker_names)
         status = (
             console.status("recovering " + ", ".join(names), spinner="dots")
             if not verbose

@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
-# One BLAS/OpenMP thread per solve is fastest for these sparse problems; parallelise across
-# trials instead. Must be set before numpy/CasADi load their libraries.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import typer
+from rich.table import Table
 
-import contextlib  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import TYPE_CHECKING, Annotated  # noqa: E402
-
-import typer  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging  # noqa: E402
-from wildmotion.errors import WildmotionError  # noqa: E402
+from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging
+from wildmotion.errors import WildmotionError
 
 if TYPE_CHECKING:
     from wildmotion.synthetic.demo import KineticDemoResult
@@ -56,59 +50,47 @@ def _parse_named_values(items: list[str] | None, form: str) -> dict[str, float] 
     return out
 
 
-def _reprojection_all(ds):
-    """Reprojection statistics (px) over all cameras, for detections above the threshold."""
-    from wildmotion.evaluation import reprojection_stats
-
-    stats = reprojection_stats(
-        ds["reprojection_residual"].to_numpy(),
-        ds["likelihood"].to_numpy(),
-        ds.attrs["likelihood_threshold"],
-        list(ds["view"].values),
-    )
-    return stats.loc["all"]
-
-
-def _summary_table(ds) -> Table:
-    table = Table(title=f"{ds.attrs['trial']}: {ds.attrs['method']}")
+def _summary_table(name: str, method: str, summary: dict) -> Table:
+    """One fitted trial: size, solver, times and reprojection residuals."""
+    table = Table(title=f"{name}: {method}")
     table.add_column("quantity")
     table.add_column("value", justify="right")
-    stats = _reprojection_all(ds)
     rows = [
-        ("frames x cameras", f"{ds.sizes['frame']} x {ds.sizes['view']}"),
-        ("solver status", f"{ds.attrs['solver_status']} ({ds.attrs['iterations']} iterations)"),
+        ("frames x cameras", f"{summary['frames']} x {summary['cameras']}"),
+        ("solver status", f"{summary['solver_status']} ({summary['iterations']} iterations)"),
         (
             "build / solve / total (s)",
-            f"{ds.attrs['build_time_s']:.1f} / {ds.attrs['solve_time_s']:.1f} / "
-            f"{ds.attrs['total_time_s']:.1f}",
+            f"{summary['build_time_s']:.1f} / {summary['solve_time_s']:.1f} / "
+            f"{summary['total_time_s']:.1f}",
         ),
-        ("median reprojection (px)", f"{stats['median']:.2f}"),
-        ("mean reprojection (px)", f"{stats['mean']:.2f}"),
+        ("median reprojection (px)", f"{summary['median_px']:.2f}"),
+        ("mean reprojection (px)", f"{summary['mean_px']:.2f}"),
     ]
     for k, v in rows:
         table.add_row(k, v)
     return table
 
 
-def _batch_table(names: list[str], done: dict, failed: dict[str, str], method: str) -> Table:
+def _batch_table(outcomes: list, method: str) -> Table:
     """One row per trial of a several-trial fit: size, solver, times, median reprojection."""
-    table = Table(title=f"{method}: {len(done)} of {len(names)} trials fitted")
+    done = sum(o.ok for o in outcomes)
+    table = Table(title=f"{method}: {done} of {len(outcomes)} trials fitted")
     table.add_column("trial", no_wrap=True)
     for column in ("frames", "cams", "iter", "build s", "total s", "median px"):
         table.add_column(column, justify="right")
-    for name in names:
-        if name in failed:
-            table.add_row(name, "[red]failed[/]", "", "", "", "", "")
+    for o in outcomes:
+        if not o.ok:
+            table.add_row(o.name, "[red]failed[/]", "", "", "", "", "")
             continue
-        ds = done[name]
+        s = o.summary
         table.add_row(
-            name,
-            str(ds.sizes["frame"]),
-            str(ds.sizes["view"]),
-            str(ds.attrs["iterations"]),
-            f"{ds.attrs['build_time_s']:.1f}",
-            f"{ds.attrs['total_time_s']:.1f}",
-            f"{_reprojection_all(ds)['median']:.2f}",
+            o.name,
+            str(s["frames"]),
+            str(s["cameras"]),
+            str(s["iterations"]),
+            f"{s['build_time_s']:.1f}",
+            f"{s['total_time_s']:.1f}",
+            f"{s['median_px']:.2f}",
         )
     return table
 
@@ -182,63 +164,60 @@ def fit(
     a trial that fails is reported and the others are still fitted.
     """
     setup_logging(verbose)
-    from wildmotion.api import fit_trial
-    from wildmotion.estimation.fte import FteOptions
-    from wildmotion.estimation.kfte import KfteOptions
-    from wildmotion.io.estimate import write_estimate
-    from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import load_trial
+    import wildmotion as wm
 
-    names = [t.resolve().name for t in trials]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise typer.BadParameter(f"trial folders share the names {twice}; fit them separately")
     try:
-        skeleton = load_skeleton(model)
-        options = FteOptions(
+        options = wm.FteOptions(
             likelihood_threshold=likelihood_threshold,
             camera_weights=_parse_named_values(camera_weight, "CAMERA=WEIGHT"),
             max_iter=max_iter,
         )
         if method.startswith("kfte"):
-            options = KfteOptions(
+            options = wm.KfteOptions(
                 fte=options,
                 friction=friction,
                 peak_grf_bw=_parse_named_values(peak_grf, "FOOT=BW"),
             )
+        skeleton = wm.load_model(model)
     except (WildmotionError, ValueError) as err:
         fail(err)
-    failed: dict[str, str] = {}
-    done: dict = {}
-    for trial, name in zip(trials, names, strict=True):
-        path = out / "estimate.nc" if len(trials) == 1 else out / name / "estimate.nc"
+    if len(trials) == 1:
+        path = out / "estimate.nc"
         try:
-            loaded = load_trial(
-                trial, skeleton.marker_names, likelihood_threshold, skeleton.foot_names
-            )
-            with (
-                console.status(f"fitting {loaded.name} ({method})", spinner="dots")
-                if not verbose
-                else contextlib.nullcontext()
-            ):
-                ds = fit_trial(loaded, skeleton, method, options, subject, verbose=verbose)
-            write_estimate(ds, path)
+            with _spinner(f"fitting {trials[0].name} ({method})", verbose):
+                ds = wm.fit_and_save(trials[0], path, method, options, skeleton, subject, verbose)
         except (WildmotionError, ValueError) as err:
-            if len(trials) == 1:
-                fail(err)
-            failed[name] = str(err)
-            console.print(error_text(err))
-            continue
-        console.print(_summary_table(ds))
+            fail(err)
+        console.print(_summary_table(ds.attrs["trial"], method, wm.estimate_summary(ds)))
         console.print(f"wrote {bold(path)}")
-        done[name] = ds
-    if len(trials) > 1:
-        console.print(_batch_table(names, done, failed, method))
+        return
+
+    def show(outcome) -> None:
+        if outcome.ok:
+            console.print(_summary_table(outcome.name, method, outcome.summary))
+            console.print(f"wrote {bold(outcome.estimate_path)}")
+        else:
+            console.print(error_text(outcome.error))
+
+    try:
+        with _spinner(f"fitting {len(trials)} trials ({method})", verbose):
+            outcomes = wm.fit_many(
+                trials, out, method, options, skeleton, subject, verbose, on_result=show
+            )
+    except (WildmotionError, ValueError) as err:
+        raise typer.BadParameter(str(err)) from None
+    console.print(_batch_table(outcomes, method))
+    failed = [o.name for o in outcomes if not o.ok]
     if failed:
         console.print(
             f"[bold red]{len(failed)} of {len(trials)} trials failed:[/] {', '.join(failed)}"
         )
         raise typer.Exit(1)
+
+
+def _spinner(text: str, verbose: bool):
+    """A spinner with ``text`` on the console, or nothing where the solver log is shown."""
+    return contextlib.nullcontext() if verbose else console.status(text, spinner="dots")
 
 
 @app.command()
@@ -271,42 +250,10 @@ def evaluate(
     Reprojection statistics per camera always; PCK with --labels; MPE/MPJPE with --reference;
     GRF RMSE, % of peak and impulse with --force-plates.
     """
-    from wildmotion.evaluation import evaluate_estimate
-    from wildmotion.io.estimate import read_estimate, read_reference_npz
+    import wildmotion as wm
 
     try:
-        ds = read_estimate(estimate)
-        ref = None
-        if reference is not None:
-            ref = (
-                read_reference_npz(reference)
-                if reference.suffix == ".npz"
-                else read_estimate(reference)
-            )
-        label_da = None
-        if labels is not None:
-            from wildmotion.io.trial import read_labels
-
-            label_da = read_labels(
-                labels,
-                [str(v) for v in ds["view"].values],
-                [str(k) for k in ds["keypoint"].values],
-                ds["frame"].to_numpy(),
-                ds.attrs.get("frame_offsets"),
-            )
-        plates = None
-        if force_plates is not None:
-            from wildmotion.io.forceplates import load_force_plates
-
-            if "grf" not in ds:
-                raise ValueError(
-                    f"{estimate}: has no 'grf' (method {ds.attrs.get('method')!r}); fit with "
-                    "--method kfte-sinusoidal or kfte-freeform to compare with force plates"
-                )
-            plates = load_force_plates(force_plates)
-        report = evaluate_estimate(
-            ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5), force_plates=plates
-        )
+        report = wm.evaluate(estimate, reference, labels, force_plates)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     report.render(console)
@@ -435,28 +382,18 @@ def report(
     body weight, joint angles and torques over stance, skeleton reprojection and reprojection
     errors per camera.
     """
-    from wildmotion.io.estimate import read_estimate
-    from wildmotion.io.trial import FORCE_PLATE_FILE
-    from wildmotion.synthetic.folder import KINETIC_TRUTH_FILE, read_kinetic_truth
-    from wildmotion.viz.estimate import write_report
+    import wildmotion as wm
 
     try:
-        ds = read_estimate(estimate)
-        plates = truth = None
-        trial_path = Path(ds.attrs["trial_path"]) if "trial_path" in ds.attrs else None
-        if force_plates is None and "grf" in ds and trial_path is not None:
-            if (trial_path / FORCE_PLATE_FILE).is_file():
-                force_plates = trial_path / FORCE_PLATE_FILE
-                console.print(f"force plates: {bold(force_plates)} (the fitted trial's)")
-            elif (trial_path / KINETIC_TRUTH_FILE).is_file():
-                truth = read_kinetic_truth(trial_path)
-                console.print(f"kinetic truth: {bold(trial_path / KINETIC_TRUTH_FILE)}")
-        if force_plates is not None:
-            from wildmotion.io.forceplates import load_force_plates
-
-            plates = load_force_plates(force_plates)
+        ds = wm.open_estimate(estimate)
+        if force_plates is None and "grf" in ds:
+            found = wm.fitted_trial_data(ds)
+            if found.force_plate_file is not None:
+                console.print(f"force plates: {bold(found.force_plate_file)} (the fitted trial's)")
+            elif found.kinetic_truth_file is not None:
+                console.print(f"kinetic truth: {bold(found.kinetic_truth_file)}")
         with console.status("drawing figures", spinner="dots"):
-            paths = write_report(ds, out, force_plates=plates, frame=frame, truth=truth)
+            paths = wm.report(ds, out, force_plates=force_plates, frame=frame)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:
@@ -475,19 +412,25 @@ def export(
     K-FTE estimates: joint_torques.sto (N m), grf.mot (OpenSim external loads, y up).
     The markers projected into each camera: reprojection/<camera>.csv (DeepLabCut CSV).
     """
-    from wildmotion.io.estimate import read_estimate
-    from wildmotion.io.export import export_estimate
+    import wildmotion as wm
 
     try:
-        paths = export_estimate(read_estimate(estimate), out)
+        paths = wm.export(estimate, out)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:
         console.print(f"wrote {bold(path)}")
 
 
+#: BLAS/OpenMP thread variables: one thread per solve is fastest for these sparse problems
+#: (fits parallelise over frames with their own threads, and over trials).
+_BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def main() -> None:  # pragma: no cover
-    """Entry point."""
+    """The ``wildmotion`` command: one BLAS thread (unless set), then the app."""
+    for var in _BLAS_THREAD_VARIABLES:
+        os.environ.setdefault(var, "1")
     app()
 
 

@@ -7,11 +7,18 @@ half-sine vertical profile and a 5-knot quadratic spline for the fore-aft force.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import InterpolatedUnivariateSpline
+
+from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.trial import Trial
+from wildmotion.skeleton.kinematics import foot_positions
+
+log = logging.getLogger(__name__)
 
 #: Peak vertical GRF (body weights): a line through two (speed m/s, peak BW) points per limb role.
 PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
@@ -285,3 +292,91 @@ def sinusoidal_profile(
     fz[np.abs(fz) < tiny] = 0.0  # sin(pi) round-off
     fx[np.abs(fx) < tiny] = 0.0
     return fz, fx
+
+
+def kinematic_foot_heights(
+    trial: Trial, skeleton: Skeleton, params: SegmentParameters, q: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Height above the trial's ground of every foot, ``(n_frames,)`` per foot name (m)."""
+    heights = foot_positions(skeleton, q, params)[..., 2] - trial.ground_height
+    return {foot: heights[:, j] for j, foot in enumerate(skeleton.foot_names)}
+
+
+def trial_stances(
+    trial: Trial, foot_heights: Mapping[str, np.ndarray] | None = None
+) -> list[Stance]:
+    """Contact windows of a trial's metadata as frame indices (roles kept where given).
+
+    With ``foot_heights`` (foot name to ``(n_frames,)`` height above the ground in a
+    kinematic solution, m), windows whose source is ``auto_detected`` are shifted by up to
+    half their length to where that solution has the foot down (:func:`retime_stance`).
+    """
+    out = []
+    for windows in trial.contacts.values():
+        for w in windows:
+            stance = Stance(w.foot, w.start - trial.start_frame, w.end - trial.start_frame, w.role)
+            if foot_heights is not None and w.source == "auto_detected" and w.foot in foot_heights:
+                moved = retime_stance(stance, foot_heights[w.foot], max(1, w.n_frames // 2))
+                if moved != stance:
+                    log.info(
+                        "%s contact %d-%d re-timed by %+d frames to the kinematic solution",
+                        w.foot,
+                        w.start,
+                        w.end,
+                        moved.start - stance.start,
+                    )
+                stance = moved
+            out.append(stance)
+    return out
+
+
+#: :func:`schedule_stances`' ``source`` of windows found on the kinematic solution.
+DETECTED_SOURCE = "detected on the kinematic FTE"
+
+
+def schedule_stances(
+    trial: Trial,
+    foot_heights: Mapping[str, np.ndarray],
+    speed: float,
+    retime_auto_contacts: bool = True,
+) -> tuple[list[Stance], str]:
+    """The contact windows a K-FTE of ``trial`` uses, and where they come from.
+
+    The metadata's windows (``auto_detected`` ones re-timed to ``foot_heights`` where
+    ``retime_auto_contacts``); without any, windows detected on the kinematic solution
+    (:func:`detect_stances` at running ``speed``, m/s).
+
+    Returns
+    -------
+    stances : list of Stance
+        Contact windows (trial frame indices).
+    source : str
+        ``"metadata"`` or :data:`DETECTED_SOURCE`.
+
+    Raises
+    ------
+    ValueError
+        If the metadata has no windows and no foot comes near the ground.
+    """
+    stances = trial_stances(trial, foot_heights if retime_auto_contacts else None)
+    if stances:
+        return stances, "metadata"
+    feet = list(foot_heights)
+    stances = detect_stances(
+        np.stack([foot_heights[foot] for foot in feet], axis=1), feet, speed, trial.fps
+    )
+    log.warning(
+        "%s: no contact windows in the metadata; %d detected on the kinematic FTE "
+        "(foot within %g cm of the ground, speed-based stance duration)",
+        trial.path / "metadata.json",
+        len(stances),
+        100 * DETECTION_HEIGHT_M,
+    )
+    if not stances:
+        raise ValueError(
+            f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows and "
+            f"the kinematic FTE has no foot within {100 * DETECTION_HEIGHT_M:g} cm of the "
+            f"ground (ground_plane_height_m {trial.ground_height} m); the K-FTE needs the "
+            "stance frames of each foot"
+        )
+    return stances, DETECTED_SOURCE

@@ -50,13 +50,12 @@ CALIBRATION_SUFFIXES = (".json", ".toml")
 FORCE_PLATE_FILE = Path("force_plates") / "grf.csv"
 
 
-def load_trial(
+def read_trial(
     path: str | Path,
     keypoint_names: list[str] | None = None,
-    likelihood_threshold: float = 0.5,
     feet: list[str] | None = None,
 ) -> Trial:
-    """Load and validate a trial folder.
+    """Read and validate a trial folder (:func:`wildmotion.load_trial` reads it for a model).
 
     Parameters
     ----------
@@ -65,9 +64,6 @@ def load_trial(
     keypoint_names : list of str, optional
         Body parts to load, by name, in the order wanted. Default: the body parts of the
         first camera's pose file, in file order.
-    likelihood_threshold : float, optional
-        Detections with a likelihood above this value are usable; every camera must have
-        at least one usable detection in the trial frames. Default 0.5.
     feet : list of str, optional
         Allowed foot names in ``contacts`` (and force plates); default: any.
 
@@ -86,8 +82,6 @@ def load_trial(
 
     """
     path = Path(path)
-    if not math.isfinite(likelihood_threshold) or not 0 <= likelihood_threshold < 1:
-        raise ValueError(f"likelihood_threshold must be in [0, 1), got {likelihood_threshold}")
     if keypoint_names is not None:
         keypoint_names = _check_names(keypoint_names, "keypoint_names")
     if feet is not None:
@@ -156,11 +150,10 @@ def load_trial(
         xy[:, i], likelihood[:, i] = keypoints_from_deeplabcut(
             tables[cam], rows, keypoint_names, source
         )
-        if not np.any(likelihood[:, i] > likelihood_threshold):
+        if not np.any((likelihood[:, i] > 0) & np.isfinite(xy[:, i]).all(axis=-1)):
             raise TrialError(
-                f"{source}: camera {cam} has no usable detection (likelihood > "
-                f"{likelihood_threshold}) of {keypoint_names} in rows {rows[0]}..{rows[-1]} "
-                f"(camera-1 frames {start}..{end})"
+                f"{source}: camera {cam} has no detection (likelihood > 0) of "
+                f"{keypoint_names} in rows {rows[0]}..{rows[-1]} (camera-1 frames {start}..{end})"
             )
 
     force_plate_file = path / FORCE_PLATE_FILE
@@ -198,7 +191,6 @@ def load_trial(
             likelihood, dims=("frame", "view", "keypoint"), coords=coords, name="likelihood"
         ),
         frame_offsets=offsets,
-        likelihood_threshold=float(likelihood_threshold),
         ground_height=ground,
         contacts=contacts,
         body_weight_N=body_weight,

@@ -1,21 +1,9 @@
-"""Load a multi-camera trial: metadata, 2D keypoints per camera, calibration, force plates.
+"""A loaded multi-camera trial (:class:`Trial`) and its contact windows (data only).
 
-A trial folder holds::
-
-    metadata.json            fps, start_frame, end_frame, cameras, cam_sync, subject, ...
-    pose_2d/<cam>*.h5|.csv   one pose file per camera, named after the camera: DeepLabCut
-            |.slp            .h5/.csv, or SLEAP .slp/.analysis.h5 (with sleap-io installed)
-    calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file, or
-                              a JARVIS folder of OpenCV <camera>.yaml files (translations in
-                              metadata 'calibration_units', default mm)
-    force_plates/grf.csv     optional ground reaction forces per foot
-
-Frames are camera-1 video frame numbers; ``start_frame`` and ``end_frame`` are both
-inclusive. Camera ``c`` is synchronised by ``frame_offset``: its video frame is the
-camera-1 frame minus ``frame_offset``.
-
-Dimension names follow ``movement`` (``keypoint``, ``space``), with ``view`` for the
-cameras and ``uv`` for the pixel coordinates.
+The trial folder format and its reader are in :mod:`wildmotion.io.trial`. Frames are camera-1
+video frame numbers; camera ``c`` is synchronised by ``frame_offset``: its video frame is the
+camera-1 frame minus ``frame_offset``. Dimension names follow ``movement`` (``keypoint``,
+``space``), with ``view`` for the cameras and ``uv`` for the pixel coordinates.
 """
 
 from __future__ import annotations
@@ -28,6 +16,7 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.model.cameras import CameraRig
+from wildmotion.model.skeleton import Skeleton
 
 
 @dataclass(frozen=True)
@@ -87,8 +76,6 @@ class Trial:
         Detection confidence, dims ``("frame", "view", "keypoint")``; 0 where missing.
     frame_offsets : dict of str to int
         ``frame_offset`` of each camera (video frame = camera-1 frame - offset).
-    likelihood_threshold : float
-        Detections with likelihood above this value are usable (see :attr:`valid`).
     ground_height : float
         World z of the ground plane (m).
     contacts : dict of str to list of ContactWindow
@@ -105,6 +92,9 @@ class Trial:
         ``force_plates/grf.csv`` where present.
     force_plates : xarray.DataArray or None
         Its content (dims ``("frame", "foot", "space")``, N), where present.
+    model : Skeleton or None
+        The body model the trial was read for (its markers are the keypoints); set by
+        :func:`wildmotion.load_trial`.
     """
 
     name: str
@@ -119,7 +109,6 @@ class Trial:
     keypoints: xr.DataArray
     likelihood: xr.DataArray
     frame_offsets: dict[str, int]
-    likelihood_threshold: float
     ground_height: float = 0.0
     contacts: dict[str, list[ContactWindow]] = field(default_factory=dict)
     body_weight_N: float | None = None
@@ -129,6 +118,7 @@ class Trial:
     calibration_file: Path | None = None
     force_plate_file: Path | None = None
     force_plates: xr.DataArray | None = None
+    model: Skeleton | None = None
 
     @property
     def n_frames(self) -> int:
@@ -144,10 +134,4 @@ class Trial:
     def camera_names(self) -> list[str]:
         """Camera names, in the order of the ``view`` dimension."""
         return self.rig.names
-
-    @property
-    def valid(self) -> xr.DataArray:
-        """Usable detections: likelihood above the threshold and finite pixels."""
-        finite = np.isfinite(self.keypoints).all("uv")
-        return (self.likelihood > self.likelihood_threshold) & finite
 

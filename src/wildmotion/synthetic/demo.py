@@ -13,12 +13,11 @@ from pathlib import Path
 
 import xarray as xr
 
-from wildmotion.api import fit_trial
+from wildmotion.api import fit, load_trial
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate
 from wildmotion.io.estimate import read_reference_npz, write_estimate
 from wildmotion.io.export import export_estimate
 from wildmotion.io.skeleton import load_skeleton
-from wildmotion.io.trial import load_trial
 from wildmotion.synthetic.folder import (
     read_kinetic_truth,
     write_kinetic_synthetic_trial,
@@ -81,8 +80,8 @@ def run_demo(
 
     step("fitting (triangulation, inverse kinematics, FTE)")
     t0 = time.perf_counter()
-    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
-    estimate = fit_trial(trial, skeleton, "fte")
+    trial = load_trial(folder, skeleton)
+    estimate = fit(trial, "fte")
     timings["fit_s"] = time.perf_counter() - t0
     path = Path(out) / "estimate.nc"
     write_estimate(estimate, path)
@@ -166,7 +165,7 @@ def run_kinetic_demo(
     synthetic = make_kinetic_synthetic_trial(seed=seed, sim_fps=sim_fps)
     folder = write_kinetic_synthetic_trial(synthetic, Path(out) / "kinetic_trial")
     timings["generate_s"] = time.perf_counter() - t0
-    trial = load_trial(folder, skeleton.marker_names, 0.5, skeleton.foot_names)
+    trial = load_trial(folder, skeleton)
     truth = read_kinetic_truth(folder)
     paths: dict[str, Path] = {}
     reports: dict[str, Path] = {}
@@ -175,7 +174,7 @@ def run_kinetic_demo(
     for method in KINETIC_METHODS:
         step(f"fitting {method} (FTE, then K-FTE)")
         t0 = time.perf_counter()
-        estimate = fit_trial(trial, skeleton, method)
+        estimate = fit(trial, method)
         timings[f"fit_s_{method}"] = time.perf_counter() - t0
         paths[method] = Path(out) / f"estimate_{method}.nc"
         write_estimate(estimate, paths[method])
