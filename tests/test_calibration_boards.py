@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from wildmotion.calibration import CalibrationError, CharucoBoard, Checkerboard, parse_board
-from wildmotion.calibration.boards import read_target
 from wildmotion.errors import WildmotionError
+from wildmotion.io.targets import read_target
 
 
 def test_parse_checkerboard():

@@ -99,7 +99,7 @@ def test_intrinsics_command(tmp_path):
 def test_intrinsics_from_labels(tmp_path):
     from test_calibration_intrinsics import CAMERAS, TARGET, target_poses, write_labels
 
-    from wildmotion.calibration import read_target
+    from wildmotion.io.targets import read_target
 
     (tmp_path / "target.toml").write_text(TARGET)
     target = read_target(tmp_path / "target.toml")

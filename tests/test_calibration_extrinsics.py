@@ -7,6 +7,7 @@ from wildmotion.calibration import (
     CalibrationError,
     Detection,
     Detections,
+    Observations,
     calibrate_extrinsics,
     detect_frames,
     parse_board,
@@ -19,7 +20,6 @@ from wildmotion.calibration.extrinsics import (
     similarity_transform,
 )
 from wildmotion.calibration.geometry import rotation_angle_deg
-from wildmotion.calibration.observations import Observations
 from wildmotion.calibration.render import (
     board_in_camera,
     board_visible,
@@ -311,7 +311,7 @@ def test_similarity_transform():
 
 
 def test_observations_round_trip(tmp_path, scene):
-    from wildmotion.calibration.observations import observations_path
+    from wildmotion.io.targets import observations_path, read_observations, write_observations
 
     rig, poses = scene
     dets = synthetic_detections(BOARD, rig, poses, np.random.default_rng(15))
@@ -319,14 +319,14 @@ def test_observations_round_trip(tmp_path, scene):
     assert len(obs) == sum(len(v.ids) for d in dets.values() for v in d.views)
     path = observations_path(tmp_path / "rig.toml")
     assert path.name == "rig.observations.npz"
-    obs.save(path)
-    back = Observations.load(path)
+    write_observations(obs, path)
+    back = read_observations(path)
     np.testing.assert_array_equal(back.camera, obs.camera)
     np.testing.assert_array_equal(back.frame, obs.frame)
     np.testing.assert_allclose(back.image_points, obs.image_points)
     assert back.board == str(BOARD)
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(CalibrationError, match="not an observations file"):
-        Observations.load(tmp_path / "bad.npz")
+        read_observations(tmp_path / "bad.npz")
     with pytest.raises(CalibrationError, match="not found"):
-        Observations.load(tmp_path / "none.npz")
+        read_observations(tmp_path / "none.npz")

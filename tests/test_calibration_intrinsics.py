@@ -10,8 +10,6 @@ from wildmotion.calibration import (
     detect_frames,
     detect_source,
     parse_board,
-    read_labels,
-    read_target,
 )
 from wildmotion.calibration.intrinsics import iter_frames
 from wildmotion.calibration.render import (
@@ -20,6 +18,7 @@ from wildmotion.calibration.render import (
     random_board_poses,
     render_board,
 )
+from wildmotion.io.targets import read_target, read_target_labels
 from wildmotion.model.cameras import Camera
 
 BOARD = parse_board("checkerboard:9x6:0.04")
@@ -262,7 +261,7 @@ def test_hand_labelled_target(tmp_path):
     # One image with only three labels: reported, not used.
     drop = {(5, n) for n in "DEFGH"}
     write_labels(tmp_path / "labels.csv", target, truth, poses, rng, drop=drop)
-    dets = read_labels(tmp_path / "labels.csv", target, image_size=(640, 480))
+    dets = read_target_labels(tmp_path / "labels.csv", target, image_size=(640, 480))
     assert "img05.png" in dets.failed and "3 labelled points" in dets.failed["img05.png"]
     assert len(dets.views) == 13
     est, report = calibrate_intrinsics(dets, "pinhole")
@@ -277,7 +276,7 @@ def test_labels_naming_unknown_points(tmp_path):
     extra = ["img00.png,Z,10,20", "img01.png,corner_9,11,21"]
     write_labels(tmp_path / "labels.csv", target, CAMERAS["pinhole"], poses, rng, extra=extra)
     with pytest.raises(CalibrationError, match="does not have") as info:
-        read_labels(tmp_path / "labels.csv", target, image_size=(640, 480))
+        read_target_labels(tmp_path / "labels.csv", target, image_size=(640, 480))
     assert "'Z'" in str(info.value) and "'corner_9'" in str(info.value)
 
 
@@ -293,7 +292,8 @@ def test_malformed_labels(tmp_path, text, message):
     (tmp_path / "target.toml").write_text(TARGET)
     (tmp_path / "labels.csv").write_text(text)
     with pytest.raises(CalibrationError, match=message):
-        read_labels(tmp_path / "labels.csv", read_target(tmp_path / "target.toml"), (640, 480))
+        target = read_target(tmp_path / "target.toml")
+        read_target_labels(tmp_path / "labels.csv", target, (640, 480))
 
 
 def test_labelled_image_sizes_come_from_the_images(tmp_path):
@@ -307,11 +307,12 @@ def test_labelled_image_sizes_come_from_the_images(tmp_path):
     images.mkdir()
     cv2.imwrite(str(images / "a.png"), np.zeros((480, 640), np.uint8))
     with pytest.raises(CalibrationError, match="not found"):
-        read_labels(tmp_path / "labels.csv", target, images=images)
+        read_target_labels(tmp_path / "labels.csv", target, images=images)
     cv2.imwrite(str(images / "b.png"), np.zeros((500, 640), np.uint8))
     with pytest.raises(CalibrationError, match="inconsistent image sizes"):
-        read_labels(tmp_path / "labels.csv", target, images=images)
+        read_target_labels(tmp_path / "labels.csv", target, images=images)
     cv2.imwrite(str(images / "b.png"), np.zeros((480, 640), np.uint8))
-    assert read_labels(tmp_path / "labels.csv", target, images=images).image_size == (640, 480)
+    labels = read_target_labels(tmp_path / "labels.csv", target, images=images)
+    assert labels.image_size == (640, 480)
     with pytest.raises(CalibrationError, match="image size is unknown"):
-        read_labels(tmp_path / "labels.csv", target)
+        read_target_labels(tmp_path / "labels.csv", target)

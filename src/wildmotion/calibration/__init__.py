@@ -5,16 +5,13 @@
 - :mod:`~wildmotion.calibration.intrinsics`: detection and OpenCV intrinsic calibration.
 - :mod:`~wildmotion.calibration.extrinsics`: bundle adjustment of a rig; world frame.
 - :mod:`~wildmotion.viz.calibration`: camera layout (top view) and reprojection-error figures.
+- :mod:`~wildmotion.io.targets`: target files, target and world-point labels, and the board
+  observations kept next to a rig (nothing in this package opens a file, except the images
+  and videos read for board detection).
 - :mod:`~wildmotion.cli.calibrate`: the ``wildmotion calibrate`` commands.
 """
 
-from wildmotion.calibration.boards import (
-    CharucoBoard,
-    Checkerboard,
-    PlanarTarget,
-    parse_board,
-    read_target,
-)
+from wildmotion.calibration.boards import CharucoBoard, Checkerboard, parse_board
 from wildmotion.calibration.extrinsics import (
     ExtrinsicsReport,
     WorldReport,
@@ -23,17 +20,14 @@ from wildmotion.calibration.extrinsics import (
     world_frame,
 )
 from wildmotion.calibration.intrinsics import (
-    Detection,
-    Detections,
     IntrinsicsReport,
     calibrate_intrinsics,
     detect_board,
     detect_frames,
     detect_source,
-    read_labels,
 )
-from wildmotion.calibration.observations import Observations
 from wildmotion.errors import CalibrationError
+from wildmotion.model.targets import Detection, Detections, Observations, PlanarTarget
 
 __all__ = [
     "CalibrationError",
@@ -53,7 +47,5 @@ __all__ = [
     "detect_rig",
     "detect_source",
     "parse_board",
-    "read_labels",
-    "read_target",
     "world_frame",
 ]

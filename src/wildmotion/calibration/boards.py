@@ -11,28 +11,31 @@ Lengths are in metres. Each board has a frame of its own: ``x`` along the column
 along the rows (downwards in the board texture) and ``z = x × y`` into the board, so that a
 camera facing the printed side with the board upright sees it with ``R = I``.
 
-A hand-labelled planar target is a small TOML file naming points on a plane, in metres::
-
-    name = "wall"            # optional
-    [points]
-    A = [0.0, 0.0]
-    B = [1.2, 0.0]
-    C = [1.2, 0.8]
-    D = [0.0, 0.8]
+A hand-labelled planar target (:class:`~wildmotion.model.targets.PlanarTarget`) is read from a
+small TOML file by :func:`wildmotion.io.targets.read_target`.
 """
 
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
 from wildmotion.errors import CalibrationError
+from wildmotion.model.targets import PlanarTarget
+
+__all__ = [
+    "MIN_CHARUCO_CORNERS",
+    "Board",
+    "BoardTexture",
+    "CharucoBoard",
+    "Checkerboard",
+    "PlanarTarget",
+    "parse_board",
+]
 
 #: Fewest ChArUco corners accepted in one view.
 MIN_CHARUCO_CORNERS = 6
@@ -254,102 +257,3 @@ def parse_board(spec: str) -> Board:
         raise CalibrationError(f"board {spec!r}: {usage}")
     dictionary = parts[4].upper() if len(parts) == 5 else "DICT_4X4_50"
     return CharucoBoard(cols, rows, lengths[0], lengths[1], dictionary)
-
-
-@dataclass(frozen=True)
-class PlanarTarget:
-    """Named points on a plane (metres), for calibration from hand-labelled images.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Point names, in file order; a point's id is its index here.
-    points : numpy.ndarray
-        ``(n, 2)`` plane coordinates (m).
-    name : str
-        Target name.
-    """
-
-    names: tuple[str, ...]
-    points: np.ndarray
-    name: str = "target"
-
-    kind = "target"
-    orientation_is_unique = True
-
-    @property
-    def n_points(self) -> int:
-        """Number of points."""
-        return len(self.names)
-
-    def object_points(self) -> np.ndarray:
-        """Points in the target frame, ``(n, 3)`` metres (``z = 0``)."""
-        return np.column_stack([self.points, np.zeros(len(self.names))])
-
-    def index(self, name: str) -> int:
-        """Id of the point called ``name``."""
-        return self.names.index(name)
-
-
-def read_target(path: Path) -> PlanarTarget:
-    """Read a planar target file (TOML: ``[points]`` of ``NAME = [x, y]`` in metres).
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Target file; see the module docstring.
-
-    Returns
-    -------
-    PlanarTarget
-        The target.
-
-    Raises
-    ------
-    CalibrationError
-        If the file is missing or malformed, has fewer than 4 points, or its points are
-        collinear.
-
-    """
-    path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError as err:
-        raise CalibrationError(f"{path}: target file not found") from err
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise CalibrationError(f"{path}: malformed TOML: {err}") from err
-    table = data.get("points")
-    if not isinstance(table, dict) or not table:
-        raise CalibrationError(
-            f"{path}: expected a [points] table of NAME = [x, y] (metres on the target plane)"
-        )
-    names, coords = [], []
-    for key, value in table.items():
-        ok = (
-            isinstance(value, list)
-            and len(value) in (2, 3)
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
-        )
-        if not ok or (len(value) == 3 and value[2] != 0):
-            raise CalibrationError(
-                f"{path}: point {key!r}: expected [x, y] in metres on the plane, got {value!r}"
-            )
-        names.append(str(key))
-        coords.append([float(value[0]), float(value[1])])
-    points = np.asarray(coords, dtype=float)
-    if not np.all(np.isfinite(points)):
-        raise CalibrationError(f"{path}: point coordinates must be finite")
-    if len(names) < 4:
-        raise CalibrationError(f"{path}: a planar target needs at least 4 points, got {names}")
-    if _is_collinear(points):
-        raise CalibrationError(f"{path}: the target points are collinear; they must span a plane")
-    name = data.get("name", path.stem)
-    return PlanarTarget(tuple(names), points, str(name))
-
-
-def _is_collinear(points: np.ndarray, rel_tol: float = 1e-3) -> bool:
-    """True if 2D points lie (nearly) on one line, relative to their extent."""
-    centred = np.asarray(points, dtype=float) - np.mean(points, axis=0)
-    s = np.linalg.svd(centred, compute_uv=False)
-    return bool(s.size < 2 or s[0] == 0 or s[1] / s[0] < rel_tol)

@@ -8,12 +8,12 @@ Jacobian, a robust loss and ``x_scale="jac"``; observations far above the median
 are dropped and the problem solved again. The scale comes from the board (metres).
 
 :func:`world_frame` then moves the rig into a world frame given by known 3D points (z up),
-labelled in the images.
+labelled in the images (read by :func:`wildmotion.io.targets.read_world_points` and
+:func:`~wildmotion.io.targets.read_world_labels`).
 """
 
 from __future__ import annotations
 
-import csv
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -34,15 +34,10 @@ from wildmotion.calibration.geometry import (
     rotation_vector,
     undistort,
 )
-from wildmotion.calibration.intrinsics import (
-    VIDEO_SUFFIXES,
-    Detections,
-    detect_frames,
-    iter_frames,
-)
-from wildmotion.calibration.observations import Observations
+from wildmotion.calibration.intrinsics import VIDEO_SUFFIXES, detect_frames, iter_frames
 from wildmotion.errors import CalibrationError
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.targets import Detections, Observations
 
 log = logging.getLogger(__name__)
 
@@ -696,65 +691,6 @@ class WorldReport:
                 "world points given with z up?"
             )
         return out
-
-
-def read_world_points(path: Path) -> dict[str, np.ndarray]:
-    """Read known world points: CSV with columns ``point, x, y, z`` (metres, z up)."""
-    rows = _read_csv(path, {"point", "x", "y", "z"})
-    out: dict[str, np.ndarray] = {}
-    for line, row in enumerate(rows, start=2):
-        name = (row["point"] or "").strip()
-        if not name:
-            raise CalibrationError(f"{path}: line {line}: empty point name")
-        if name in out:
-            raise CalibrationError(f"{path}: line {line}: point {name!r} given twice")
-        out[name] = _numbers(row, ("x", "y", "z"), path, line)
-    return out
-
-
-def read_world_labels(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Read labelled world points: CSV with columns ``camera, point, x, y`` (pixels)."""
-    rows = _read_csv(path, {"camera", "point", "x", "y"})
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for line, row in enumerate(rows, start=2):
-        cam, name = (row["camera"] or "").strip(), (row["point"] or "").strip()
-        if not cam or not name:
-            raise CalibrationError(f"{path}: line {line}: empty camera or point name")
-        if not (row["x"] or "").strip() or not (row["y"] or "").strip():
-            continue
-        per_cam = out.setdefault(cam, {})
-        if name in per_cam:
-            raise CalibrationError(f"{path}: line {line}: {name!r} labelled twice in {cam}")
-        per_cam[name] = _numbers(row, ("x", "y"), path, line)
-    return out
-
-
-def _read_csv(path: Path, needed: set[str]) -> list[dict[str, str]]:
-    path = Path(path)
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-    except FileNotFoundError as err:
-        raise CalibrationError(f"{path}: file not found") from err
-    except UnicodeDecodeError as err:
-        raise CalibrationError(f"{path}: not a UTF-8 text file: {err}") from err
-    columns = set(rows[0]) if rows else set()
-    if not rows or not needed <= columns:
-        raise CalibrationError(
-            f"{path}: expected a CSV with columns {', '.join(sorted(needed))}; got "
-            f"{sorted(c for c in columns if c)}"
-        )
-    return rows
-
-
-def _numbers(row: dict[str, str], keys: tuple[str, ...], path: Path, line: int) -> np.ndarray:
-    try:
-        values = np.array([float(row[k]) for k in keys])
-    except (TypeError, ValueError) as err:
-        raise CalibrationError(f"{path}: line {line}: {', '.join(keys)} must be numbers") from err
-    if not np.all(np.isfinite(values)):
-        raise CalibrationError(f"{path}: line {line}: {', '.join(keys)} must be finite")
-    return values
 
 
 def triangulate(rig: CameraRig, labels: Mapping[str, np.ndarray]) -> np.ndarray:

@@ -7,102 +7,37 @@ camera is calibrated with OpenCV (``cv2.calibrateCamera`` for the pinhole model,
 above the median are rejected and the camera is recalibrated. A calibration whose views do
 not constrain the focal length or the principal point (all boards parallel to the image
 plane, for instance) is refused with :class:`CalibrationError`.
+
+The images and videos are read here, by OpenCV, where the board is detected in them; the
+hand labels of a target are read by :func:`wildmotion.io.targets.read_target_labels`.
 """
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from wildmotion.calibration.boards import (
-    MIN_CHARUCO_CORNERS,
-    Board,
-    CharucoBoard,
-    Checkerboard,
-    PlanarTarget,
-    _is_collinear,
-)
+from wildmotion.calibration.boards import MIN_CHARUCO_CORNERS, Board, CharucoBoard, Checkerboard
 from wildmotion.calibration.geometry import cv_message, project_camera_frame, rodrigues
 from wildmotion.errors import CalibrationError
 from wildmotion.model.cameras import Camera, CameraModel
+from wildmotion.model.targets import Detection, Detections, describe_image_sizes
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv", ".webm"}
 
 #: Fewest usable views for an intrinsic calibration.
 MIN_VIEWS = 4
-#: Fewest points in a hand-labelled view.
-MIN_LABELLED_POINTS = 4
 #: Largest accepted standard deviation of a focal length, relative to it.
 MAX_FOCAL_STD = 0.02
 #: Largest accepted standard deviation of the principal point, as a fraction of image size.
 MAX_CENTRE_STD = 0.05
 #: Detection noise (px) assumed at least, when judging how well the views constrain a camera.
 MIN_NOISE_PX = 0.1
-
-
-@dataclass
-class Detection:
-    """The board (or target) points found in one frame.
-
-    Attributes
-    ----------
-    frame : str
-        Frame name: image file name, ``video.mp4#000123`` for a video frame, or the image
-        name of a hand-labelled view.
-    image_points : numpy.ndarray
-        ``(n, 2)`` pixel coordinates.
-    ids : numpy.ndarray
-        ``(n,)`` point ids on the board (corner index, ChArUco id or target point index).
-    object_points : numpy.ndarray
-        ``(n, 3)`` the same points in the board frame (m).
-    """
-
-    frame: str
-    image_points: np.ndarray
-    ids: np.ndarray
-    object_points: np.ndarray
-
-    def __post_init__(self) -> None:
-        self.image_points = np.asarray(self.image_points, dtype=float).reshape(-1, 2)
-        self.ids = np.asarray(self.ids, dtype=int).ravel()
-        self.object_points = np.asarray(self.object_points, dtype=float).reshape(-1, 3)
-
-
-@dataclass
-class Detections:
-    """Board detections in the frames of one camera.
-
-    Attributes
-    ----------
-    image_size : tuple of int
-        ``(width, height)`` of every frame.
-    views : list of Detection
-        Frames where the board was found, in frame order.
-    failed : dict of str to str
-        Frames where it was not, with the reason.
-    board : str
-        Board description.
-    """
-
-    image_size: tuple[int, int]
-    views: list[Detection] = field(default_factory=list)
-    failed: dict[str, str] = field(default_factory=dict)
-    board: str = ""
-
-    @property
-    def frames(self) -> list[str]:
-        """Names of the frames with a detection."""
-        return [v.frame for v in self.views]
-
-    def by_frame(self) -> dict[str, Detection]:
-        """Detections keyed by frame name."""
-        return {v.frame: v for v in self.views}
 
 
 @dataclass
@@ -394,16 +329,8 @@ def detect_frames(
             raise CalibrationError(f"{where}no frame could be read: {sorted(failed)}")
         raise CalibrationError(f"{where}no frames")
     if len(sizes) > 1:
-        raise CalibrationError(f"{where}inconsistent image sizes: {_describe_sizes(sizes)}")
+        raise CalibrationError(f"{where}inconsistent image sizes: {describe_image_sizes(sizes)}")
     return Detections(next(iter(sizes)), views, failed, str(board))
-
-
-def _describe_sizes(sizes: dict[tuple[int, int], list[str]]) -> str:
-    parts = []
-    for (w, h), names in sorted(sizes.items(), key=lambda kv: -len(kv[1])):
-        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
-        parts.append(f"{w}x{h} ({len(names)} frames: {shown})")
-    return "; ".join(parts) + "; all frames of one camera must have the same size"
 
 
 def detect_source(
@@ -413,137 +340,6 @@ def detect_source(
     return detect_frames(
         iter_frames(source, every=every, max_frames=max_frames), board, str(source)
     )
-
-
-# --------------------------------------------------------------------------- hand labels
-
-
-def read_labels(
-    path: Path,
-    target: PlanarTarget,
-    image_size: tuple[int, int] | None = None,
-    images: Path | None = None,
-) -> Detections:
-    """Read hand-labelled target points (CSV with columns ``image, point, x, y``).
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Labels, one row per labelled point: image name, point name (as in the target file),
-        pixel coordinates. Rows with an empty ``x`` or ``y`` are skipped.
-    target : PlanarTarget
-        The target the points belong to.
-    image_size : tuple of int, optional
-        ``(width, height)``; needed unless ``images`` is given.
-    images : pathlib.Path, optional
-        Folder holding the labelled images: the image size is read from them (they must
-        all exist and have one size).
-
-    Returns
-    -------
-    Detections
-        One view per labelled image; images with fewer than 4 points, or collinear ones,
-        are listed as failed.
-
-    Raises
-    ------
-    CalibrationError
-        If the file is malformed, names points the target does not have, labels a point
-        twice in one image, or the image size is unknown or inconsistent.
-    """
-    path = Path(path)
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-    except FileNotFoundError as err:
-        raise CalibrationError(f"{path}: labels file not found") from err
-    except UnicodeDecodeError as err:
-        raise CalibrationError(f"{path}: not a UTF-8 text file: {err}") from err
-    needed = {"image", "point", "x", "y"}
-    columns = set(rows[0]) if rows else set()
-    if not rows or not needed <= columns:
-        raise CalibrationError(
-            f"{path}: expected a CSV with columns image, point, x, y (one row per labelled "
-            f"point); got columns {sorted(c for c in columns if c)}"
-        )
-    by_image: dict[str, dict[str, tuple[float, float]]] = {}
-    unknown: dict[str, list[str]] = {}
-    for line, row in enumerate(rows, start=2):
-        image, point = (row["image"] or "").strip(), (row["point"] or "").strip()
-        xs, ys = (row["x"] or "").strip(), (row["y"] or "").strip()
-        if not image or not point:
-            raise CalibrationError(f"{path}: line {line}: empty image or point name")
-        if not xs or not ys:
-            continue
-        try:
-            x, y = float(xs), float(ys)
-        except ValueError as err:
-            raise CalibrationError(f"{path}: line {line}: x, y must be numbers") from err
-        if not (np.isfinite(x) and np.isfinite(y)):
-            raise CalibrationError(f"{path}: line {line}: x, y must be finite")
-        if point not in target.names:
-            unknown.setdefault(point, []).append(image)
-            continue
-        view = by_image.setdefault(image, {})
-        if point in view:
-            raise CalibrationError(
-                f"{path}: line {line}: point {point!r} labelled twice in {image}"
-            )
-        view[point] = (x, y)
-    if unknown:
-        raise CalibrationError(
-            f"{path}: labels name points that the target {target.name!r} does not have: "
-            + ", ".join(f"{p!r} (in {', '.join(sorted(set(v))[:3])})" for p, v in unknown.items())
-            + f"; the target's points are {list(target.names)}"
-        )
-    size = _labelled_image_size(sorted(by_image), image_size, images, path)
-    obj = target.object_points()
-    views, failed = [], {}
-    for image in sorted(by_image):
-        labelled = by_image[image]
-        ids = np.array([target.index(p) for p in labelled], dtype=int)
-        uv = np.array(list(labelled.values()), dtype=float)
-        if len(ids) < MIN_LABELLED_POINTS:
-            failed[image] = f"only {len(ids)} labelled points (need {MIN_LABELLED_POINTS})"
-        elif _is_collinear(obj[ids, :2]):
-            failed[image] = "the labelled points are collinear on the target"
-        else:
-            views.append(Detection(image, uv, ids, obj[ids]))
-    return Detections(size, views, failed, f"target:{target.name}")
-
-
-def _labelled_image_size(
-    names: list[str], image_size: tuple[int, int] | None, images: Path | None, path: Path
-) -> tuple[int, int]:
-    if images is None:
-        if image_size is None:
-            raise CalibrationError(
-                f"{path}: the image size is unknown; give the labelled images' folder or the "
-                "image size"
-            )
-        return int(image_size[0]), int(image_size[1])
-    sizes: dict[tuple[int, int], list[str]] = {}
-    missing = []
-    for name in names:
-        file = Path(images) / name
-        img = cv2.imread(str(file), cv2.IMREAD_UNCHANGED) if file.is_file() else None
-        if img is None:
-            missing.append(name)
-            continue
-        sizes.setdefault((int(img.shape[1]), int(img.shape[0])), []).append(name)
-    if missing:
-        raise CalibrationError(
-            f"{path}: labelled images not found (or unreadable) in {images}: {missing[:10]}"
-        )
-    if len(sizes) > 1:
-        raise CalibrationError(f"{images}: inconsistent image sizes: {_describe_sizes(sizes)}")
-    size = next(iter(sizes))
-    if image_size is not None and tuple(image_size) != size:
-        raise CalibrationError(
-            f"{images}: images are {size[0]}x{size[1]} but the image size given is "
-            f"{image_size[0]}x{image_size[1]}"
-        )
-    return size
 
 
 # --------------------------------------------------------------------------- calibration

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -141,13 +140,15 @@ def intrinsics(
 ) -> None:
     """Calibrate one camera's intrinsics from board views or hand-labelled target views."""
     _check_out(out)
-    from wildmotion.calibration.boards import parse_board, read_target
-    from wildmotion.calibration.intrinsics import (
-        calibrate_intrinsics,
-        detect_source,
-        read_labels,
+    from wildmotion.calibration.boards import parse_board
+    from wildmotion.calibration.intrinsics import calibrate_intrinsics, detect_source
+    from wildmotion.io.targets import (
+        observations_path,
+        read_target,
+        read_target_labels,
+        write_observations,
     )
-    from wildmotion.calibration.observations import Observations, observations_path
+    from wildmotion.model.targets import Observations
 
     size = _parse_size(image_size)
     if model not in ("pinhole", "fisheye"):
@@ -166,7 +167,7 @@ def intrinsics(
                 dets = detect_source(images, spec, every=every, max_frames=max_frames)
         else:
             assert target is not None and labels is not None
-            dets = read_labels(labels, read_target(target), size, images)
+            dets = read_target_labels(labels, read_target(target), size, images)
         cam_name = name or _default_camera_name(out)
         _print_failed(dets.failed)
         camera, report = calibrate_intrinsics(
@@ -176,7 +177,7 @@ def intrinsics(
             reject_factor=reject_factor,  # type: ignore[arg-type]
         )
         _write_rig(CameraRig([camera]), out)
-        Observations.from_detections({cam_name: dets}).save(observations_path(out))
+        write_observations(Observations.from_detections({cam_name: dets}), observations_path(out))
     except WildmotionError as err:
         fail(err)
     for line in report.lines(include_failed=False):
@@ -221,9 +222,10 @@ def extrinsics(
     _check_out(out)
     from wildmotion.calibration.boards import parse_board
     from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
-    from wildmotion.calibration.observations import Observations, observations_path
     from wildmotion.errors import CalibrationError
     from wildmotion.io.calibration import read_calibration
+    from wildmotion.io.targets import observations_path, write_observations
+    from wildmotion.model.targets import Observations
 
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):
         raise typer.BadParameter(f"--loss must be soft_l1, huber, cauchy or linear, got {loss!r}")
@@ -250,7 +252,7 @@ def extrinsics(
         with console.status("bundle adjustment", spinner="dots"):
             rig, report = calibrate_extrinsics(cams, dets, board=spec, loss=loss)
         _write_rig(rig, out)
-        Observations.from_detections(dets).save(observations_path(out))
+        write_observations(Observations.from_detections(dets), observations_path(out))
     except WildmotionError as err:
         fail(err)
     for line in report.lines():
@@ -274,13 +276,9 @@ def world(
 ) -> None:
     """Move a rig into the world frame of known 3D points (z up) labelled in the images."""
     _check_out(out)
-    from wildmotion.calibration.extrinsics import (
-        read_world_labels,
-        read_world_points,
-        world_frame,
-    )
-    from wildmotion.calibration.observations import observations_path
+    from wildmotion.calibration.extrinsics import world_frame
     from wildmotion.io.calibration import read_calibration
+    from wildmotion.io.targets import copy_observations, read_world_labels, read_world_points
 
     try:
         rig = read_calibration(rig_file)
@@ -288,9 +286,7 @@ def world(
             rig, read_world_points(points), read_world_labels(labels), method=method
         )
         _write_rig(new_rig, out)
-        src, dst = observations_path(rig_file), observations_path(out)
-        if src.is_file() and src.resolve() != dst.resolve():
-            shutil.copyfile(src, dst)
+        copy_observations(rig_file, out)
     except WildmotionError as err:
         fail(err)
     for line in report.lines():
@@ -322,9 +318,9 @@ def report(
     ] = "mm",
 ) -> None:
     """Write the camera layout (top view) and per-camera reprojection-error figures and tables."""
-    from wildmotion.calibration.observations import Observations, observations_path
     from wildmotion.io.calibration import read_calibration
     from wildmotion.io.estimate import read_estimate
+    from wildmotion.io.targets import observations_path, read_observations
     from wildmotion.viz.calibration import (
         keypoint_centroid_track,
         write_camera_layout,
@@ -348,7 +344,7 @@ def report(
                 f"{bold(layout)}"
             )
             return
-        summary = write_report(rig, Observations.load(obs_file), out, path_xyz)
+        summary = write_report(rig, read_observations(obs_file), out, path_xyz)
     except WildmotionError as err:
         fail(err)
     table = Table(title=f"reprojection error of {rig_file.name} (px)")

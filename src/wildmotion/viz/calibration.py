@@ -1,6 +1,6 @@
 """Report of a calibrated rig: camera layout, per-camera reprojection figures and tables.
 
-The board observations kept next to the rig (:mod:`wildmotion.calibration.observations`)
+The board observations kept next to the rig (:func:`wildmotion.io.targets.read_observations`)
 are reprojected with the rig, each frame's board pose re-fitted to all cameras at once, so
 the errors show how well the cameras agree. The camera layout (:func:`plot_camera_layout`)
 needs the rig only. Figures are drawn without pyplot.
@@ -19,9 +19,9 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
 from wildmotion.calibration.extrinsics import reprojection_residuals
-from wildmotion.calibration.observations import Observations
 from wildmotion.errors import CalibrationError
 from wildmotion.model.cameras import Camera, CameraRig, undistort_pixels
+from wildmotion.model.targets import Observations
 
 #: File name of the camera layout figure in a report folder.
 LAYOUT_FILE = "camera_layout.png"
