@@ -36,6 +36,7 @@ from wildmotion.calibration.geometry import (
 )
 from wildmotion.calibration.intrinsics import VIDEO_SUFFIXES, detect_frames, iter_frames
 from wildmotion.errors import CalibrationError
+from wildmotion.estimation.initialise import triangulate_linear
 from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.model.targets import Detections, Observations
 
@@ -693,8 +694,12 @@ class WorldReport:
         return out
 
 
-def triangulate(rig: CameraRig, labels: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Triangulate one point from its pixels in two or more cameras (linear, undistorted).
+def triangulate_point_linear(rig: CameraRig, labels: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Triangulate one point linearly (DLT) from its pixels in two or more cameras.
+
+    The pixels are undistorted with each camera's lens; those outside its image circle are left
+    out. For every keypoint of every frame at once, robustly, see
+    :func:`wildmotion.estimation.initialise.triangulate`.
 
     Parameters
     ----------
@@ -706,22 +711,24 @@ def triangulate(rig: CameraRig, labels: Mapping[str, np.ndarray]) -> np.ndarray:
     Returns
     -------
     numpy.ndarray
-        ``(3,)`` point in the rig's frame.
+        ``(3,)`` point in the rig's frame (NaN if the rays are parallel).
+
+    Raises
+    ------
+    CalibrationError
+        If fewer than two cameras see the point inside their image circle.
     """
-    rows = []
+    projections, rays = [], []
     for name, uv in labels.items():
         cam = rig[name]
         ray, ok = undistort(cam, np.asarray(uv, dtype=float).reshape(1, 2))
-        if not ok[0]:
-            continue
-        p = np.hstack([cam.rotation, cam.translation[:, None]])
-        a, b = ray[0]
-        rows += [a * p[2] - p[0], b * p[2] - p[1]]
-    if len(rows) < 4:
+        if ok[0]:
+            projections.append(np.hstack([cam.rotation, cam.translation[:, None]]))
+            rays.append(ray[0])
+    if len(rays) < 2:
         raise CalibrationError("triangulation needs the point in at least two cameras")
-    _, _, vt = np.linalg.svd(np.asarray(rows))
-    h = vt[-1]
-    return h[:3] / h[3]
+    weights = np.ones((1, len(rays)))
+    return triangulate_linear(np.stack(projections), np.stack(rays)[None], weights)[0]
 
 
 def similarity_transform(
@@ -828,7 +835,7 @@ def world_frame(
                 f"triangulation needs at least 3 points labelled in two or more cameras, got "
                 f"{multi}"
             )
-        tri = np.array([triangulate(rig, seen_by[p]) for p in multi])
+        tri = np.array([triangulate_point_linear(rig, seen_by[p]) for p in multi])
         target = np.array([world_points[p] for p in multi])
         scale, _, _ = similarity_transform(tri, target, with_scale=True)
         _, rot, t = similarity_transform(tri, target, with_scale=False)

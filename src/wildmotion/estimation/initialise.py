@@ -11,12 +11,22 @@ from wildmotion.model.cameras import CameraRig, undistort_pixels
 from wildmotion.model.skeleton import Skeleton
 
 
-def _dlt(projections: np.ndarray, xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Weighted linear triangulation of many points from normalised image points.
+def triangulate_linear(projections: np.ndarray, xy: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Weighted linear (DLT) triangulation of many points from normalised image points.
 
-    ``projections (V, 3, 4)`` are the views' ``[R | t]``; ``xy (P, V, 2)`` normalised
-    coordinates and ``weights (P, V)`` (0 leaves a view out). Returns ``(P, 3)`` points, NaN
-    where the solution is at infinity.
+    Parameters
+    ----------
+    projections : numpy.ndarray
+        ``(V, 3, 4)`` the views' ``[R | t]``.
+    xy : numpy.ndarray
+        ``(P, V, 2)`` normalised (undistorted) image coordinates of each point in each view.
+    weights : numpy.ndarray
+        ``(P, V)`` weight of each view's two equations; 0 leaves a view out.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(P, 3)`` points, NaN where the solution is at infinity.
     """
     rows = (
         np.concatenate(
@@ -109,7 +119,7 @@ def triangulate(
         rows = np.flatnonzero(pair)
         weights = np.zeros((rows.size, n_views))
         weights[:, [a, b]] = conf[rows][:, [a, b]]
-        ok, score = inliers(_dlt(proj, normalised[rows], weights), rows)
+        ok, score = inliers(triangulate_linear(proj, normalised[rows], weights), rows)
         count = ok.sum(axis=1)
         # the first pair with the most agreeing views, then the smallest capped error, wins
         old_count, old_score = best_count[rows], best_score[rows]
@@ -123,7 +133,7 @@ def triangulate(
     out = np.full((n_points, 3), np.nan)
     rows = np.flatnonzero(best.sum(axis=1) >= 2)
     if rows.size:
-        points = _dlt(proj, normalised[rows], np.where(best[rows], conf[rows], 0.0))
+        points = triangulate_linear(proj, normalised[rows], np.where(best[rows], conf[rows], 0.0))
         agree = inliers(points, rows)[0]
         rays = points[:, None, :] - centres[None]
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
