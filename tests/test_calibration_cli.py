@@ -6,7 +6,6 @@ import pytest
 from typer.testing import CliRunner
 
 from wildmotion.calibration import parse_board
-from wildmotion.calibration.geometry import rotation_angle_deg
 from wildmotion.calibration.render import (
     board_in_camera,
     random_board_poses,
@@ -18,6 +17,7 @@ from wildmotion.cli.calibrate import calibrate_app
 from wildmotion.io.calibration import read_calibration, write_anipose_toml, write_opencv_yaml
 from wildmotion.io.estimate import write_estimate
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.geometry import rotation_angle_deg
 
 runner = CliRunner()
 BOARD_SPEC = "checkerboard:9x6:0.05"

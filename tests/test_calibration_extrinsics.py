@@ -19,7 +19,6 @@ from wildmotion.calibration.extrinsics import (
     reprojection_residuals,
     similarity_transform,
 )
-from wildmotion.calibration.geometry import rotation_angle_deg
 from wildmotion.calibration.render import (
     board_in_camera,
     board_visible,
@@ -29,6 +28,7 @@ from wildmotion.calibration.render import (
     synthetic_rig,
 )
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.geometry import rotation_angle_deg
 
 BOARD = parse_board("checkerboard:9x6:0.05")
 
@@ -300,7 +300,7 @@ def test_world_frame_errors(scene):
 def test_similarity_transform():
     rng = np.random.default_rng(14)
     src = rng.normal(size=(10, 3))
-    from wildmotion.calibration.geometry import rodrigues
+    from wildmotion.model.geometry import rodrigues
 
     rot = rodrigues(np.array([0.3, -0.2, 1.0]))
     dst = 2.5 * src @ rot.T + [1, 2, 3]

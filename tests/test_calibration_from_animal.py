@@ -203,11 +203,11 @@ def test_collinear_keypoints_are_degenerate(synthetic):
 
 
 def test_focal_length_of_a_distant_telephoto_is_not_determined(synthetic):
-    from wildmotion.synthetic.gallop import look_at_rotation
+    from wildmotion.model.geometry import look_at
 
     centre = synthetic.positions_true.reshape(-1, 3).mean(axis=0)
     where = centre + np.array([0.0, -60.0, 0.5])
-    rot = look_at_rotation(where, centre)
+    rot = look_at(where, centre)
     matrix = [[12000.0, 0, 640], [0, 12000.0, 360], [0, 0, 1]]
     far = Camera("far", "pinhole", matrix, np.zeros(5), rot, -rot @ where, (1280, 720))
     rig = CameraRig([*synthetic.rig.cameras, far])
@@ -244,23 +244,10 @@ def _skeleton_and_params(synthetic):
     return skeleton, skeleton.parameters(synthetic.subject)
 
 
-def test_cayley_rotation_is_a_rotation():
-    from wildmotion.calibration.geometry import rotation_angle_deg
-    from wildmotion.calibration.trajectory import cayley_rotation
-
-    a = np.array([0.1, -0.2, 0.3])
-    rot = cayley_rotation(a)
-    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
-    assert np.linalg.det(rot) == pytest.approx(1.0)
-    angle = rotation_angle_deg(rot, np.eye(3))
-    assert angle == pytest.approx(np.degrees(2 * np.arctan(np.linalg.norm(a))))
-    np.testing.assert_allclose(rot @ a, a, atol=1e-12)  # a is the axis
-    np.testing.assert_array_equal(cayley_rotation(np.zeros(3)), np.eye(3))
-
-
 @pytest.mark.slow
 def test_trajectory_refinement_returns_a_perturbed_camera_to_the_truth(synthetic):
-    from wildmotion.calibration.trajectory import cayley_rotation, refine_with_trajectory
+    from wildmotion.calibration.trajectory import refine_with_trajectory
+    from wildmotion.model.geometry import cayley_rotation
 
     skeleton, params = _skeleton_and_params(synthetic)
     det, lik = dlc_like_detections(
@@ -473,7 +460,7 @@ def test_shared_far_side_poses_are_not_the_best_fit_of_the_trials_own_detections
     detections moves it many degrees from the shared pose, so the trial's keypoints do not
     single out that pose."""
     from wildmotion.calibration.from_animal import _refine_pose
-    from wildmotion.calibration.geometry import rodrigues, rotation_vector
+    from wildmotion.model.geometry import rodrigues, rotation_vector
 
     trial = _load(KINETIC)
     ref = np.load(SHARED / KINETIC / "reference" / "fte.npz")

@@ -237,13 +237,13 @@ def write_labels(path, target, camera, poses, rng, drop=None, extra=()):
 
 
 def target_poses(target, camera, n, rng):
-    from wildmotion.calibration.render import _rotation_about
+    from wildmotion.model.geometry import rotation_about
 
     poses = []
     centre = np.array([0.75, 0.45, 0.0])
     while len(poses) < n:
         axis = rng.normal(size=2)
-        rot = _rotation_about([axis[0], axis[1], 0], np.radians(rng.uniform(15, 40)))
+        rot = rotation_about([axis[0], axis[1], 0], np.radians(rng.uniform(15, 40)))
         t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(2.2, 3.2)])
         pose = BoardPose(rot, t - rot @ centre)
         uv = project_board(target, camera, pose)

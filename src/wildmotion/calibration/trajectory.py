@@ -36,6 +36,7 @@ from wildmotion.estimation.fte import (
 )
 from wildmotion.estimation.nlp import frame_map, ipopt_options
 from wildmotion.model.cameras import CameraRig
+from wildmotion.model.geometry import cayley_rotation
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.kinematics import marker_positions
 
@@ -90,25 +91,6 @@ class TrajectoryRefinement:
                 f"{med:.2f} px"
             )
         return out
-
-
-def _skew(a: ca.MX) -> ca.MX:
-    return ca.vertcat(
-        ca.horzcat(0, -a[2], a[1]), ca.horzcat(a[2], 0, -a[0]), ca.horzcat(-a[1], a[0], 0)
-    )
-
-
-def cayley_rotation(a: np.ndarray | ca.MX) -> np.ndarray | ca.MX:
-    """Rotation matrix of a Gibbs vector ``a`` (Cayley map; numpy or CasADi).
-
-    ``R = I + 2 / (1 + a.a) ([a]x + [a]x^2)``: a rotation by ``2 atan(|a|)`` about ``a``.
-    """
-    if isinstance(a, ca.MX | ca.SX):
-        s = _skew(a)
-        return ca.DM.eye(3) + 2.0 / (1 + ca.dot(a, a)) * (s + s @ s)
-    a = np.asarray(a, dtype=float)
-    s = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + 2.0 / (1 + a @ a) * (s + s @ s)
 
 
 def median_errors(

@@ -15,8 +15,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from wildmotion.model.geometry import axis_rotation
 from wildmotion.model.skeleton import AXES, Skeleton
-from wildmotion.skeleton.kinematics import axis_rotation, link_frames
+from wildmotion.skeleton.kinematics import link_frames
 
 _UNIT = {a: ca.DM([1.0 if j == i else 0.0 for j in range(3)]) for a, i in AXES.items()}
 

@@ -13,17 +13,8 @@ import casadi as ca
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from wildmotion.model.geometry import axis_rotation
 from wildmotion.model.skeleton import AXES, Skeleton, evaluate_expression
-
-
-def axis_rotation(axis: str, angle: Any) -> ca.SX:
-    """Active right-handed rotation matrix about a principal axis (CasADi)."""
-    c, s = ca.cos(angle), ca.sin(angle)
-    if axis == "x":
-        return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
-    if axis == "y":
-        return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
-    return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
 
 
 @dataclass

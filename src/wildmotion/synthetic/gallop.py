@@ -32,6 +32,7 @@ from scipy.interpolate import CubicSpline
 from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.geometry import look_at
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.trial import ContactWindow
 from wildmotion.skeleton.kinematics import foot_positions, link_frames, marker_positions
@@ -557,20 +558,6 @@ def gallop_trajectory(
     return q[:n_frames]
 
 
-def look_at_rotation(position: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """World-to-camera rotation of a camera at ``position`` looking at ``target``.
-
-    The camera looks along its +z axis with image x to the right and image y down (world z
-    up), as in OpenCV.
-    """
-    ahead = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
-    ahead /= np.linalg.norm(ahead)
-    right = np.cross(ahead, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(ahead, right)
-    return np.stack([right, down, ahead])
-
-
 def virtual_rig(
     centre: np.ndarray, n_cameras: int = 4, distance: float = 8.0, seed: int = 0
 ) -> CameraRig:
@@ -622,7 +609,7 @@ def virtual_rig(
                 [0.0, 0.0, 1.0],
             ]
         )
-        rotation = look_at_rotation(position, centre)
+        rotation = look_at(position, centre)
         cameras.append(
             Camera(
                 name=f"cam{k + 1}",
