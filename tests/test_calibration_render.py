@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from wildmotion.calibration import detect_board, parse_board
-from wildmotion.calibration.geometry import project_camera_frame, rodrigues, undistort
 from wildmotion.calibration.render import (
     BoardPose,
     board_in_camera,
@@ -35,30 +34,6 @@ FISHEYE = Camera(
     np.zeros(3),
     (640, 480),
 )
-
-
-@pytest.mark.parametrize("camera", [PINHOLE, FISHEYE], ids=["pinhole", "fisheye"])
-def test_undistort_round_trip(camera):
-    rng = np.random.default_rng(0)
-    uv = rng.uniform([0, 0], [640, 480], (2000, 2))
-    rays, valid = undistort(camera, uv)
-    assert valid.mean() > 0.99
-    points = np.column_stack([rays, np.ones(len(rays))])
-    back = project_camera_frame(camera, points[valid])
-    np.testing.assert_allclose(back, uv[valid], atol=1e-6)
-    # Same model as Camera.project.
-    np.testing.assert_allclose(camera.project(points[valid] * 2.0), uv[valid], atol=1e-6)
-
-
-def test_rodrigues_matches_opencv():
-    import cv2
-
-    rng = np.random.default_rng(1)
-    r = rng.normal(size=(20, 3))
-    ours = rodrigues(r)
-    for i in range(20):
-        np.testing.assert_allclose(ours[i], cv2.Rodrigues(r[i])[0], atol=1e-12)
-    np.testing.assert_allclose(rodrigues(np.zeros(3)), np.eye(3))
 
 
 @pytest.mark.parametrize("camera", [PINHOLE, FISHEYE], ids=["pinhole", "fisheye"])

@@ -5,7 +5,15 @@ import cv2
 import numpy as np
 import pytest
 
-from wildmotion.model.cameras import Camera, CameraRig, project_xyz
+from wildmotion.model.cameras import (
+    LENSES,
+    Camera,
+    CameraRig,
+    lens_for,
+    normalised_to_pixels,
+    project_xyz,
+    undistort,
+)
 
 
 def random_camera(rng: np.random.Generator, model: str) -> Camera:
@@ -114,3 +122,91 @@ def test_project_in_front_and_in_image() -> None:
         np.array([[0.0, 0.0], [1919.9, 1079.9], [1920.0, 5.0], [-1, 5], [np.nan, 1]])
     )
     assert inside.tolist() == [True, True, False, False, False]
+
+
+def test_lens_lookup() -> None:
+    assert set(LENSES) == {"pinhole", "fisheye"}
+    assert lens_for("fisheye").n_coefficients == 4 and lens_for("pinhole").n_coefficients == 5
+    with pytest.raises(ValueError, match="unknown camera model 'kb8'"):
+        lens_for("kb8")
+    with pytest.raises(ValueError, match="unknown camera model"):
+        Camera("c", "kb8", np.eye(3), [], np.eye(3), np.zeros(3), (10, 10))
+
+
+@pytest.mark.parametrize("model", ["pinhole", "fisheye"])
+def test_lens_distort_casadi_matches_numpy(model: str) -> None:
+    rng = np.random.default_rng(5)
+    camera = random_camera(rng, model)
+    a, b = rng.uniform(-0.7, 0.7, size=(2, 30))
+    a_sym, b_sym = ca.SX.sym("a"), ca.SX.sym("b")
+    d_sym = ca.SX.sym("d", camera.lens.n_coefficients)
+    coefficients = [d_sym[i] for i in range(camera.lens.n_coefficients)]
+    fn = ca.Function(
+        "distort", [a_sym, b_sym, d_sym], [*camera.lens.distort(a_sym, b_sym, coefficients)]
+    )
+    xd, yd = camera.lens.distort(a, b, camera.distortion)
+    got = np.array([[float(v) for v in fn(a[i], b[i], camera.distortion)] for i in range(30)])
+    np.testing.assert_allclose(got, np.column_stack([xd, yd]), rtol=0, atol=1e-15)
+    k = camera.matrix
+    np.testing.assert_allclose(
+        camera.to_pixels(a, b), np.column_stack([k[0, 0] * xd + k[0, 2], k[1, 1] * yd + k[1, 2]])
+    )
+    u, v = normalised_to_pixels(a, b, camera.params(), model)
+    np.testing.assert_array_equal(np.column_stack([u, v]), camera.to_pixels(a, b))
+
+
+PINHOLE = Camera(
+    "p",
+    "pinhole",
+    [[700, 0, 330], [0, 705, 235], [0, 0, 1]],
+    [-0.25, 0.08, 0.001, -0.0005, 0.0],
+    np.eye(3),
+    np.zeros(3),
+    (640, 480),
+)
+FISHEYE = Camera(
+    "f",
+    "fisheye",
+    [[300, 0, 322], [0, 301, 238], [0, 0, 1]],
+    [0.05, -0.02, 0.01, -0.002],
+    np.eye(3),
+    np.zeros(3),
+    (640, 480),
+)
+
+
+@pytest.mark.parametrize("camera", [PINHOLE, FISHEYE], ids=["pinhole", "fisheye"])
+def test_undistort_round_trip(camera: Camera) -> None:
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([0, 0], [640, 480], (2000, 2))
+    rays, valid = undistort(camera, uv)
+    assert valid.mean() > 0.99
+    back = camera.to_pixels(rays[valid, 0], rays[valid, 1])
+    np.testing.assert_allclose(back, uv[valid], atol=1e-6)
+    points = np.column_stack([rays, np.ones(len(rays))])
+    # Same model as Camera.project.
+    np.testing.assert_allclose(camera.project(points[valid] * 2.0), uv[valid], atol=1e-6)
+    # The grid keeps its shape.
+    grid = uv[:12].reshape(3, 4, 2)
+    rays_grid, valid_grid = undistort(camera, grid)
+    assert rays_grid.shape == (3, 4, 2) and valid_grid.shape == (3, 4)
+    np.testing.assert_array_equal(rays_grid.reshape(-1, 2), rays[:12])
+
+
+@pytest.mark.parametrize("camera", [PINHOLE, FISHEYE], ids=["pinhole", "fisheye"])
+def test_undistort_refines_opencv(camera: Camera) -> None:
+    rng = np.random.default_rng(1)
+    uv = rng.uniform([0, 0], [640, 480], (500, 2))
+    pts = uv.reshape(-1, 1, 2)
+    if camera.model == "fisheye":
+        opencv = cv2.fisheye.undistortPoints(pts, camera.matrix, camera.distortion)
+    else:
+        opencv = cv2.undistortPoints(pts, camera.matrix, camera.distortion)
+    opencv = opencv.reshape(-1, 2)
+    rays, valid = undistort(camera, uv)
+    assert valid.all()
+    np.testing.assert_allclose(rays, opencv, atol=1e-4)
+    ours = np.linalg.norm(camera.to_pixels(rays[:, 0], rays[:, 1]) - uv, axis=1)
+    theirs = np.linalg.norm(camera.to_pixels(opencv[:, 0], opencv[:, 1]) - uv, axis=1)
+    assert ours.max() < 1e-8
+    assert (ours <= theirs + 1e-9).all()

@@ -25,19 +25,18 @@ from scipy.optimize import OptimizeResult, least_squares
 from scipy.sparse import coo_matrix
 
 from wildmotion.calibration.boards import Board, Checkerboard
-from wildmotion.calibration.geometry import (
-    compose_poses,
-    invert_pose,
-    nearest_rotation,
-    project_camera_frame,
-    rodrigues,
-    rotation_vector,
-    undistort,
-)
+from wildmotion.calibration.geometry import project_camera_frame
 from wildmotion.calibration.intrinsics import VIDEO_SUFFIXES, detect_frames, iter_frames
 from wildmotion.errors import CalibrationError
 from wildmotion.estimation.initialise import triangulate_linear
-from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.cameras import Camera, CameraRig, undistort
+from wildmotion.model.geometry import (
+    compose_poses,
+    invert_pose,
+    nearest_rotation,
+    rodrigues,
+    rotation_vector,
+)
 from wildmotion.model.targets import Detections, Observations
 
 log = logging.getLogger(__name__)

@@ -36,17 +36,11 @@ from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix, csc_matrix, csr_matrix, diags
 from scipy.sparse.linalg import splu
 
-from wildmotion.calibration.geometry import (
-    cv_message,
-    distort,
-    rodrigues,
-    rotation_angle_deg,
-    rotation_vector,
-    undistort,
-)
+from wildmotion.calibration.geometry import cv_message
 from wildmotion.errors import CalibrationError
 from wildmotion.estimation.initialise import triangulate
-from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.cameras import Camera, CameraRig, undistort
+from wildmotion.model.geometry import rodrigues, rotation_angle_deg, rotation_vector
 
 #: Robust losses accepted by :func:`recover_cameras`.
 LOSSES = ("soft_l1", "huber", "cauchy", "linear")
@@ -331,7 +325,7 @@ def _pixels(camera: Camera, pc: np.ndarray, fx: float, min_depth: float = 1e-3) 
     """Pixels of camera-frame points, with the focal length ``fx`` (aspect ratio kept)."""
     k = camera.matrix
     z = np.maximum(pc[..., 2], min_depth)
-    xd, yd = distort(camera.model, camera.distortion, pc[..., 0] / z, pc[..., 1] / z)
+    xd, yd = camera.lens.distort(pc[..., 0] / z, pc[..., 1] / z, camera.distortion)
     fy = fx * k[1, 1] / k[0, 0]
     return np.stack([fx * xd + k[0, 2], fy * yd + k[1, 2]], axis=-1)
 

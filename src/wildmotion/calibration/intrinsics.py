@@ -22,9 +22,10 @@ import cv2
 import numpy as np
 
 from wildmotion.calibration.boards import MIN_CHARUCO_CORNERS, Board, CharucoBoard, Checkerboard
-from wildmotion.calibration.geometry import cv_message, project_camera_frame, rodrigues
+from wildmotion.calibration.geometry import cv_message, project_camera_frame
 from wildmotion.errors import CalibrationError
 from wildmotion.model.cameras import Camera, CameraModel
+from wildmotion.model.geometry import rodrigues
 from wildmotion.model.targets import Detection, Detections, describe_image_sizes
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".webp"}

@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 
 from wildmotion.calibration.boards import Board, BoardTexture, PlanarTarget
-from wildmotion.calibration.geometry import to_pixels, undistort
 from wildmotion.errors import CalibrationError
-from wildmotion.model.cameras import Camera, CameraModel, CameraRig
+from wildmotion.model.cameras import Camera, CameraModel, CameraRig, undistort
+from wildmotion.model.geometry import look_at, rotation_about
 
 
 @dataclass(frozen=True)
@@ -159,15 +159,8 @@ def project_board(
     """Pixels ``(n, 2)`` of board points (default: the board's corners) for a board pose."""
     pts = board.object_points() if points is None else np.asarray(points, dtype=float)
     cam = pose.transform(pts)
-    uv = to_pixels(camera, cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2])
+    uv = camera.to_pixels(cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2])
     return np.where((cam[:, 2] > 0)[:, None], uv, np.nan)
-
-
-def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=float)
-    axis = axis / np.linalg.norm(axis)
-    rot, _ = cv2.Rodrigues((axis * angle).reshape(3, 1))
-    return rot
 
 
 def board_visible(
@@ -287,7 +280,7 @@ def random_board_poses(
         phi = rng.uniform(0, 2 * np.pi)
         tilt = np.radians(rng.uniform(*tilt_deg))
         roll = np.radians(rng.uniform(-roll_deg, roll_deg))
-        rot = _rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt) @ _rotation_about(
+        rot = rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt) @ rotation_about(
             [0.0, 0.0, 1.0], roll
         )
         target = np.array([rng.uniform(0.2, 0.8) * w, rng.uniform(0.2, 0.8) * h])
@@ -310,20 +303,6 @@ def board_in_camera(camera: Camera, world_pose: BoardPose) -> BoardPose:
         camera.rotation @ world_pose.rotation,
         camera.rotation @ world_pose.translation + camera.translation,
     )
-
-
-def look_at(centre: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
-    """World-to-camera rotation of a camera at ``centre`` looking at ``target`` (OpenCV axes).
-
-    The camera's ``y`` axis points down, away from ``up`` (default world ``z``).
-    """
-    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
-    z = np.asarray(target, dtype=float) - np.asarray(centre, dtype=float)
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z])
 
 
 def synthetic_rig(
@@ -443,8 +422,8 @@ def random_world_board_poses(
         roll = np.radians(rng.uniform(-roll_deg, roll_deg))
         rot = (
             base
-            @ _rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt)
-            @ _rotation_about([0.0, 0.0, 1.0], roll)
+            @ rotation_about([np.cos(phi), np.sin(phi), 0.0], tilt)
+            @ rotation_about([0.0, 0.0, 1.0], roll)
         )
         pose = BoardPose(rot, position - rot @ mid)
         seen = sum(

@@ -7,7 +7,7 @@ from itertools import combinations
 
 import numpy as np
 
-from wildmotion.model.cameras import CameraRig, undistort_pixels
+from wildmotion.model.cameras import CameraRig, undistort
 from wildmotion.model.skeleton import Skeleton
 
 
@@ -93,7 +93,7 @@ def triangulate(
     normalised = np.zeros(uv.shape)
     for c, cam in enumerate(rig.cameras):
         if usable[:, c].any():
-            normalised[usable[:, c], c] = undistort_pixels(cam, uv[usable[:, c], c])
+            normalised[usable[:, c], c], _ = undistort(cam, uv[usable[:, c], c])
     proj = np.stack([np.hstack([c.rotation, c.translation[:, None]]) for c in rig.cameras])
     centres = np.stack([c.center for c in rig.cameras])
 

@@ -20,7 +20,7 @@ from matplotlib.patches import Patch, Polygon
 
 from wildmotion.calibration.extrinsics import reprojection_residuals
 from wildmotion.errors import CalibrationError
-from wildmotion.model.cameras import Camera, CameraRig, undistort_pixels
+from wildmotion.model.cameras import Camera, CameraRig, undistort
 from wildmotion.model.targets import Observations
 
 #: File name of the camera layout figure in a report folder.
@@ -136,7 +136,7 @@ def horizontal_fov_rays(camera: Camera, n: int = 25) -> np.ndarray:
     """
     w, h = camera.image_size
     uv = np.stack([np.linspace(0.0, w, n), np.full(n, h / 2.0)], axis=1)
-    xy = undistort_pixels(camera, uv)
+    xy, _ = undistort(camera, uv)
     rays_cam = np.column_stack([xy, np.ones(n)])
     rays = rays_cam @ camera.rotation  # R^T applied to each row
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
