@@ -1,20 +1,7 @@
 """Read and write estimates (``estimate.nc``) and the shared reference solutions (``.npz``).
 
-An estimate is an :class:`xarray.Dataset` with
-
-- coordinates ``frame`` (camera-1 video frame, int), ``time`` (s, along ``frame``), ``keypoint``
-  (model marker names), ``space`` (``x``, ``y``, ``z``), ``view`` (camera names), ``uv``
-  (``u``, ``v``), ``dof`` (generalised coordinate names), ``joint`` (joint angle names) and
-  ``foot`` (contact points of the model);
-- data variables ``position(frame, keypoint, space)`` (m, world frame, z up), ``q(frame, dof)``,
-  ``joint_angle(frame, joint)`` (rad), ``reprojection_residual(frame, view, keypoint, uv)`` (px,
-  projection minus detection, NaN where there is no detection), ``detection(frame, view, keypoint,
-  uv)`` (px), ``likelihood(frame, view, keypoint)`` and ``foot_position(frame, foot, space)`` (m,
-  the feet's contact points);
-- attributes ``trial``, ``subject``, ``fps``, ``method``, ``options`` (dict),
-  ``likelihood_threshold``, ``solver_status``, ``success``, ``iterations``, ``objective``,
-  ``build_time_s``, ``solve_time_s``, ``total_time_s``, ``versions`` (dict) and ``cameras`` (list of
-  dicts, see :func:`rig_to_attr`).
+The estimate's layout (coordinates, variables, units and attributes) is
+:mod:`wildmotion.model.estimate`; :func:`read_estimate` checks a file against it.
 
 netCDF attributes hold only strings, numbers and numeric arrays: on write, dicts, lists, tuples and
 ``None`` are JSON-encoded and booleans stored as integers; :func:`read_estimate` decodes them again.
@@ -31,7 +18,9 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.io.files import atomic_write
-from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.estimate import rig_from_attr as rig_from_attr
+from wildmotion.model.estimate import rig_to_attr as rig_to_attr
+from wildmotion.model.estimate import validate_estimate
 
 #: Attribute naming the attributes that were JSON-encoded on write.
 JSON_ATTRS_KEY = "wildmotion_json_attrs"
@@ -43,8 +32,6 @@ FORMAT_VERSION_KEY = "wildmotion_format_version"
 FORMAT_NAME = "estimate"
 FORMAT_VERSION = 1
 
-_CAMERA_KEYS = ("name", "model", "matrix", "distortion", "rotation", "translation", "image_size")
-_FEET = ("HFL", "HFR", "HBL", "HBR")
 _POLYGON = ("+x", "+y", "-x", "-y")
 
 
@@ -116,7 +103,7 @@ def write_estimate(ds: xr.Dataset, path: Path) -> None:
     Parameters
     ----------
     ds : xarray.Dataset
-        The estimate (see the module docstring for its layout).
+        The estimate (layout: :mod:`wildmotion.model.estimate`).
     path : pathlib.Path
         Destination file, conventionally ``estimate.nc``.
     """
@@ -158,7 +145,9 @@ def read_estimate(path: Path | str) -> xr.Dataset:
     FileNotFoundError
         If ``path`` does not exist.
     ValueError
-        If ``path`` is not a netCDF file or holds no ``position(frame, keypoint, space)``.
+        If ``path`` is not a netCDF file or does not follow the estimate layout
+        (:func:`wildmotion.model.estimate.validate_estimate`: no
+        ``position(frame, keypoint, space)``, or a variable with other dims).
     """
     path = Path(path)
     if not path.is_file():
@@ -170,81 +159,13 @@ def read_estimate(path: Path | str) -> xr.Dataset:
             ds = opened.load()
     except (OSError, ValueError) as err:
         raise ValueError(f"{path} is not a readable netCDF estimate file: {err}") from err
-    if "position" not in ds.data_vars or set(ds["position"].dims) != {"frame", "keypoint", "space"}:
-        raise ValueError(
-            f"{path} is not a wildmotion estimate: no 'position(frame, keypoint, space)' variable"
-        )
+    validate_estimate(ds, str(path))
     ds.attrs = _decode_attrs(ds.attrs, str(path))
     ds.attrs.pop(FORMAT_KEY, None)
     ds.attrs.pop(FORMAT_VERSION_KEY, None)
     for name in ds.variables:
         ds.variables[name].attrs = _decode_attrs(ds.variables[name].attrs, f"{path}:{name}")
     return ds
-
-
-def rig_to_attr(rig: CameraRig) -> list[dict[str, Any]]:
-    """Serialise a camera rig to JSON-compatible dicts (the ``cameras`` attribute).
-
-    Parameters
-    ----------
-    rig : wildmotion.model.cameras.CameraRig
-        The calibrated cameras.
-
-    Returns
-    -------
-    list of dict
-        One dict per camera, in rig order, with keys ``name``, ``model``, ``matrix`` (3x3),
-        ``distortion``, ``rotation`` (3x3, world to camera), ``translation`` (m) and
-        ``image_size`` (``[width, height]``), all plain Python lists and numbers.
-    """
-    return [
-        {
-            "name": str(cam.name),
-            "model": str(cam.model),
-            "matrix": np.asarray(cam.matrix, dtype=float).tolist(),
-            "distortion": np.asarray(cam.distortion, dtype=float).tolist(),
-            "rotation": np.asarray(cam.rotation, dtype=float).tolist(),
-            "translation": np.asarray(cam.translation, dtype=float).tolist(),
-            "image_size": [int(cam.image_size[0]), int(cam.image_size[1])],
-        }
-        for cam in rig.cameras
-    ]
-
-
-def rig_from_attr(obj: list[dict[str, Any]] | str) -> CameraRig:
-    """Rebuild a camera rig from :func:`rig_to_attr` output (or its JSON string).
-
-    Parameters
-    ----------
-    obj : list of dict or str
-        The ``cameras`` attribute of an estimate.
-
-    Returns
-    -------
-    wildmotion.model.cameras.CameraRig
-        The cameras, in the stored order.
-    """
-    if isinstance(obj, str):
-        obj = json.loads(obj)
-    if not isinstance(obj, list):
-        raise ValueError(f"cameras attribute must be a list of dicts, got {type(obj).__name__}")
-    cameras = []
-    for i, entry in enumerate(obj):
-        missing = [k for k in _CAMERA_KEYS if k not in entry]
-        if missing:
-            raise ValueError(f"camera {i} in the cameras attribute lacks {missing}")
-        cameras.append(
-            Camera(
-                name=entry["name"],
-                model=entry["model"],
-                matrix=np.asarray(entry["matrix"], dtype=float),
-                distortion=np.asarray(entry["distortion"], dtype=float),
-                rotation=np.asarray(entry["rotation"], dtype=float),
-                translation=np.asarray(entry["translation"], dtype=float),
-                image_size=tuple(entry["image_size"]),
-            )
-        )
-    return CameraRig(cameras)
 
 
 def _is_floating_base(name: str) -> bool:
@@ -279,7 +200,8 @@ def read_reference_npz(path: Path | str) -> xr.Dataset:
       file has one row fewer);
     - ``torque_bw(frame, torque_component)`` in N m per body weight (blocks expanded, see
       ``tau_names`` / ``tau_sizes``), ``grf_bw(frame, foot, space)`` and
-      ``grf_polygon_bw(frame, foot, polygon)`` in body weights, ``foot_height_m(frame, foot)``.
+      ``grf_polygon_bw(frame, foot, polygon)`` in body weights, ``foot_height_m(frame, foot)``
+      (feet named by the file's ``feet`` without the suffix ``_foot``, else numbered).
 
     Parameters
     ----------
@@ -352,11 +274,16 @@ def read_reference_npz(path: Path | str) -> xr.Dataset:
         ds = ds.assign_coords(torque_component=components)
         ds["torque_bw"] = (("frame", "torque_component"), tau, {"units": "N m / body weight"})
     if "grf_bw" in data:
-        feet = [str(f).removesuffix("_foot") for f in data["feet"]] if "feet" in data else _FEET
-        ds = ds.assign_coords(foot=list(feet))
+        grf_bw = np.asarray(data["grf_bw"], dtype=float)
+        feet = (
+            [str(f).removesuffix("_foot") for f in data["feet"]]
+            if "feet" in data
+            else [str(i) for i in range(grf_bw.shape[1])]
+        )
+        ds = ds.assign_coords(foot=feet)
         ds["grf_bw"] = (
             ("frame", "foot", "space"),
-            np.asarray(data["grf_bw"], dtype=float),
+            grf_bw,
             {"units": "body weight"},
         )
         if "grf_polygon_bw" in data:

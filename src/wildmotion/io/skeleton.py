@@ -22,6 +22,7 @@ from wildmotion.model.skeleton import (
     Attachment,
     Foot,
     Joint,
+    JointPanel,
     Link,
     Marker,
     Skeleton,
@@ -117,16 +118,30 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
                 str(f["link"]),
                 _anchor(f.get("anchor", "bottom"), source),
                 None if f.get("limb") is None else str(f["limb"]),
+                None if f.get("title") is None else str(f["title"]),
             )
             for f in data.get("feet", [])
         ]
+        display = data.get("display", {})
+        segments = tuple(
+            _pair(p, f"{source}: display.segments") for p in display.get("segments", [])
+        )
+        panels = tuple(
+            JointPanel(
+                str(p["title"]),
+                _pair(p["joints"], f"{source}: display.joint_panels {p['title']!r} joints"),
+                _pair(p["feet"], f"{source}: display.joint_panels {p['title']!r} feet"),
+            )
+            for p in display.get("joint_panels", [])
+        )
+        head = tuple(str(m) for m in data.get("evaluation", {}).get("pck_head_markers", []))
         subjects = {
             str(name): {str(k): tuple(float(x) for x in v) for k, v in table.items()}
             for name, table in data.get("subjects", {}).items()
         }
     except KeyError as err:
         raise ModelError(f"{source}: missing field {err.args[0]!r}") from err
-    return Skeleton(
+    skeleton = Skeleton(
         name=str(model.get("name", Path(source).stem)),
         links=links,
         markers=markers,
@@ -135,7 +150,41 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
         default_subject=model.get("default_subject", next(iter(subjects), None)),
         gravity=float(model.get("gravity", 9.81)),
         source=source,
+        segments=segments,
+        joint_panels=panels,
+        pck_head_markers=head,
     )
+    _check_display(skeleton)
+    return skeleton
+
+
+def _pair(raw: Any, where: str) -> tuple[str, str]:
+    """Two names (a stick-figure segment, or a panel's left and right joint or foot)."""
+    if isinstance(raw, str) or len(raw) != 2:
+        raise ModelError(f"{where}: expected two names, got {raw!r}")
+    return (str(raw[0]), str(raw[1]))
+
+
+def _check_display(skeleton: Skeleton) -> None:
+    """Check that the segments, joint panels and PCK markers name parts of the model."""
+    where = skeleton.source
+    markers, joints = set(skeleton.marker_names), set(skeleton.joint_angle_names)
+    unknown = sorted({m for pair in skeleton.segments for m in pair} - markers)
+    if unknown:
+        raise ModelError(f"{where}: display.segments name unknown markers {unknown}")
+    for panel in skeleton.joint_panels:
+        bad = [j for j in panel.joints if j not in joints]
+        bad += [f for f in panel.feet if f not in skeleton.foot_names]
+        if bad:
+            raise ModelError(
+                f"{where}: display.joint_panels {panel.title!r} names unknown joints or feet {bad}"
+            )
+    head = skeleton.pck_head_markers
+    if head and (len(head) < 2 or set(head) - markers):
+        raise ModelError(
+            f"{where}: evaluation.pck_head_markers must be known markers, the nose then one or "
+            f"two eyes; got {list(head)}"
+        )
 
 
 def load_skeleton(model: str | Path = "cheetah") -> Skeleton:

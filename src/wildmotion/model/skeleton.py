@@ -113,12 +113,26 @@ class Foot:
 
     ``limb`` (``"fore"``, ``"hind"`` or None) groups the feet into pairs for the sinusoidal GRF
     prior, whose peak forces depend on the limb and on its role (leading or trailing) in the pair.
+    ``title`` is the foot's name in figures (None: the name itself).
     """
 
     name: str
     link: str
     anchor: Anchor = "bottom"
     limb: str | None = None
+    title: str | None = None
+
+
+@dataclass(frozen=True)
+class JointPanel:
+    """A column of the joint kinetics figure: a left and a right joint over their feet's stance.
+
+    ``joints`` and ``feet`` are ``(left, right)`` pairs of joint angle and foot names.
+    """
+
+    title: str
+    joints: tuple[str, str]
+    feet: tuple[str, str]
 
 
 @dataclass(frozen=True)
@@ -148,6 +162,12 @@ class Skeleton:
     default_subject: str | None = None
     gravity: float = 9.81
     source: str = ""
+    #: Stick-figure segments as marker-name pairs (none: figures draw the markers only).
+    segments: tuple[tuple[str, str], ...] = ()
+    #: Columns of the joint kinetics figure.
+    joint_panels: tuple[JointPanel, ...] = ()
+    #: Markers whose label distances give PCK's head size: the nose, then the eyes.
+    pck_head_markers: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         names = [lk.name for lk in self.links]
@@ -188,6 +208,11 @@ class Skeleton:
             if foot.limb is not None:
                 pairs[foot.limb] = (*pairs.get(foot.limb, ()), foot.name)
         return pairs
+
+    @property
+    def foot_titles(self) -> dict[str, str]:
+        """Display title of each foot (its ``title``, else its name)."""
+        return {f.name: f.title or f.name for f in self.feet}
 
     @property
     def link_names(self) -> list[str]:
