@@ -40,7 +40,11 @@ from rich.table import Table  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from wildmotion.calibration.from_animal import pose_difference, recover_cameras  # noqa: E402
+from wildmotion.calibration.from_animal import (  # noqa: E402
+    RecoveryOptions,
+    pose_difference,
+    recover_cameras,
+)
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.estimation.fte import fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
@@ -108,7 +112,8 @@ def main() -> None:
             t0 = time.perf_counter()
             row = {"trial": entry["dir"], "cameras": ",".join(names)}
             try:
-                rig, report = recover_cameras(trial.rig, det, lik, names, threshold=THRESHOLD)
+                options = RecoveryOptions(likelihood_threshold=THRESHOLD)
+                rig, report = recover_cameras(trial.rig, det, lik, names, options=options)
             except WildmotionError as err:
                 row["error"] = str(err).splitlines()[0]
                 rig = None

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from wildmotion.calibration.from_animal import (
     FromAnimalReport,
+    RecoveryOptions,
     pose_difference,
     recover_cameras,
 )
@@ -91,7 +92,7 @@ def test_recovers_two_cameras_jointly_with_the_straight_line_prior(synthetic):
         synthetic.detections,
         synthetic.likelihood,
         names,
-        straight_line_prior=True,
+        options=RecoveryOptions(straight_line_prior=True),
     )
     for name in names:
         angle, dist = pose_difference(rig[name], synthetic.rig[name])
@@ -113,7 +114,7 @@ def test_estimates_the_focal_length(synthetic):
         synthetic.detections,
         synthetic.likelihood,
         ["cam2"],
-        estimate_focal=True,
+        options=RecoveryOptions(estimate_focal=True),
     )
     rec = report.cameras["cam2"]
     assert rec.initial_focal_px == pytest.approx(wrong[0, 0])
@@ -213,7 +214,7 @@ def test_focal_length_of_a_distant_telephoto_is_not_determined(synthetic):
     rig = CameraRig([*synthetic.rig.cameras, far])
     det, lik = dlc_like_detections(rig, synthetic.positions_true, seed=5)
     with pytest.raises(CalibrationError, match="far: degenerate geometry: its focal length"):
-        recover_cameras(rig, det, lik, ["far"], estimate_focal=True)
+        recover_cameras(rig, det, lik, ["far"], options=RecoveryOptions(estimate_focal=True))
 
 
 def test_array_shapes_are_checked(synthetic):
@@ -224,9 +225,9 @@ def test_array_shapes_are_checked(synthetic):
     with pytest.raises(CalibrationError, match="likelihood shape"):
         recover_cameras(synthetic.rig, synthetic.detections, synthetic.likelihood[1:], ["cam1"])
     with pytest.raises(CalibrationError, match="unknown loss"):
-        recover_cameras(
-            synthetic.rig, synthetic.detections, synthetic.likelihood, ["cam1"], loss="l3"
-        )
+        RecoveryOptions(loss="l3")
+    with pytest.raises(CalibrationError, match=r"likelihood threshold must be in \[0, 1\)"):
+        RecoveryOptions(likelihood_threshold=1.0)
 
 
 def test_pose_difference():

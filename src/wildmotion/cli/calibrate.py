@@ -428,6 +428,7 @@ def from_animal(
     trajectory).
     """
     from wildmotion.calibration.from_animal import (
+        RecoveryOptions,
         pose_difference,
         recover_cameras,
     )
@@ -463,12 +464,14 @@ def from_animal(
                 trial.keypoints.to_numpy(),
                 trial.likelihood.to_numpy(),
                 names,
-                estimate_focal=estimate_focal,
-                straight_line_prior=straight_line,
-                threshold=likelihood_threshold,
-                loss=loss,
-                f_scale=f_scale,
-                max_rotation_sd_deg=max_rotation_sd,
+                options=RecoveryOptions(
+                    estimate_focal=estimate_focal,
+                    straight_line_prior=straight_line,
+                    likelihood_threshold=likelihood_threshold,
+                    loss=loss,
+                    f_scale=f_scale,
+                    max_rotation_sd_deg=max_rotation_sd,
+                ),
             )
             refinement = None
             if method == "trajectory":
