@@ -646,8 +646,8 @@ def test_read_labels_matches_the_trial_detections(tmp_path: Path) -> None:
 
 def test_read_labels_follow_the_camera_sync(tmp_path: Path) -> None:
     """Label rows are a camera's own video frames: camera-1 frame f is row f - frame_offset."""
+    from wildmotion.io.keypoints import write_deeplabcut_csv
     from wildmotion.io.trial import read_labels
-    from wildmotion.synthetic.folder import write_deeplabcut_csv
 
     (tmp_path / "labels").mkdir()
     video = np.arange(40, 50)  # cam2's video frames 40..49

@@ -38,9 +38,11 @@ from wildmotion.estimation.kfte import (
     fit_kfte,
     running_speed,
 )
-from wildmotion.io.estimate import read_estimate, rig_to_attr, write_estimate
+from wildmotion.io.estimate import read_estimate, write_estimate
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.io.trial import read_trial
+from wildmotion.model.detections import used_detections
+from wildmotion.model.estimate import rig_to_attr, skeleton_attrs
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.trial import Trial
 from wildmotion.skeleton.kinematics import foot_positions
@@ -134,9 +136,7 @@ def check_detections(trial: Trial, threshold: float) -> None:
     """
     if not 0 <= threshold < 1:
         raise ValueError(f"likelihood_threshold must be in [0, 1), got {threshold}")
-    usable = (trial.likelihood.to_numpy() > threshold) & np.isfinite(
-        trial.keypoints.to_numpy()
-    ).all(axis=-1)
+    usable = used_detections(trial.keypoints.to_numpy(), trial.likelihood.to_numpy(), threshold)
     for i, cam in enumerate(trial.camera_names):
         if not usable[:, i].any():
             source = trial.pose_files.get(cam, trial.path)
@@ -386,16 +386,23 @@ def estimate_dataset(
     ``grf(frame, foot, space)`` (N), ``dynamics_slack(frame, base_dof)``, ``contact(frame, foot)``,
     ``grf_prior`` (sinusoidal prior) and the kinematic FTE's positions as ``fte_position``.
     """
-    frames = trial.frames
-    detections = trial.keypoints.to_numpy()
+    coords = _coordinates(trial, skeleton)
+    attrs = _provenance(trial, skeleton, params, result, method, options, total_time_s, kinetics)
     q = result.q if kinetics is None else kinetics.q
     positions = result.positions if kinetics is None else kinetics.positions
-    projected = trial.rig.project(positions).transpose(1, 0, 2, 3)  # (N, C, M, 2)
-    residual = projected - detections
-    joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
-    coords = {
-        "frame": frames,
-        "time": ("frame", frames / trial.fps),
+    data = _kinematic_variables(trial, skeleton, params, q, positions, result.initial_points)
+    if kinetics is not None:
+        coords["base_dof"] = skeleton.dof_names[:6]
+        data.update(_kinetic_variables(kinetics, result))
+        attrs.update(_kinetic_attrs(kinetics, method, contact_source, trial.frames))
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _coordinates(trial: Trial, skeleton: Skeleton) -> dict[str, Any]:
+    """The estimate's coordinates: camera-1 frames and their time, and the model's names."""
+    return {
+        "frame": trial.frames,
+        "time": ("frame", trial.frames / trial.fps),
         "keypoint": skeleton.marker_names,
         "space": ["x", "y", "z"],
         "view": trial.rig.names,
@@ -404,11 +411,24 @@ def estimate_dataset(
         "joint": skeleton.joint_angle_names,
         "foot": skeleton.foot_names,
     }
+
+
+def _provenance(
+    trial: Trial,
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    result: FteResult,
+    method: str,
+    options: FteOptions | KfteOptions,
+    total_time_s: float,
+    kinetics: KfteResult | None,
+) -> dict[str, Any]:
+    """Attributes every estimate has: the trial, the model, the options, the solve, versions."""
     stats = result.stats if kinetics is None else kinetics.stats
     build = result.timings["build_s"] + (0.0 if kinetics is None else kinetics.timings["build_s"])
     solve = result.timings["solve_s"] + (0.0 if kinetics is None else kinetics.timings["solve_s"])
     fte_options = options.fte if isinstance(options, KfteOptions) else options
-    attrs: dict[str, Any] = {
+    return {
         "trial": trial.name,
         "trial_path": str(Path(trial.path).resolve()),
         "subject": params.subject,
@@ -434,10 +454,24 @@ def estimate_dataset(
         "cameras": rig_to_attr(trial.rig),
         "frame_offsets": {cam: int(v) for cam, v in trial.frame_offsets.items()},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **skeleton_attrs(skeleton),
     }
-    units = {"units": "m"}
-    data: dict[str, Any] = {
-        "position": (("frame", "keypoint", "space"), positions, units),
+
+
+def _kinematic_variables(
+    trial: Trial,
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    q: np.ndarray,
+    positions: np.ndarray,
+    triangulated: np.ndarray,
+) -> dict[str, Any]:
+    """Positions, coordinates, joint angles, residuals, the inputs and the feet's points."""
+    detections = trial.keypoints.to_numpy()
+    residual = trial.rig.project(positions).transpose(1, 0, 2, 3) - detections  # (N, C, M, 2)
+    joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
+    return {
+        "position": (("frame", "keypoint", "space"), positions, {"units": "m"}),
         "q": (("frame", "dof"), q, {"units": "m (base_x/y/z), rad (angles)"}),
         "joint_angle": (("frame", "joint"), q[:, joint_idx], {"units": "rad"}),
         "reprojection_residual": (
@@ -449,7 +483,7 @@ def estimate_dataset(
         "likelihood": (("frame", "view", "keypoint"), trial.likelihood.to_numpy()),
         "triangulated_position": (
             ("frame", "keypoint", "space"),
-            result.initial_points,
+            triangulated,
             {"units": "m", "description": "robust triangulation used to initialise"},
         ),
         "foot_position": (
@@ -458,52 +492,63 @@ def estimate_dataset(
             {"units": "m", "description": "contact point of each foot (where its GRF acts)"},
         ),
     }
-    if kinetics is not None:
-        coords["base_dof"] = skeleton.dof_names[:6]
-        nan_note = "NaN at the first and last frame (dynamics not evaluated there)"
-        data.update(
-            torque=(("frame", "joint"), kinetics.torque, {"units": "N m", "description": nan_note}),
-            grf=(("frame", "foot", "space"), kinetics.grf, {"units": "N", "description": nan_note}),
-            dynamics_slack=(
-                ("frame", "base_dof"),
-                kinetics.slack,
-                {
-                    "units": "N (base_x/y/z), N m (angles)",
-                    "description": "residual of the unactuated base rows of the dynamics",
-                },
-            ),
-            contact=(
-                ("frame", "foot"),
-                kinetics.contact.astype(np.int8),
-                {"description": "1 where the foot may carry load (contact schedule used)"},
-            ),
-            fte_position=(
-                ("frame", "keypoint", "space"),
-                result.positions,
-                {"units": "m", "description": "kinematic FTE used to initialise"},
-            ),
-        )
-        if kinetics.profile is not None:
-            data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
-            attrs["grf_prior_bound_frames"] = kinetics.prior_bound_frames
-        attrs.update(
-            body_weight_N=float(kinetics.body_weight),
-            running_speed_m_s=float(kinetics.speed),
-            running_direction=[float(v) for v in kinetics.heading],
-            grf_weight_support_bw=list(kinetics.weight_support),
-            grf_prior=method.removeprefix("kfte-"),
-            contact_source=contact_source,
-            contacts=[
-                {
-                    "foot": s.foot,
-                    "start": int(frames[s.start]),
-                    "end": int(frames[s.end]),
-                    "role": s.role,
-                }
-                for s in kinetics.stances
-            ],
-        )
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _kinetic_variables(kinetics: KfteResult, kinematic: FteResult) -> dict[str, Any]:
+    """Torques, GRF, dynamics slack, the contact schedule, the prior and the initial FTE."""
+    nan_note = "NaN at the first and last frame (dynamics not evaluated there)"
+    data: dict[str, Any] = {
+        "torque": (("frame", "joint"), kinetics.torque, {"units": "N m", "description": nan_note}),
+        "grf": (("frame", "foot", "space"), kinetics.grf, {"units": "N", "description": nan_note}),
+        "dynamics_slack": (
+            ("frame", "base_dof"),
+            kinetics.slack,
+            {
+                "units": "N (base_x/y/z), N m (angles)",
+                "description": "residual of the unactuated base rows of the dynamics",
+            },
+        ),
+        "contact": (
+            ("frame", "foot"),
+            kinetics.contact.astype(np.int8),
+            {"description": "1 where the foot may carry load (contact schedule used)"},
+        ),
+        "fte_position": (
+            ("frame", "keypoint", "space"),
+            kinematic.positions,
+            {"units": "m", "description": "kinematic FTE used to initialise"},
+        ),
+    }
+    if kinetics.profile is not None:
+        data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
+    return data
+
+
+def _kinetic_attrs(
+    kinetics: KfteResult, method: str, contact_source: str | None, frames: np.ndarray
+) -> dict[str, Any]:
+    """Body weight, running speed and direction, weight support, prior and contacts used."""
+    attrs: dict[str, Any] = {}
+    if kinetics.profile is not None:
+        attrs["grf_prior_bound_frames"] = kinetics.prior_bound_frames
+    attrs.update(
+        body_weight_N=float(kinetics.body_weight),
+        running_speed_m_s=float(kinetics.speed),
+        running_direction=[float(v) for v in kinetics.heading],
+        grf_weight_support_bw=list(kinetics.weight_support),
+        grf_prior=method.removeprefix("kfte-"),
+        contact_source=contact_source,
+        contacts=[
+            {
+                "foot": s.foot,
+                "start": int(frames[s.start]),
+                "end": int(frames[s.end]),
+                "role": s.role,
+            }
+            for s in kinetics.stances
+        ],
+    )
+    return attrs
 
 
 def evaluate(
