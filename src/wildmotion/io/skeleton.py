@@ -18,14 +18,18 @@ from wildmotion.errors import ModelError
 from wildmotion.model.skeleton import (
     _N_AXES,
     AXES,
+    LIMBS,
+    ROLES,
     Anchor,
     Attachment,
     Foot,
     Joint,
     JointPanel,
+    KineticsRegressions,
     Link,
     Marker,
     Skeleton,
+    SpeedLine,
     evaluate_expression,
 )
 
@@ -153,9 +157,42 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
         segments=segments,
         joint_panels=panels,
         pck_head_markers=head,
+        kinetics=_kinetics(data.get("kinetics"), source),
     )
     _check_display(skeleton)
     return skeleton
+
+
+def _speed_line(raw: Any, where: str) -> SpeedLine:
+    """Two ``[speed m/s, value]`` points at different speeds."""
+    try:
+        (v0, y0), (v1, y1) = ((float(v), float(y)) for v, y in raw)
+    except (TypeError, ValueError):
+        raise ModelError(f"{where}: expected two [speed m/s, value] points, got {raw!r}") from None
+    if v0 == v1:
+        raise ModelError(f"{where}: the two points need different speeds, got {raw!r}")
+    return SpeedLine(((v0, y0), (v1, y1)))
+
+
+def _kinetics(raw: Any, source: str) -> KineticsRegressions | None:
+    """The ``[kinetics]`` section: peak vertical GRF lines by limb role, the stance-time line."""
+    if raw is None:
+        return None
+    where = f"{source}: kinetics"
+    fields = {"peak_vertical_grf_bw", "stance_time_s"}
+    if not isinstance(raw, dict) or set(raw) - fields:
+        raise ModelError(f"{where}: expected a table with fields {sorted(fields)}, got {raw!r}")
+    peaks = raw.get("peak_vertical_grf_bw", {})
+    keys = [f"{role}_{limb}" for role in ROLES for limb in LIMBS]
+    if not isinstance(peaks, dict) or set(peaks) - set(keys):
+        raise ModelError(
+            f"{where}.peak_vertical_grf_bw: expected lines named {keys}, got {peaks!r}"
+        )
+    stance = raw.get("stance_time_s")
+    return KineticsRegressions(
+        {k: _speed_line(v, f"{where}.peak_vertical_grf_bw.{k}") for k, v in peaks.items()},
+        None if stance is None else _speed_line(stance, f"{where}.stance_time_s"),
+    )
 
 
 def _pair(raw: Any, where: str) -> tuple[str, str]:

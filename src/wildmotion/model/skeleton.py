@@ -26,6 +26,10 @@ Anchor = Literal["top", "com", "bottom"]
 LIMBS = ("fore", "hind")
 
 
+#: Roles of a foot in its fore or hind pair during a stride (the first to land trails).
+ROLES = ("leading", "trailing")
+
+
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
@@ -136,6 +140,55 @@ class JointPanel:
 
 
 @dataclass(frozen=True)
+class SpeedLine:
+    """A quantity linear in running speed: the line through two ``(speed m/s, value)`` points."""
+
+    points: tuple[tuple[float, float], tuple[float, float]]
+
+    def __call__(self, speed: float) -> float:
+        """The value at ``speed`` (m/s), extrapolated outside the two points."""
+        (v0, y0), (v1, y1) = self.points
+        return y0 + (y1 - y0) * (speed - v0) / (v1 - v0)
+
+
+@dataclass(frozen=True)
+class KineticsRegressions:
+    """Running-speed regressions of a model file's ``[kinetics]`` section (for the K-FTE).
+
+    Attributes
+    ----------
+    peak_vertical_grf_bw : dict of str to SpeedLine
+        Peak vertical GRF of a stance (body weights) by limb role, keyed ``"<role>_<limb>"``
+        (e.g. ``"leading_fore"``): the peaks of the sinusoidal GRF prior.
+        May be empty, or leave roles out.
+    stance_time_s : SpeedLine or None
+        Stance duration (s): the length of contact windows detected on a kinematic solution,
+        and the full length of a stance cut by a trial's start or end.
+    """
+
+    peak_vertical_grf_bw: dict[str, SpeedLine] = field(default_factory=dict)
+    stance_time_s: SpeedLine | None = None
+
+    def peak_vertical_grf(self, speed: float, role: str, limb: str) -> float:
+        """Peak vertical GRF (body weights) of a ``role`` (leading/trailing) ``limb`` at ``speed``.
+
+        Raises
+        ------
+        ValueError
+            If the role is unknown or the model has no line for this role and limb.
+        """
+        if role not in ROLES:
+            raise ValueError(f"unknown limb role {role!r} for a {limb} limb (leading or trailing)")
+        key = f"{role}_{limb}"
+        if key not in self.peak_vertical_grf_bw:
+            raise ValueError(
+                f"the model's [kinetics] peak_vertical_grf_bw has no line for {key!r} (it has "
+                f"{sorted(self.peak_vertical_grf_bw)}); give the foot's peak force (peak_grf_bw)"
+            )
+        return self.peak_vertical_grf_bw[key](speed)
+
+
+@dataclass(frozen=True)
 class SegmentParameters:
     """Per-link dimensions of one subject (arrays in link order)."""
 
@@ -168,6 +221,8 @@ class Skeleton:
     joint_panels: tuple[JointPanel, ...] = ()
     #: Markers whose label distances give PCK's head size: the nose, then the eyes.
     pck_head_markers: tuple[str, ...] = ()
+    #: Running-speed regressions for the K-FTE (the model file's ``[kinetics]``), if any.
+    kinetics: KineticsRegressions | None = None
 
     def __post_init__(self) -> None:
         names = [lk.name for lk in self.links]
