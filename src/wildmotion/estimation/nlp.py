@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -24,6 +24,132 @@ class SolveStats:
     objective: float
     build_time_s: float
     solve_time_s: float
+
+
+@dataclass(frozen=True)
+class Block:
+    """One named block of an NLP vector: a ``(rows, cols)`` matrix, stacked as ``ca.vec``.
+
+    ``ca.vec`` stacks column by column, so the numeric value of a block is its matrix raveled
+    in Fortran order.
+    """
+
+    name: str
+    rows: int = 1
+    cols: int = 1
+
+    @property
+    def size(self) -> int:
+        """Number of entries."""
+        return self.rows * self.cols
+
+    def check_shape(self, shape: tuple[int, ...]) -> None:
+        """Raise ValueError unless ``shape`` is the block's ``(rows, cols)``."""
+        if tuple(shape) != (self.rows, self.cols):
+            raise ValueError(
+                f"block {self.name!r}: expected shape ({self.rows}, {self.cols}), got {shape}"
+            )
+
+
+class VectorLayout:
+    """The named blocks of one NLP vector (decision variables, parameters or constraints).
+
+    The one definition of the vector's order: the symbolic side (:meth:`symbols`,
+    :meth:`stack`) and the numeric side (:meth:`pack`, :meth:`split`, :meth:`indices`) both
+    read it, so the two cannot drift apart. Layouts concatenate with ``+``.
+    """
+
+    def __init__(self, blocks: Iterable[Block]) -> None:
+        self.blocks = tuple(blocks)
+        names = [b.name for b in self.blocks]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ValueError(f"blocks {repeated} appear more than once in the layout")
+        self._slices: dict[str, slice] = {}
+        start = 0
+        for b in self.blocks:
+            self._slices[b.name] = slice(start, start + b.size)
+            start += b.size
+        self.size = start
+
+    def __add__(self, other: VectorLayout) -> VectorLayout:
+        """The blocks of ``self`` followed by those of ``other``."""
+        return VectorLayout((*self.blocks, *other.blocks))
+
+    def __repr__(self) -> str:
+        blocks = ", ".join(f"{b.name} ({b.rows}, {b.cols})" for b in self.blocks)
+        return f"VectorLayout({blocks})"
+
+    @property
+    def names(self) -> list[str]:
+        """Block names in order."""
+        return [b.name for b in self.blocks]
+
+    def slice(self, name: str) -> slice:
+        """Where block ``name`` lies in the vector."""
+        return self._slices[name]
+
+    def shape(self, name: str) -> tuple[int, int]:
+        """``(rows, cols)`` of block ``name``."""
+        b = self._block(name)
+        return b.rows, b.cols
+
+    def indices(self, name: str) -> np.ndarray:
+        """``(rows, cols)`` positions in the vector of the entries of block ``name``."""
+        sl = self._slices[name]
+        return np.arange(sl.start, sl.stop).reshape(self.shape(name), order="F")
+
+    def symbols(self, given: Mapping[str, ca.MX] | None = None) -> dict[str, ca.MX]:
+        """One MX symbol per block, in order; blocks in ``given`` are taken from it."""
+        given = given or {}
+        out = {}
+        for b in self.blocks:
+            sym = given[b.name] if b.name in given else ca.MX.sym(b.name, b.rows, b.cols)
+            b.check_shape(sym.shape)
+            out[b.name] = sym
+        return out
+
+    def stack(self, parts: Mapping[str, Any]) -> Any:
+        """The vector of symbolic ``parts`` (one ``(rows, cols)`` expression per block)."""
+        self._check_names(parts)
+        for b in self.blocks:
+            b.check_shape(parts[b.name].shape)
+        return ca.vertcat(*[ca.vec(parts[b.name]) for b in self.blocks])
+
+    def pack(self, values: Mapping[str, Any]) -> np.ndarray:
+        """The numeric vector of ``values``: per block its ``(rows, cols)`` matrix.
+
+        A block of one column also takes a 1-D array, and a ``(1, 1)`` block a number.
+        """
+        self._check_names(values)
+        parts = []
+        for b in self.blocks:
+            v = np.asarray(values[b.name], dtype=float)
+            if b.cols == 1 and (v.ndim == 1 or (v.ndim == 0 and b.rows == 1)):
+                v = v.reshape(b.rows if v.size == b.rows else -1, 1)
+            b.check_shape(v.shape)
+            parts.append(v.ravel(order="F"))
+        return np.concatenate(parts)
+
+    def split(self, vector: Any) -> dict[str, Any]:
+        """The blocks of a vector (numeric or symbolic), each as its ``(rows, cols)`` matrix."""
+        out = {}
+        for b in self.blocks:
+            part = vector[self._slices[b.name]]
+            if isinstance(part, ca.MX | ca.SX | ca.DM):
+                out[b.name] = ca.reshape(part, b.rows, b.cols)
+            else:
+                out[b.name] = np.asarray(part).reshape((b.rows, b.cols), order="F")
+        return out
+
+    def _block(self, name: str) -> Block:
+        return self.blocks[self.names.index(name)]
+
+    def _check_names(self, parts: Mapping[str, Any]) -> None:
+        missing = [n for n in self.names if n not in parts]
+        extra = sorted(set(parts) - set(self.names))
+        if missing or extra:
+            raise ValueError(f"layout {self.names}: missing blocks {missing}, unknown {extra}")
 
 
 def combined_stats(stages: Sequence[SolveStats]) -> SolveStats:
