@@ -10,16 +10,83 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from wildmotion.errors import ModelError
 from wildmotion.estimation.contact import (
+    ContactSchedule,
     Stance,
     contact_mask,
+    detect_stances,
     infer_limb_roles,
-    peak_vertical_force,
     retime_stance,
+    stance_frames,
+)
+from wildmotion.estimation.kfte import KfteOptions
+from wildmotion.estimation.priors import (
+    GRF_PRIORS,
+    FreeformPrior,
+    SinusoidalPrior,
+    grf_prior,
     sinusoidal_profile,
 )
+from wildmotion.io.skeleton import load_skeleton, skeleton_from_dict
 
 PAIRS = {"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}
+
+CHEETAH = load_skeleton("cheetah")
+KINETICS = CHEETAH.kinetics
+STANCE_TIME = KINETICS.stance_time_s
+
+
+def peak_vertical_force(speed: float, role: str, limb: str) -> float:
+    return KINETICS.peak_vertical_grf(speed, role, limb)
+
+
+def cheetah_profile(stances, n_frames, speed, fps, peaks=None):
+    schedule = ContactSchedule(CHEETAH, stances, n_frames, fps, speed)
+    return SinusoidalPrior(peaks_bw=peaks).profile(schedule)
+
+
+def test_cheetah_model_file_carries_the_reference_regressions():
+    """The [kinetics] lines of the preset are the reference's (kfte-reference.md 3.7)."""
+    lines = {k: v.points for k, v in KINETICS.peak_vertical_grf_bw.items()}
+    assert lines == {
+        "leading_fore": ((9.0, 2.0), (15.0, 1.8)),
+        "trailing_fore": ((9.5, 2.1), (15.0, 2.0)),
+        "leading_hind": ((9.0, 2.1), (15.0, 2.6)),
+        "trailing_hind": ((9.0, 1.7), (15.0, 2.5)),
+    }
+    assert STANCE_TIME.points == ((9.0, 0.09), (14.0, 0.06))
+
+
+@pytest.mark.parametrize(
+    ("kinetics", "message"),
+    [
+        ({"stance_time_s": [[9.0, 0.09]]}, "two \\[speed m/s, value\\] points"),
+        ({"stance_time_s": [[9.0, 0.09], [9.0, 0.06]]}, "different speeds"),
+        ({"peak_vertical_grf_bw": {"leading_front": [[9, 2], [15, 1.8]]}}, "lines named"),
+        ({"stance_time": [[9.0, 0.09], [14.0, 0.06]]}, "expected a table with fields"),
+    ],
+)
+def test_kinetics_section_of_a_model_file_is_checked(kinetics, message):
+    import tomllib
+    from importlib import resources
+
+    data = tomllib.loads((resources.files("wildmotion.presets") / "cheetah.toml").read_text())
+    with pytest.raises(ModelError, match=f"cheetah: kinetics.*{message}"):
+        skeleton_from_dict({**data, "kinetics": kinetics}, "cheetah")
+    del data["kinetics"]
+    assert skeleton_from_dict(data, "cheetah").kinetics is None  # the section is optional
+
+
+def test_priors_are_found_by_name_and_unknown_names_are_refused():
+    options = KfteOptions(sinusoidal_band=0.3, peak_grf_bw={"HFL": 1.5}, max_grf_bw=4.0)
+    assert list(GRF_PRIORS) == ["sinusoidal", "freeform"]
+    assert grf_prior("sinusoidal", options) == SinusoidalPrior(0.3, 0.2, {"HFL": 1.5})
+    assert grf_prior("freeform", options) == FreeformPrior(4.0)
+    mine = FreeformPrior(2.0)
+    assert grf_prior(mine, options) is mine
+    with pytest.raises(ValueError, match="unknown GRF prior 'learned'; known priors: sinusoidal"):
+        grf_prior("learned", options)
 
 
 @pytest.mark.parametrize(
@@ -79,18 +146,13 @@ def test_sinusoidal_profile_is_cut_to_the_trial():
 
 def test_sinusoidal_prior_continues_stances_cut_by_the_trial():
     """A stance cut by the trial end gets the start of a full-length half-sine."""
-    from wildmotion.estimation.contact import stance_frames
-    from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.io.skeleton import load_skeleton
-
-    cheetah = load_skeleton("cheetah")
     n, fps, speed = 40, 200.0, 12.0
-    length = stance_frames(speed, fps)
-    profile = grf_profile(cheetah, [Stance("HBL", 36, 39, "leading")], n, speed, fps)
+    length = stance_frames(STANCE_TIME, speed, fps)
+    profile = cheetah_profile([Stance("HBL", 36, 39, "leading")], n, speed, fps)
     peak = peak_vertical_force(speed, "leading", "hind")
     full, _ = sinusoidal_profile(36, 36 + length - 1, n + length, peak, 1.0)
-    np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HBL"), 2], full[:n])
-    assert profile[:, cheetah.foot_names.index("HBL"), 2].max() < 0.8 * peak
+    np.testing.assert_allclose(profile[:, CHEETAH.foot_names.index("HBL"), 2], full[:n])
+    assert profile[:, CHEETAH.foot_names.index("HBL"), 2].max() < 0.8 * peak
 
 
 def test_limb_roles_inferred_from_contact_order():
@@ -146,8 +208,8 @@ def test_retime_stance_moves_a_window_to_where_the_foot_is_down():
 
 
 def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
-    from wildmotion.api import kinematic_foot_heights, load_trial, trial_stances
-    from wildmotion.io.skeleton import load_skeleton
+    from wildmotion.api import load_trial
+    from wildmotion.estimation.contact import kinematic_foot_heights, trial_stances
     from wildmotion.synthetic.folder import write_synthetic_trial
     from wildmotion.synthetic.gallop import make_synthetic_trial
 
@@ -174,6 +236,36 @@ def test_only_auto_detected_contacts_are_retimed(tmp_path: Path):
         assert stance.end - stance.start == true["end"] - true["start"]
 
 
+def test_contacts_are_detected_only_with_the_models_stance_time(tmp_path: Path):
+    """No windows in the metadata: detected with the model's stance time, or a clear error."""
+    from dataclasses import replace
+
+    from wildmotion.api import load_trial
+    from wildmotion.estimation.contact import (
+        DETECTED_SOURCE,
+        kinematic_foot_heights,
+        schedule_stances,
+    )
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
+
+    synthetic = make_synthetic_trial(n_frames=30, seed=1)
+    folder = write_synthetic_trial(synthetic, tmp_path / "t")
+    meta = json.loads((folder / "metadata.json").read_text())
+    meta["contacts"] = {}
+    (folder / "metadata.json").write_text(json.dumps(meta))
+    trial = load_trial(folder, CHEETAH)
+    params = CHEETAH.parameters(trial.subject)
+    heights = kinematic_foot_heights(trial, CHEETAH, params, synthetic.q_true)
+    stances, source = schedule_stances(trial, heights, 12.0)
+    assert source == DETECTED_SOURCE and stances
+    assert all(s.end - s.start + 1 <= stance_frames(STANCE_TIME, 12.0, trial.fps) for s in stances)
+    for kinetics in (None, replace(KINETICS, stance_time_s=None)):
+        trial.model = replace(CHEETAH, kinetics=kinetics)
+        with pytest.raises(ValueError, match="no stance-time model.*give the contact windows"):
+            schedule_stances(trial, heights, 12.0)
+
+
 @pytest.mark.slow
 def test_kfte_on_force_plate_trial(
     shared_data: Path, caplog: pytest.LogCaptureFixture, tmp_path: Path
@@ -184,13 +276,12 @@ def test_kfte_on_force_plate_trial(
     """
     from wildmotion.api import fit, load_trial
     from wildmotion.evaluation import mpe
-    from wildmotion.io.skeleton import load_skeleton
     from wildmotion.skeleton.kinematics import foot_positions
 
     cheetah = load_skeleton("cheetah")
     folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
     trial = load_trial(folder, cheetah)
-    with caplog.at_level(logging.WARNING, logger="wildmotion.estimation.kfte"):
+    with caplog.at_level(logging.WARNING, logger="wildmotion"):
         ds = fit(trial, "kfte-sinusoidal")
     assert ds.attrs["success"]
     grf = ds["grf"].to_numpy()
@@ -258,7 +349,6 @@ def test_kfte_on_force_plate_trial(
 def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp_path: Path):
     """Kinetic T1 without its contact windows: found on the FTE within 2 frames of the plates."""
     from wildmotion.api import fit, load_trial
-    from wildmotion.io.skeleton import load_skeleton
 
     cheetah = load_skeleton("cheetah")
     source = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
@@ -287,18 +377,16 @@ def test_kfte_detects_contacts_when_the_metadata_has_none(shared_data: Path, tmp
 
 
 def test_sinusoidal_bounds_are_well_posed_band():
-    from wildmotion.estimation.kfte import KfteOptions, _grf_bounds
-
-    n, feet = 30, 4
-    profile = np.zeros((n, feet, 3))
-    mask = np.zeros((n, feet), dtype=bool)
-    for j, (s, e) in enumerate([(1, 9), (6, 14), (15, 24), (20, 29)]):
-        fz, fx = sinusoidal_profile(s, e, n, 2.0, 1.0)
-        profile[:, j, 2], profile[:, j, 0] = fz, fx
-        mask[s : e + 1, j] = True
-    lo, hi = _grf_bounds(mask & (profile[..., 2] > 0), profile, KfteOptions())
+    n = 30
+    windows = [(1, 9, "trailing"), (6, 14, "leading"), (15, 24, "trailing"), (20, 29, "leading")]
+    stances = [Stance(f, s, e, r) for f, (s, e, r) in zip(CHEETAH.foot_names, windows, strict=True)]
+    schedule = ContactSchedule(CHEETAH, stances, n, 200.0, 12.0)
+    bounds = SinusoidalPrior.from_options(KfteOptions()).bounds(schedule)
+    profile, lo, hi = bounds.profile, bounds.lower, bounds.upper
+    np.testing.assert_array_equal(profile, cheetah_profile(stances, n, 12.0, 200.0))
     assert np.all(lo <= hi)
-    inside = mask & (profile[..., 2] > 0)
+    inside = schedule.mask & (profile[..., 2] > 0)
+    np.testing.assert_array_equal(bounds.contact, inside)
     np.testing.assert_allclose(lo[..., 2][inside], 0.8 * profile[..., 2][inside])
     np.testing.assert_allclose(hi[..., 2][inside], 1.2 * profile[..., 2][inside])
     # horizontal: the reference's four polygon components, +-0.2 BW where their profile is 0
@@ -308,6 +396,19 @@ def test_sinusoidal_bounds_are_well_posed_band():
     np.testing.assert_allclose(lo[..., 1][inside], -0.4)
     np.testing.assert_allclose(hi[..., 1][inside], 0.4)
     assert np.all(lo[~inside] == 0) and np.all(hi[~inside] == 0)
+
+
+def test_freeform_bounds_are_the_force_box_in_the_windows():
+    stances = [Stance("HFL", 2, 5), Stance("HBR", 4, 9)]
+    schedule = ContactSchedule(CHEETAH, stances, 10, 200.0, 12.0)
+    bounds = FreeformPrior(3.0).bounds(schedule)
+    assert bounds.profile is None
+    np.testing.assert_array_equal(bounds.contact, schedule.mask)
+    on = schedule.mask
+    np.testing.assert_array_equal(bounds.lower[on], np.tile([-3.0, -3.0, 0.0], (on.sum(), 1)))
+    np.testing.assert_array_equal(bounds.upper[on], np.full((on.sum(), 3), 3.0))
+    assert np.all(bounds.lower[~on] == 0) and np.all(bounds.upper[~on] == 0)
+    assert FreeformPrior().diagnose(np.zeros((10, 4)), bounds) is None
 
 
 def test_weight_support_is_the_mean_summed_vertical_bound():
@@ -320,7 +421,7 @@ def test_weight_support_is_the_mean_summed_vertical_bound():
 
 
 def test_prior_bound_frames_counts_stance_frames_on_each_edge():
-    from wildmotion.estimation.kfte import prior_bound_frames
+    from wildmotion.estimation.priors import prior_bound_frames
 
     lo, hi = np.full((6, 2), 0.8), np.full((6, 2), 1.2)
     mask = np.zeros((6, 2), dtype=bool)
@@ -332,16 +433,13 @@ def test_prior_bound_frames_counts_stance_frames_on_each_edge():
 
 def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
     """Over several strides each stance gets its half-sine (the reference profiled the first)."""
-    from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.io.skeleton import load_skeleton
-
-    cheetah = load_skeleton("cheetah")
+    cheetah = CHEETAH
     stances = [
         Stance("HFL", 2, 9, "leading"),
         Stance("HFL", 30, 37, "leading"),
         Stance("HFR", 5, 12, "trailing"),
     ]
-    profile = grf_profile(cheetah, stances, 45, 12.0, 200.0)
+    profile = cheetah_profile(stances, 45, 12.0, 200.0)
     hfl = profile[:, cheetah.foot_names.index("HFL"), 2]
     one, _ = sinusoidal_profile(2, 9, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
     two, _ = sinusoidal_profile(30, 37, 45, peak_vertical_force(12.0, "leading", "fore"), 1.0)
@@ -351,38 +449,31 @@ def test_sinusoidal_prior_profiles_every_stance_of_a_foot():
 
 def test_given_peak_forces_replace_the_speed_regression():
     """A foot's given peak sets its half-sine; a foot not given keeps the regression."""
-    from wildmotion.estimation.kfte import grf_profile
-    from wildmotion.io.skeleton import load_skeleton
-
-    cheetah = load_skeleton("cheetah")
+    cheetah = CHEETAH
     stances = [Stance("HFL", 2, 9, None), Stance("HBL", 20, 29, "leading")]
-    profile = grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HFL": 1.1})
+    profile = cheetah_profile(stances, 40, 12.0, 200.0, peaks={"HFL": 1.1})
     hfl, _ = sinusoidal_profile(2, 9, 40, 1.1, -1.0)  # no role needed for a given peak
     hbl, _ = sinusoidal_profile(20, 29, 40, peak_vertical_force(12.0, "leading", "hind"), -1.0)
     np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HFL"), 2], hfl)
     np.testing.assert_allclose(profile[:, cheetah.foot_names.index("HBL"), 2], hbl)
     with pytest.raises(ValueError, match=r"unknown feet \['HXX'\].*'HFL'"):
-        grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HXX": 1.0})
+        cheetah_profile(stances, 40, 12.0, 200.0, peaks={"HXX": 1.0})
     with pytest.raises(ValueError, match="positive body weights.*HFL"):
-        grf_profile(cheetah, stances, 40, 12.0, 200.0, peaks={"HFL": -1.0})
+        cheetah_profile(stances, 40, 12.0, 200.0, peaks={"HFL": -1.0})
     with pytest.raises(ValueError, match="no limb role"):
-        grf_profile(cheetah, stances, 40, 12.0, 200.0)
+        cheetah_profile(stances, 40, 12.0, 200.0)
 
 
 def test_stance_frames_follow_the_speed_model():
-    from wildmotion.estimation.contact import stance_frames
-
-    assert stance_frames(9.0, 200.0) == 18  # 0.09 s
-    assert stance_frames(14.0, 200.0) == 12  # 0.06 s
-    assert stance_frames(40.0, 200.0) == 8  # clipped at 0.04 s
-    assert stance_frames(9.0, 10.0) == 2  # at least 2 frames
+    assert stance_frames(STANCE_TIME, 9.0, 200.0) == 18  # 0.09 s
+    assert stance_frames(STANCE_TIME, 14.0, 200.0) == 12  # 0.06 s
+    assert stance_frames(STANCE_TIME, 40.0, 200.0) == 8  # clipped at 0.04 s
+    assert stance_frames(STANCE_TIME, 9.0, 10.0) == 2  # at least 2 frames
 
 
 def test_detect_stances_centres_a_speed_based_window_on_the_lowest_frame():
-    from wildmotion.estimation.contact import detect_stances, stance_frames
-
     n, fps, speed = 60, 200.0, 12.0
-    length = stance_frames(speed, fps)  # 14 frames
+    length = stance_frames(STANCE_TIME, speed, fps)  # 14 frames
     heights = np.full((n, 2), 0.3)
     heights[10:30, 0] = 0.02  # a long low run: the window is centred on its lowest frame
     heights[17, 0] = 0.0
@@ -390,21 +481,19 @@ def test_detect_stances_centres_a_speed_based_window_on_the_lowest_frame():
     heights[41, 0] = 0.03
     heights[55:, 1] = 0.01  # down at the end of the trial: cut to the trial
     heights[58, 1] = 0.0
-    found = detect_stances(heights, ["HFL", "HBL"], speed, fps)
+    found = detect_stances(heights, ["HFL", "HBL"], speed, fps, STANCE_TIME)
     half = (length - 1) // 2
     assert found == [
         Stance("HFL", 17 - half, 17 - half + length - 1),
         Stance("HFL", 41 - half, 41 - half + length - 1),
         Stance("HBL", 58 - half, n - 1),
     ]
-    assert detect_stances(np.full((n, 2), 0.3), ["HFL", "HBL"], speed, fps) == []
+    assert detect_stances(np.full((n, 2), 0.3), ["HFL", "HBL"], speed, fps, STANCE_TIME) == []
 
 
 def test_detect_stances_keeps_the_lower_of_two_overlapping_windows():
-    from wildmotion.estimation.contact import detect_stances
-
     heights = np.full((40, 1), 0.3)
     heights[10, 0], heights[14, 0] = 0.04, 0.01  # two runs, 4 frames apart
-    found = detect_stances(heights, ["HFL"], 12.0, 200.0)
+    found = detect_stances(heights, ["HFL"], 12.0, 200.0, STANCE_TIME)
     assert len(found) == 1 and found[0].start <= 14 <= found[0].end
     assert (found[0].start + found[0].end) // 2 in (13, 14)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 
-from wildmotion.estimation.contact import Stance
+from wildmotion.estimation.contact import ContactSchedule, Stance
 from wildmotion.estimation.fte import fit_fte
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
+from wildmotion.estimation.priors import SinusoidalPrior, sinusoidal_profile
 from wildmotion.io.skeleton import skeleton_from_dict
 from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.skeleton.kinematics import marker_positions
@@ -161,8 +164,15 @@ def test_flight_frames_carry_no_force():
     assert np.all(grf[..., 2] >= -1e-8)
 
 
-def test_sinusoidal_prior_needs_the_limb_of_every_foot():
-    model = skeleton_from_dict(TINY, "tiny")  # its feet have no limb
+#: A [kinetics] section for the tiny model (the cheetah's fore lines, for any limb role).
+KINETICS = {
+    "stance_time_s": [[9.0, 0.09], [14.0, 0.06]],
+    "peak_vertical_grf_bw": {"leading_fore": [[9.0, 2.0], [15.0, 1.8]]},
+}
+
+
+def _running(model):
+    """A run at 10 m/s seen by two cameras: (params, rig, detections, likelihood, q)."""
     params = model.parameters("s")
     n = 8
     q = np.zeros((n, model.n_dof))
@@ -170,6 +180,41 @@ def test_sinusoidal_prior_needs_the_limb_of_every_foot():
     q[:, 2] = 0.4
     rig = CameraRig([_camera("a", np.array([3.0, -3, 1])), _camera("b", np.array([-3.0, -3, 1]))])
     det = rig.project(marker_positions(model, q, params)).transpose(1, 0, 2, 3)
+    return params, rig, det, np.ones(det.shape[:3]), q
+
+
+def test_sinusoidal_prior_needs_the_limb_of_every_foot():
+    model = skeleton_from_dict({**TINY, "kinetics": KINETICS}, "tiny")  # its feet have no limb
+    params, rig, det, lik, q = _running(model)
     stances = [Stance("L", 1, 4, "leading")]
     with pytest.raises(ValueError, match=r"feet \['L'\] of the model 'tiny' have no limb"):
-        fit_kfte(model, params, rig, det, np.ones(det.shape[:3]), 100.0, q, stances, 0.0)
+        fit_kfte(model, params, rig, det, lik, 100.0, q, stances, 0.0)
+
+
+def test_sinusoidal_prior_without_regressions_needs_every_peak():
+    model = skeleton_from_dict(TINY, "tiny")  # no [kinetics] section
+    params, rig, det, lik, q = _running(model)
+    stances = [Stance("L", 1, 4), Stance("R", 3, 6)]
+    with pytest.raises(ValueError, match=r"no peak-force regressions.*feet \['L', 'R'\]"):
+        fit_kfte(model, params, rig, det, lik, 100.0, q, stances, 0.0)
+    # given peaks need neither the regressions nor the limbs
+    schedule = ContactSchedule(model, stances, q.shape[0], 100.0, 10.0)
+    profile = SinusoidalPrior(peaks_bw={"L": 0.6, "R": 0.6}).profile(schedule)
+    np.testing.assert_array_equal(profile[:, 0, 2], sinusoidal_profile(1, 4, 8, 0.6, -1.0)[0])
+
+
+def test_a_cut_stance_without_stance_time_is_profiled_whole(caplog: pytest.LogCaptureFixture):
+    model = skeleton_from_dict(TINY, "tiny")
+    schedule = ContactSchedule(model, [Stance("L", 5, 7)], 8, 100.0, 10.0)
+    with caplog.at_level(logging.WARNING, logger="wildmotion"):
+        profile = SinusoidalPrior(peaks_bw={"L": 0.6}).profile(schedule)
+    assert "contact of L (frames 5-7) is cut by the trial" in caplog.text
+    np.testing.assert_array_equal(profile[:, 0, 2], sinusoidal_profile(5, 7, 8, 0.6, -1.0)[0])
+
+
+def test_unknown_prior_names_the_known_ones():
+    model = skeleton_from_dict(TINY, "tiny")
+    params, rig, det, lik, q = _running(model)
+    stances = [Stance("L", 1, 4)]
+    with pytest.raises(ValueError, match="unknown GRF prior 'learned'; known priors: sinusoidal"):
+        fit_kfte(model, params, rig, det, lik, 100.0, q, stances, 0.0, prior="learned")

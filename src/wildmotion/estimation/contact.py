@@ -1,8 +1,10 @@
-"""Contact schedule and ground reaction force (GRF) priors.
+"""Contact schedule of a trial: which foot is down when, and in which limb role.
 
-The sinusoidal prior follows the reference implementation of da Silva et al. (``kfte-reference.md``
-section 3.7): peak vertical force from running speed by limb role (after Hudson et al. 2012), a
-half-sine vertical profile and a 5-knot quadratic spline for the fore-aft force.
+Contact windows come from the trial's metadata (those found automatically on another
+reconstruction re-timed to the kinematic solution) or, where it has none, are detected on the
+kinematic solution with the body model's stance-time regression (``[kinetics]`` of the model
+file). The GRF priors that turn a schedule into force bounds are in
+:mod:`wildmotion.estimation.priors`.
 """
 
 from __future__ import annotations
@@ -12,29 +14,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import InterpolatedUnivariateSpline
 
-from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.skeleton import SegmentParameters, Skeleton, SpeedLine
 from wildmotion.model.trial import Trial
 from wildmotion.skeleton.kinematics import foot_positions
 
 log = logging.getLogger(__name__)
 
-#: Peak vertical GRF (body weights): a line through two (speed m/s, peak BW) points per limb role.
-PEAK_FZ_MODELS: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
-    "leading_fore": ((9.0, 2.0), (15.0, 1.8)),
-    "trailing_fore": ((9.5, 2.1), (15.0, 2.0)),
-    "leading_hind": ((9.0, 2.1), (15.0, 2.6)),
-    "trailing_hind": ((9.0, 1.7), (15.0, 2.5)),
-}
-
-
 #: Height (m) above the ground under which a foot of a kinematic solution may be down, for
 #: :func:`detect_stances` (the reference's 5 cm).
 DETECTION_HEIGHT_M = 0.05
-
-#: Stance duration (s) against running speed (m/s): a line through two points (reference §3.7).
-STANCE_TIME_MODEL: tuple[tuple[float, float], tuple[float, float]] = ((9.0, 0.09), (14.0, 0.06))
 
 
 @dataclass(frozen=True)
@@ -53,6 +42,36 @@ def contact_mask(stances: Sequence[Stance], feet: Sequence[str], n_frames: int) 
     for s in stances:
         mask[max(s.start, 0) : min(s.end, n_frames - 1) + 1, feet.index(s.foot)] = True
     return mask
+
+
+@dataclass(frozen=True)
+class ContactSchedule:
+    """A trial's contact windows, with what a GRF prior needs to know besides them.
+
+    Attributes
+    ----------
+    skeleton : Skeleton
+        Body model (feet, limbs, ``kinetics`` regressions).
+    stances : sequence of Stance
+        Contact windows (frame indices), limb roles filled in where they can be.
+    n_frames : int
+        Number of frames of the trial.
+    fps : float
+        Frame rate (Hz).
+    speed : float
+        Running speed (m/s).
+    """
+
+    skeleton: Skeleton
+    stances: Sequence[Stance]
+    n_frames: int
+    fps: float
+    speed: float
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``(n_frames, n_feet)`` :func:`contact_mask` of the windows."""
+        return contact_mask(self.stances, self.skeleton.foot_names, self.n_frames)
 
 
 def stances_from_mask(mask: np.ndarray, feet: Sequence[str]) -> list[Stance]:
@@ -106,14 +125,26 @@ def retime_stance(stance: Stance, foot_height: np.ndarray, max_shift: int) -> St
     return Stance(stance.foot, stance.start + best, stance.end + best, stance.role)
 
 
-def stance_frames(speed: float, fps: float) -> int:
-    """Expected number of stance frames at a running speed (:data:`STANCE_TIME_MODEL`).
+def stance_frames(stance_time: SpeedLine, speed: float, fps: float) -> int:
+    """Expected number of stance frames at a running speed.
 
-    The duration is clipped to 0.04-0.3 s, so speeds far outside the model's range still give
-    a plausible stance; at least 2 frames.
+    Parameters
+    ----------
+    stance_time : SpeedLine
+        Stance duration (s) against running speed: the model's
+        :attr:`~wildmotion.model.skeleton.KineticsRegressions.stance_time_s`.
+    speed : float
+        Running speed (m/s).
+    fps : float
+        Frame rate (Hz).
+
+    Returns
+    -------
+    int
+        The duration, clipped to 0.04-0.3 s so that speeds far outside the regression's range
+        still give a plausible stance, in frames; at least 2.
     """
-    (v0, t0), (v1, t1) = STANCE_TIME_MODEL
-    duration = float(np.clip(t0 + (t1 - t0) * (speed - v0) / (v1 - v0), 0.04, 0.3))
+    duration = float(np.clip(stance_time(speed), 0.04, 0.3))
     return max(2, round(duration * fps))
 
 
@@ -122,6 +153,7 @@ def detect_stances(
     feet: Sequence[str],
     speed: float,
     fps: float,
+    stance_time: SpeedLine,
     threshold: float = DETECTION_HEIGHT_M,
 ) -> list[Stance]:
     """Contact windows found on a kinematic solution, for trials whose metadata has none.
@@ -141,6 +173,8 @@ def detect_stances(
         Running speed (m/s), for the stance duration.
     fps : float
         Frame rate (Hz).
+    stance_time : SpeedLine
+        Stance duration (s) against running speed (:func:`stance_frames`).
     threshold : float
         Height (m) under which a foot may be down.
 
@@ -151,7 +185,7 @@ def detect_stances(
     """
     heights = np.nan_to_num(np.asarray(foot_heights, dtype=float), nan=np.inf)
     n_frames = heights.shape[0]
-    length = stance_frames(speed, fps)
+    length = stance_frames(stance_time, speed, fps)
     out: list[tuple[Stance, float]] = []  # each window with the height of its lowest frame
     for run in stances_from_mask(heights < threshold, feet):
         j = list(feet).index(run.foot)
@@ -233,67 +267,6 @@ def infer_limb_roles(
     return out
 
 
-def peak_vertical_force(speed: float, role: str, limb: str) -> float:
-    """Peak vertical GRF in body weights for a limb role at a running speed (m/s).
-
-    Linear in speed through the two points of :data:`PEAK_FZ_MODELS` for ``role_limb``
-    (``limb`` is ``"fore"`` or ``"hind"``, ``role`` ``"leading"`` or ``"trailing"``).
-    """
-    key = f"{role}_{limb}"
-    if key not in PEAK_FZ_MODELS:
-        raise ValueError(f"unknown limb role {role!r} for a {limb} limb (leading or trailing)")
-    (v0, f0), (v1, f1) = PEAK_FZ_MODELS[key]
-    return f0 + (f1 - f0) * (speed - v0) / (v1 - v0)
-
-
-def sinusoidal_profile(
-    start: int, end: int, n_frames: int, peak: float, braking_sign: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Half-sine vertical and spline fore-aft GRF of one stance (body weights).
-
-    The window is ``start - 1 .. end + 1``; with ``S`` its number of samples and
-    ``t = linspace(0, S, S)``: ``Fz = peak sin(pi t / S)``, and ``Fx`` a quadratic spline
-    through ``(0, 0), (p//2, d), (p, 0), (p + (S-p)//2, -d/2), (S, 0)`` with ``p = S // 2`` and
-    ``d = braking_sign * peak / 2`` (braking first, then propulsion). A window reaching past the
-    trial is profiled whole and then cut to the trial (the reference clipped the window first,
-    squeezing a whole half-sine into the frames inside).
-
-    Parameters
-    ----------
-    start, end : int
-        First and last contact frame index (inclusive; may lie outside ``0 .. n_frames - 1``).
-    n_frames : int
-        Number of frames of the trial.
-    peak : float
-        Peak vertical force (BW).
-    braking_sign : float
-        +1 if braking is along +x (animal running along -x), else -1.
-
-    Returns
-    -------
-    fz, fx : numpy.ndarray
-        ``(n_frames,)`` profiles, zero outside the window.
-    """
-    lo = start - 1
-    samples = end + 1 - lo
-    t = np.linspace(0.0, samples, samples)
-    fz_w = np.maximum(peak * np.sin(np.pi * t / samples), 0.0)
-    p = samples // 2
-    dec = braking_sign * 0.5 * peak
-    knots_t = [0, p // 2, p, p + (samples - p) // 2, samples]
-    knots_f = [0.0, dec, 0.0, -0.5 * dec, 0.0]
-    fx_w = InterpolatedUnivariateSpline(knots_t, knots_f, k=2)(t)
-    fz, fx = np.zeros(n_frames), np.zeros(n_frames)
-    frames = np.arange(lo, lo + samples)
-    inside = (frames >= 0) & (frames < n_frames)
-    fz[frames[inside]] = fz_w[inside]
-    fx[frames[inside]] = fx_w[inside]
-    tiny = 1e-12 * max(abs(peak), 1.0)
-    fz[np.abs(fz) < tiny] = 0.0  # sin(pi) round-off
-    fx[np.abs(fx) < tiny] = 0.0
-    return fz, fx
-
-
 def kinematic_foot_heights(
     trial: Trial, skeleton: Skeleton, params: SegmentParameters, q: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -330,6 +303,27 @@ def trial_stances(
     return out
 
 
+def _stance_time(trial: Trial) -> SpeedLine:
+    """The stance-time regression of the trial's body model, for detecting its contacts."""
+    model = trial.model
+    line = None if model is None or model.kinetics is None else model.kinetics.stance_time_s
+    if line is None:
+        where = (
+            "the trial has no body model"
+            if model is None
+            else (
+                f"the body model {model.name!r} ({model.source}) has no stance-time model "
+                "([kinetics] stance_time_s in its model file)"
+            )
+        )
+        raise ValueError(
+            f"{trial.path / 'metadata.json'}: field 'contacts' has no contact windows, and "
+            f"{where} to detect them on the kinematic FTE: give the contact windows of each "
+            "foot in the metadata"
+        )
+    return line
+
+
 #: :func:`schedule_stances`' ``source`` of windows found on the kinematic solution.
 DETECTED_SOURCE = "detected on the kinematic FTE"
 
@@ -344,7 +338,8 @@ def schedule_stances(
 
     The metadata's windows (``auto_detected`` ones re-timed to ``foot_heights`` where
     ``retime_auto_contacts``); without any, windows detected on the kinematic solution
-    (:func:`detect_stances` at running ``speed``, m/s).
+    (:func:`detect_stances` at running ``speed``, m/s, with the stance-time regression of the
+    trial's body model, ``trial.model.kinetics``).
 
     Returns
     -------
@@ -356,14 +351,19 @@ def schedule_stances(
     Raises
     ------
     ValueError
-        If the metadata has no windows and no foot comes near the ground.
+        If the metadata has no windows and the body model has no stance-time regression, or no
+        foot comes near the ground.
     """
     stances = trial_stances(trial, foot_heights if retime_auto_contacts else None)
     if stances:
         return stances, "metadata"
     feet = list(foot_heights)
     stances = detect_stances(
-        np.stack([foot_heights[foot] for foot in feet], axis=1), feet, speed, trial.fps
+        np.stack([foot_heights[foot] for foot in feet], axis=1),
+        feet,
+        speed,
+        trial.fps,
+        _stance_time(trial),
     )
     log.warning(
         "%s: no contact windows in the metadata; %d detected on the kinematic FTE "

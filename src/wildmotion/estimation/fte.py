@@ -26,7 +26,9 @@ from wildmotion.estimation.hessian import (
 )
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.estimation.nlp import (
+    Block,
     SolveStats,
+    VectorLayout,
     cached_solver,
     combined_stats,
     frame_map,
@@ -211,10 +213,34 @@ def reprojection_gauss_newton_hessian(
 
 @dataclass
 class ReprojectionSymbols:
-    """MX symbols of the reprojection part of a trajectory NLP and its cost."""
+    """MX symbols of the reprojection part of a trajectory NLP and its cost.
 
-    params: list[ca.MX]
+    ``params`` has one symbol per block of :func:`reprojection_layout`, in its order (the
+    order of :func:`reprojection_cost_function`'s inputs after ``q``).
+    """
+
+    params: dict[str, ca.MX]
     cost: ca.MX
+
+
+def reprojection_layout(skeleton: Skeleton, models: tuple[str, ...], n_frames: int) -> VectorLayout:
+    """Parameter blocks of :func:`reprojection_term` over ``n_frames`` frames.
+
+    In the order of :func:`reprojection_cost_function`'s inputs after ``q``: camera parameters
+    ``(N_CAMERA_PARAMS, C)``, detections ``(2, N*C*M)`` and their weights ``(1, N*C*M)``
+    (frame-, then camera-major), link lengths and radii.
+    """
+    n_links = len(skeleton.links)
+    n_cols = len(models) * len(skeleton.markers) * n_frames
+    return VectorLayout(
+        [
+            Block("cameras", N_CAMERA_PARAMS, len(models)),
+            Block("detections", 2, n_cols),
+            Block("detection_weights", 1, n_cols),
+            Block("length", n_links),
+            Block("radius", n_links),
+        ]
+    )
 
 
 def reprojection_term(
@@ -222,22 +248,19 @@ def reprojection_term(
     qmat: ca.MX,
     models: tuple[str, ...],
     thresholds: tuple[float, float, float],
+    params: dict[str, ca.MX] | None = None,
 ) -> ReprojectionSymbols:
     """Sum of the per-frame reprojection costs over the frames (columns) of ``qmat``.
 
-    Its parameters, in order: camera parameters, detections, weights, lengths, radii (see
-    :func:`reprojection_parameters` for their numeric values).
+    Its parameters are the blocks of :func:`reprojection_layout`, taken from ``params`` (the
+    symbols of a larger layout that contains them) or new symbols; their numeric values are
+    :func:`reprojection_parameters`.
     """
-    n_frames, n_links = qmat.shape[1], len(skeleton.links)
-    n_cols = len(models) * len(skeleton.markers) * n_frames
-    p_cams = ca.MX.sym("cams", N_CAMERA_PARAMS, len(models))
-    p_y = ca.MX.sym("Y", 2, n_cols)
-    p_w = ca.MX.sym("W", 1, n_cols)
-    p_len = ca.MX.sym("length", n_links)
-    p_rad = ca.MX.sym("radius", n_links)
+    n_frames = qmat.shape[1]
+    symbols = reprojection_layout(skeleton, models, n_frames).symbols(params)
     per_frame = frame_map(reprojection_cost_function(skeleton, models, thresholds), n_frames)
-    cost = ca.sum2(per_frame(qmat, p_cams, p_y, p_w, p_len, p_rad))
-    return ReprojectionSymbols([p_cams, p_y, p_w, p_len, p_rad], cost)
+    cost = ca.sum2(per_frame(qmat, *symbols.values()))
+    return ReprojectionSymbols(symbols, cost)
 
 
 def reprojection_parameters(
@@ -247,19 +270,35 @@ def reprojection_parameters(
     detections: np.ndarray,
     likelihood: np.ndarray,
     options: FteOptions,
-) -> np.ndarray:
-    """Numeric values of the parameters of :func:`reprojection_term`, flattened."""
+) -> dict[str, np.ndarray]:
+    """Numeric values of the blocks of :func:`reprojection_layout`, by block name."""
     weights = reprojection_weights(skeleton, rig, likelihood, detections, options)
     y = np.where(weights[..., None] > 0, detections, 0.0)
-    return np.concatenate(
-        [
-            rig.params().ravel(),
-            y.reshape(-1, 2).T.ravel("F"),
-            weights.ravel(),
-            params.length,
-            params.radius,
-        ]
-    )
+    return {
+        "cameras": rig.params().T,
+        "detections": y.reshape(-1, 2).T,
+        "detection_weights": weights.reshape(1, -1),
+        "length": params.length,
+        "radius": params.radius,
+    }
+
+
+def prior_layout(n_dof: int) -> VectorLayout:
+    """Parameter blocks of :func:`prior_cost`: motion and pose prior weights, frame rate."""
+    return VectorLayout([Block("motion_prior", n_dof), Block("pose_prior", n_dof), Block("fps")])
+
+
+def prior_parameters(skeleton: Skeleton, options: FteOptions, fps: float) -> dict[str, Any]:
+    """Numeric values of the blocks of :func:`prior_layout` (:func:`prior_weights`, ``fps``)."""
+    motion, pose = np.split(prior_weights(skeleton, options), 2)
+    return {"motion_prior": motion, "pose_prior": pose, "fps": fps}
+
+
+def fte_parameter_layout(
+    skeleton: Skeleton, models: tuple[str, ...], n_frames: int
+) -> VectorLayout:
+    """Parameter vector of the FTE's NLP: :func:`reprojection_layout`, :func:`prior_layout`."""
+    return reprojection_layout(skeleton, models, n_frames) + prior_layout(skeleton.n_dof)
 
 
 def _reprojection_solver(
@@ -270,21 +309,20 @@ def _reprojection_solver(
     ipopt: dict[str, Any],
     gauss_newton: bool = False,
 ) -> ca.Function:
-    n_dof = skeleton.n_dof
-    qmat = ca.MX.sym("Q", n_dof, n_frames)
-    reproj = reprojection_term(skeleton, qmat, models, thresholds)
-    p_prior = ca.MX.sym("prior", n_dof)
-    p_pose = ca.MX.sym("pose", n_dof)
-    p_fps = ca.MX.sym("fps")
-    f = reproj.cost + prior_cost(qmat, p_prior, p_pose, p_fps)
-    p = ca.vertcat(*[ca.vec(s) for s in reproj.params], p_prior, p_pose, p_fps)
+    qmat = ca.MX.sym("Q", skeleton.n_dof, n_frames)
+    layout = fte_parameter_layout(skeleton, models, n_frames)
+    symbols = layout.symbols()
+    reproj = reprojection_term(skeleton, qmat, models, thresholds, symbols)
+    prior = (symbols["motion_prior"], symbols["pose_prior"], symbols["fps"])
+    f = reproj.cost + prior_cost(qmat, *prior)
+    p = layout.stack(symbols)
     if gauss_newton:
         frame_hessian = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
     else:
         frame_hessian = triu_hessian_function(
             reprojection_cost_function(skeleton, models, thresholds), 1
         )
-    hess = _trajectory_hessian(qmat, p, frame_hessian, reproj.params, (p_prior, p_pose, p_fps))
+    hess = _trajectory_hessian(qmat, p, frame_hessian, list(reproj.params.values()), prior)
     nlp = {"x": ca.vec(qmat), "p": p, "f": f}
     return ca.nlpsol("fte", "ipopt", nlp, dict(ipopt, hess_lag=hess))
 
@@ -510,8 +548,12 @@ def fit_fte(
     timings["ik_build_s"] = ik_stats.build_time_s
     timings["ik_solve_s"] = ik_stats.solve_time_s
 
-    reproj = reprojection_parameters(skeleton, params, rig, detections, likelihood, options)
-    p = np.concatenate([reproj, prior_w, [fps]])
+    p = fte_parameter_layout(skeleton, rig.models, n_frames).pack(
+        {
+            **reprojection_parameters(skeleton, params, rig, detections, likelihood, options),
+            **prior_parameters(skeleton, options, fps),
+        }
+    )
     x, stages = x_ik, []
     stage_iterations = [options.gauss_newton_iterations, options.max_iter]
     for gauss_newton, max_iter in zip((True, False), stage_iterations, strict=True):

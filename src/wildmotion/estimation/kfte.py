@@ -9,37 +9,35 @@ dynamics at the interior frames, so the joint torques are functions of the traje
 GRF, and the six unactuated base rows are the dynamics slack (penalised, weight 1e4 on body
 weights squared, as the reference). Contact enters through bounds: forces only inside contact
 windows, non-negative normal force, a friction pyramid, no slip of the stance foot and the foot
-on the ground plane in stance (within a band) and above it in flight. The GRF prior is either
-the reference's sinusoidal profile with a +-20 % band, or free (within the friction pyramid).
+on the ground plane in stance (within a band) and above it in flight. The GRF prior
+(:mod:`wildmotion.estimation.priors`: the reference's sinusoidal profile with a +-20 % band, or
+free within the friction pyramid) sets the GRF bounds; the estimator itself is prior-agnostic.
+The NLP's variables, parameters and constraints are laid out once, by :func:`kfte_layout`.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Literal
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from scipy.optimize import lsq_linear
 
 from wildmotion.errors import SolverError
-from wildmotion.estimation.contact import (
-    Stance,
-    contact_mask,
-    infer_limb_roles,
-    peak_vertical_force,
-    sinusoidal_profile,
-    stance_frames,
-)
+from wildmotion.estimation.contact import ContactSchedule, Stance, infer_limb_roles
 from wildmotion.estimation.fte import (
     FteOptions,
     add_trajectory_hessians,
     coordinate_bounds,
     prior_cost,
-    prior_weights,
+    prior_layout,
+    prior_parameters,
     reprojection_cost_function,
+    reprojection_layout,
     reprojection_parameters,
     reprojection_term,
 )
@@ -49,12 +47,17 @@ from wildmotion.estimation.hessian import (
     triu_hessian_function,
 )
 from wildmotion.estimation.nlp import (
+    Block,
+    CachedSolver,
     SolveStats,
+    VectorLayout,
     cached_solver,
     combined_stats,
     frame_map,
     ipopt_options,
 )
+from wildmotion.estimation.priors import GrfBounds, GrfPrior, grf_prior
+from wildmotion.estimation.priors import check_peak_grf as check_peak_grf  # re-export (api)
 from wildmotion.model.cameras import CameraRig
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
@@ -62,16 +65,10 @@ from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 
 log = logging.getLogger(__name__)
 
-GrfPrior = Literal["sinusoidal", "freeform"]
-
 #: How far (body weights) the mean vertical GRF the bounds allow may miss 1 before
 #: :func:`fit_kfte` warns (:func:`weight_support`): a trial of one stride can rise or fall a
 #: little, and the sinusoidal prior's peaks come from other cheetahs.
 WEIGHT_SUPPORT_TOLERANCE = 0.25
-
-#: Fraction of a foot's stance frames with its vertical GRF on an edge of the sinusoidal band
-#: from which :func:`fit_kfte` warns that the prior, not the motion, set that foot's force.
-PRIOR_BOUND_WARNING = 0.5
 
 
 @dataclass(frozen=True)
@@ -91,10 +88,10 @@ class KfteOptions:
         Relative band around the sinusoidal profile (0.2 = +-20 %).
     peak_grf_bw : dict of str to float, optional
         Peak vertical GRF (body weights) of the sinusoidal profile per foot, in place of the
-        reference's speed regressions for galloping cheetahs
-        (:func:`~wildmotion.estimation.contact.peak_vertical_force`): for another animal or
-        gait, or where the peaks are known (e.g. from force plates of the same animal). Feet
-        not named keep the regression.
+        body model's speed regressions (``[kinetics]`` of the model file; the cheetah's are the
+        reference's, for galloping cheetahs): for another animal or gait, or where the peaks
+        are known (e.g. from force plates of the same animal). Feet not named keep the
+        regression.
     sinusoidal_zero_band_bw : float
         Half-width (body weights) of the band of a friction-polygon component whose profile is
         zero. The reference bounds each of its four horizontal components (fore, aft, left,
@@ -158,8 +155,9 @@ class KfteResult:
 
     ``grf`` and ``profile`` are in world axes; ``heading`` is the unit horizontal running
     direction that set the track frame of the GRF variables (:func:`track_rotation`).
-    ``prior_bound_frames`` (sinusoidal prior only) is :func:`prior_bound_frames` of the
-    solution.
+    ``prior_bound_frames`` is the GRF prior's diagnosis of the solution
+    (:meth:`~wildmotion.estimation.priors.GrfPrior.diagnose`: the sinusoidal prior's stance
+    frames on the edges of its band; None for the freeform prior).
     """
 
     q: np.ndarray
@@ -177,6 +175,62 @@ class KfteResult:
     prior_bound_frames: dict[str, dict[str, int]] | None
     stats: SolveStats
     timings: dict[str, float]
+
+
+@dataclass(frozen=True)
+class KfteLayout:
+    """The three vectors of the K-FTE's NLP, each defined once (see :func:`kfte_layout`).
+
+    Attributes
+    ----------
+    variables : VectorLayout
+        ``q`` ``(n_dof, N)``, the coordinates one column per frame; ``grf`` ``(3 n_feet, N-2)``,
+        per interior frame every foot's force (body weights, track frame).
+    parameters : VectorLayout
+        The reprojection's blocks (:func:`~wildmotion.estimation.fte.reprojection_layout`),
+        the kinematic priors' (:func:`~wildmotion.estimation.fte.prior_layout`), then link
+        masses, the weights of the torques, of the dynamics slack and of the GRF rate, the
+        friction coefficient and the running heading.
+    constraints : VectorLayout
+        ``foot_height`` ``(n_feet, N)``; ``foot_speed_x``, ``foot_speed_y`` ``(n_feet, N-1)``,
+        the feet's horizontal velocities; ``friction`` ``(4, n_feet (N-2))``, the pyramid's
+        faces ``mu Fz - Fx, mu Fz + Fx, mu Fz - Fy, mu Fz + Fy`` per interior frame and foot.
+    """
+
+    variables: VectorLayout
+    parameters: VectorLayout
+    constraints: VectorLayout
+
+
+def kfte_layout(skeleton: Skeleton, n_frames: int, models: tuple[str, ...]) -> KfteLayout:
+    """Layout of the K-FTE's NLP for ``n_frames`` frames seen by cameras of ``models``.
+
+    The solver (symbols) and :func:`fit_kfte` (values, bounds, the solution) both read it.
+    """
+    n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
+    inner = n_frames - 2
+    dynamics = VectorLayout(
+        [
+            Block("mass", n_links),
+            Block("torque_weight"),
+            Block("slack_weight"),
+            Block("grf_rate_weight"),
+            Block("friction"),
+            Block("heading", 2),
+        ]
+    )
+    return KfteLayout(
+        variables=VectorLayout([Block("q", n_dof, n_frames), Block("grf", 3 * n_feet, inner)]),
+        parameters=reprojection_layout(skeleton, models, n_frames) + prior_layout(n_dof) + dynamics,
+        constraints=VectorLayout(
+            [
+                Block("foot_height", n_feet, n_frames),
+                Block("foot_speed_x", n_feet, n_frames - 1),
+                Block("foot_speed_y", n_feet, n_frames - 1),
+                Block("friction", 4, n_feet * inner),
+            ]
+        ),
+    )
 
 
 def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
@@ -241,83 +295,49 @@ def _grf_rate_cost(fmat: Any, weight: Any) -> Any:
     return weight * ca.sumsqr(fmat[:, 1:] - fmat[:, :-1])
 
 
-def _kfte_solver(
-    skeleton: Skeleton,
-    n_frames: int,
-    models: tuple[str, ...],
-    thresholds: tuple[float, float, float],
-    ipopt: dict[str, Any],
-) -> ca.Function:
-    n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
-    inner = n_frames - 2
-    qmat = ca.MX.sym("Q", n_dof, n_frames)
-    fmat = ca.MX.sym("F", 3 * n_feet, inner)
-    reproj = reprojection_term(skeleton, qmat, models, thresholds)
-    p_len = reproj.params[3]
-    p_rad = reproj.params[4]
-    p_mass = ca.MX.sym("mass", n_links)
-    p_prior = ca.MX.sym("prior", n_dof)
-    p_pose = ca.MX.sym("pose", n_dof)
-    p_fps = ca.MX.sym("fps")
-    p_w = ca.MX.sym("weights", 3)  # torque, slack, GRF rate
-    p_mu = ca.MX.sym("mu")
-    p_heading = ca.MX.sym("heading", 2)
-    dyn, feet = _frame_functions(skeleton)
+def _dynamics_cost_function(dyn: ca.Function) -> ca.Function:
+    """Per-frame ``w[0] |torques|^2 + w[1] |slack|^2`` with the inputs of ``dyn`` and ``w``."""
     sx_in = dyn.sx_in()
     sx_w = ca.SX.sym("w", 2)
     slack_sx, tau_sx = dyn(*sx_in)
-    frame_cost = ca.Function(
+    return ca.Function(
         "dynamics_cost",
         [*sx_in, sx_w],
         [sx_w[0] * ca.sumsqr(tau_sx) + sx_w[1] * ca.sumsqr(slack_sx)],
     )
-    f_frames = ca.reshape(fmat, 3, n_feet * inner)
-    dyn_inputs = (qmat[:, :-2], qmat[:, 1:-1], qmat[:, 2:], f_frames, p_len, p_mass, p_rad, p_fps)
-    dyn_cost = frame_cost.map(inner, "serial")(*dyn_inputs, p_heading, p_w[:2])
-    cost = (
-        reproj.cost
-        + prior_cost(qmat, p_prior, p_pose, p_fps)
-        + ca.sum2(dyn_cost)
-        + _grf_rate_cost(fmat, p_w[2])
-    )
-    # constraints: foot height (all frames), foot horizontal velocity (frames 1..N-1), friction
-    foot = feet.map(n_frames, "serial")(qmat, p_len, p_rad)  # 3 x (n_feet * N)
-    fz = ca.reshape(foot[2, :], n_feet, n_frames)
-    fx = ca.reshape(foot[0, :], n_feet, n_frames)
-    fy = ca.reshape(foot[1, :], n_feet, n_frames)
-    vx = (fx[:, 1:] - fx[:, :-1]) * p_fps
-    vy = (fy[:, 1:] - fy[:, :-1]) * p_fps
-    grf = ca.reshape(fmat, 3, n_feet * inner)
+
+
+def _contact_constraints(
+    feet: ca.Function, x: Mapping[str, ca.MX], p: Mapping[str, ca.MX], n_feet: int
+) -> dict[str, ca.MX]:
+    """The constraint blocks of :func:`kfte_layout` (their bounds: :func:`_constraint_bounds`)."""
+    qmat, fmat = x["q"], x["grf"]
+    n_frames = qmat.shape[1]
+    foot = feet.map(n_frames, "serial")(qmat, p["length"], p["radius"])  # 3 x (n_feet * N)
+    fx, fy, fz = (ca.reshape(foot[i, :], n_feet, n_frames) for i in range(3))
+    grf = ca.reshape(fmat, 3, fmat.numel() // 3)
     gx, gy, gz = grf[0, :], grf[1, :], grf[2, :]
-    friction = ca.vertcat(p_mu * gz - gx, p_mu * gz + gx, p_mu * gz - gy, p_mu * gz + gy)
-    g = ca.vertcat(ca.vec(fz), ca.vec(vx), ca.vec(vy), ca.vec(friction))
-    p = ca.vertcat(
-        *[ca.vec(s) for s in reproj.params], p_mass, p_prior, p_pose, p_fps, p_w, p_mu, p_heading
-    )
-    x = ca.vertcat(ca.vec(qmat), ca.vec(fmat))
+    mu = p["friction"]
+    return {
+        "foot_height": fz,
+        "foot_speed_x": (fx[:, 1:] - fx[:, :-1]) * p["fps"],
+        "foot_speed_y": (fy[:, 1:] - fy[:, :-1]) * p["fps"],
+        "friction": ca.vertcat(mu * gz - gx, mu * gz + gx, mu * gz - gy, mu * gz + gy),
+    }
 
-    # exact Hessian of the Lagrangian from per-frame symbolic Hessians (see hessian.py)
-    lam_f = ca.MX.sym("lam_f")
-    lam_g = ca.MX.sym("lam_g", g.numel())
-    n_q = n_dof * n_frames
-    asm = BlockHessianAssembler(x.numel())
-    q_index = np.arange(n_q).reshape(n_frames, n_dof).T  # (n_dof, N)
 
-    dyn_h, r, c = triu_hessian_function(frame_cost, 4)
-    f_index = n_q + np.arange(3 * n_feet * inner).reshape(inner, 3 * n_feet).T
-    idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
-    vals = frame_map(dyn_h, inner)(*dyn_inputs, p_heading, p_w[:2])
-    asm.add(lam_f * vals, *block_indices(r, c, idx))
-
-    rep_h = triu_hessian_function(reprojection_cost_function(skeleton, models, thresholds), 1)
-    add_trajectory_hessians(asm, qmat, lam_f, rep_h, reproj.params, (p_prior, p_pose, p_fps))
-
-    f_sx = ca.SX.sym("F", 3 * n_feet, inner)
-    w_sx = ca.SX.sym("w")
-    rate_fn = ca.Function("grf_rate", [f_sx, w_sx], [_grf_rate_cost(f_sx, w_sx)])
-    rate_h, r, c = triu_hessian_function(rate_fn, 1)
-    asm.add(lam_f * rate_h(fmat, p_w[2]), r + n_q, c + n_q)
-
+def _add_constraint_hessian(
+    asm: BlockHessianAssembler,
+    layout: KfteLayout,
+    feet: ca.Function,
+    x: Mapping[str, ca.MX],
+    p: Mapping[str, ca.MX],
+    lam_g: ca.MX,
+) -> None:
+    """Add the Hessian of ``lam_g . g`` (only the feet's kinematics are nonlinear in ``q``)."""
+    qmat = x["q"]
+    (n_dof, n_frames), n_feet = qmat.shape, layout.constraints.shape("foot_height")[0]
+    n_links = p["length"].shape[0]
     q1 = ca.SX.sym("q", n_dof)
     mu = ca.SX.sym("mu", 3, n_feet)
     len_sx, rad_sx = ca.SX.sym("length", n_links), ca.SX.sym("radius", n_links)
@@ -325,100 +345,99 @@ def _kfte_solver(
         "feet_lagrangian", [q1, mu, len_sx, rad_sx], [ca.dot(mu, feet(q1, len_sx, rad_sx))]
     )
     feet_h, r, c = triu_hessian_function(feet_lag, 1)
-    n_h, n_v = n_feet * n_frames, n_feet * (n_frames - 1)
-    lam_h = ca.reshape(lam_g[:n_h], n_feet, n_frames)
+    lam = layout.constraints.split(lam_g)
     zero = ca.MX.zeros(n_feet, 1)
-    mus = []
-    for i in range(2):
-        lam_v = ca.reshape(lam_g[n_h + i * n_v : n_h + (i + 1) * n_v], n_feet, n_frames - 1)
-        mus.append(p_fps * (ca.horzcat(zero, lam_v) - ca.horzcat(lam_v, zero)))
-    mu_all = ca.vertcat(*[ca.reshape(m, 1, n_feet * n_frames) for m in (*mus, lam_h)])
-    vals = feet_h.map(n_frames, "serial")(qmat, mu_all, p_len, p_rad)
-    asm.add(vals, *block_indices(r, c, q_index))
-
-    hess = ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
-    opts = dict(ipopt, hess_lag=hess)
-    return ca.nlpsol("kfte", "ipopt", {"x": x, "p": p, "f": cost, "g": g}, opts)
+    # a foot velocity's multiplier acts on the foot position at both of its frames
+    mus = [
+        p["fps"] * (ca.horzcat(zero, lam[name]) - ca.horzcat(lam[name], zero))
+        for name in ("foot_speed_x", "foot_speed_y")
+    ]
+    rows = [ca.reshape(m, 1, n_feet * n_frames) for m in (*mus, lam["foot_height"])]
+    vals = feet_h.map(n_frames, "serial")(qmat, ca.vertcat(*rows), p["length"], p["radius"])
+    asm.add(vals, *block_indices(r, c, layout.variables.indices("q")))
 
 
-def check_peak_grf(skeleton: Skeleton, peaks: dict[str, float] | None) -> None:
-    """Check given peak forces (``KfteOptions.peak_grf_bw``): feet of the model, positive.
-
-    Raises
-    ------
-    ValueError
-        Naming the unknown feet or the bad values.
-    """
-    peaks = peaks or {}
-    unknown = sorted(set(peaks) - set(skeleton.foot_names))
-    if unknown:
-        raise ValueError(
-            f"peak GRF given for unknown feet {unknown}; the model {skeleton.name!r} has "
-            f"{skeleton.foot_names}"
-        )
-    bad = {foot: v for foot, v in peaks.items() if not (np.isfinite(v) and v > 0)}
-    if bad:
-        raise ValueError(f"peak GRF must be positive body weights, got {bad}")
-
-
-def grf_profile(
+def _kfte_solver(
     skeleton: Skeleton,
-    stances: list[Stance],
     n_frames: int,
-    speed: float,
-    fps: float,
-    peaks: dict[str, float] | None = None,
-) -> np.ndarray:
-    """Sinusoidal prior GRF ``(n_frames, n_feet, 3)`` in body weights, one profile per stance.
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    ipopt: dict[str, Any],
+) -> ca.Function:
+    """IPOPT solver of the K-FTE's NLP (vectors of :func:`kfte_layout`), exact Hessian."""
+    layout = kfte_layout(skeleton, n_frames, models)
+    n_feet, inner = len(skeleton.feet), n_frames - 2
+    x = layout.variables.symbols()
+    p = layout.parameters.symbols()
+    qmat, fmat = x["q"], x["grf"]
+    reproj = reprojection_term(skeleton, qmat, models, thresholds, p)
+    priors = (p["motion_prior"], p["pose_prior"], p["fps"])
+    dyn, feet = _frame_functions(skeleton)
+    frame_cost = _dynamics_cost_function(dyn)
+    f_frames = ca.reshape(fmat, 3, n_feet * inner)
+    dyn_inputs = (
+        qmat[:, :-2],
+        qmat[:, 1:-1],
+        qmat[:, 2:],
+        f_frames,
+        p["length"],
+        p["mass"],
+        p["radius"],
+        p["fps"],
+        p["heading"],
+        ca.vertcat(p["torque_weight"], p["slack_weight"]),
+    )
+    dyn_cost = frame_cost.map(inner, "serial")(*dyn_inputs)
+    cost = (
+        reproj.cost
+        + prior_cost(qmat, *priors)
+        + ca.sum2(dyn_cost)
+        + _grf_rate_cost(fmat, p["grf_rate_weight"])
+    )
+    g = layout.constraints.stack(_contact_constraints(feet, x, p, n_feet))
+    x_vec, p_vec = layout.variables.stack(x), layout.parameters.stack(p)
 
-    The peak vertical force of a stance is ``peaks[foot]`` (body weights) where given, else
-    the speed regression of its limb and role
-    (:func:`~wildmotion.estimation.contact.peak_vertical_force`).
+    # exact Hessian of the Lagrangian from per-frame symbolic Hessians (see hessian.py)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", layout.constraints.size)
+    asm = BlockHessianAssembler(layout.variables.size)
+    q_index, f_index = layout.variables.indices("q"), layout.variables.indices("grf")
 
-    In the track frame (:func:`track_rotation`): x along the run, so braking is along -x.
+    dyn_h, r, c = triu_hessian_function(frame_cost, 4)
+    idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
+    asm.add(lam_f * frame_map(dyn_h, inner)(*dyn_inputs), *block_indices(r, c, idx))
 
-    The reference implementation profiles only the first stance of each foot; on a single
-    stride that is the same, but over several strides it would leave the later stances without
-    force, which no motion can satisfy. A window cut by the start or the end of the trial and
-    shorter than the speed-based stance duration (:func:`stance_frames`) is taken to continue
-    outside the trial to that duration, so the frames inside get their part of the half-sine
-    rather than a whole one.
-    """
-    peaks = peaks or {}
-    check_peak_grf(skeleton, peaks)
-    out = np.zeros((n_frames, len(skeleton.feet), 3))
-    expected = stance_frames(speed, fps)
-    limbs = {f.name: f.limb for f in skeleton.feet}
-    unpaired = sorted({s.foot for s in stances if limbs[s.foot] is None} - set(peaks))
-    if unpaired:
-        raise ValueError(
-            f"feet {unpaired} of the model {skeleton.name!r} have no limb (fore or hind); the "
-            "sinusoidal prior needs one for every foot in contact (set 'limb' in the model's "
-            "[[feet]]) or its peak force (peak_grf_bw), or use the freeform GRF"
-        )
-    for s in stances:
-        if s.foot not in peaks and s.role not in ("leading", "trailing"):
-            raise ValueError(
-                f"contact of {s.foot} (frames {s.start}-{s.end}) has no limb role "
-                "(leading/trailing) and none could be inferred from the contact order; the "
-                "sinusoidal prior needs one: set its 'role' in the metadata's contacts, give "
-                "its peak force (peak_grf_bw), or use the freeform GRF"
-            )
-        start, end = s.start, s.end
-        if end - start + 1 < expected and (start <= 0) != (end >= n_frames - 1):
-            if start <= 0:
-                start = end - expected + 1
-            else:
-                end = start + expected - 1
-        if s.foot in peaks:
-            peak = peaks[s.foot]
-        else:
-            peak = peak_vertical_force(speed, s.role, limbs[s.foot])
-        fz, fx = sinusoidal_profile(start, end, n_frames, peak, braking_sign=-1.0)
-        j = skeleton.foot_names.index(s.foot)
-        out[:, j, 2] += fz
-        out[:, j, 0] += fx
-    return out
+    rep_h = triu_hessian_function(reprojection_cost_function(skeleton, models, thresholds), 1)
+    add_trajectory_hessians(asm, qmat, lam_f, rep_h, list(reproj.params.values()), priors)
+
+    f_sx = ca.SX.sym("F", 3 * n_feet, inner)
+    w_sx = ca.SX.sym("w")
+    rate_fn = ca.Function("grf_rate", [f_sx, w_sx], [_grf_rate_cost(f_sx, w_sx)])
+    rate_h, r, c = triu_hessian_function(rate_fn, 1)
+    n_q = layout.variables.slice("grf").start
+    asm.add(lam_f * rate_h(fmat, p["grf_rate_weight"]), r + n_q, c + n_q)
+
+    _add_constraint_hessian(asm, layout, feet, x, p, lam_g)
+
+    hess = ca.Function("nlp_hess_l", [x_vec, p_vec, lam_f, lam_g], [asm.assemble()])
+    opts = dict(ipopt, hess_lag=hess)
+    return ca.nlpsol("kfte", "ipopt", {"x": x_vec, "p": p_vec, "f": cost, "g": g}, opts)
+
+
+def _solver(
+    skeleton: Skeleton,
+    n_frames: int,
+    models: tuple[str, ...],
+    options: KfteOptions,
+    verbose: bool,
+) -> CachedSolver:
+    """The K-FTE solver of this problem structure, built once (:func:`cached_solver`)."""
+    max_iter, tol, thresholds = options.fte.max_iter, options.fte.tol, options.fte.loss_thresholds
+    ipopt = ipopt_options(max_iter, tol, verbose)
+    key = ("kfte", skeleton.name, n_frames, models, thresholds, max_iter, tol, verbose)
+    return cached_solver(
+        key, skeleton, lambda: _kfte_solver(skeleton, n_frames, models, thresholds, ipopt)
+    )
 
 
 def running_speed(
@@ -447,23 +466,6 @@ def running_speed(
     return float(np.mean(np.linalg.norm(com_velocity, axis=1))), com_velocity
 
 
-def _grf_bounds(
-    mask: np.ndarray, profile: np.ndarray | None, options: KfteOptions
-) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds ``(n_frames, n_feet, 3)`` of the GRF in body weights (zero outside contact)."""
-    big = options.max_grf_bw
-    if profile is None:
-        lo = np.where(mask[..., None], [-big, -big, 0.0], 0.0)
-        hi = np.where(mask[..., None], [big, big, big], 0.0)
-        return lo, hi
-    # the sinusoidal band, with the reference's semantics (see KfteOptions)
-    half = options.sinusoidal_band * np.abs(profile)
-    half[..., :2] += [options.sinusoidal_zero_band_bw, 2.0 * options.sinusoidal_zero_band_bw]
-    lo = np.where(mask[..., None], profile - half, 0.0)
-    hi = np.where(mask[..., None], profile + half, 0.0)
-    return lo, hi
-
-
 def weight_support(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
     """Range of the mean vertical GRF the bounds allow over the interior frames (body weights).
 
@@ -484,47 +486,6 @@ def weight_support(lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
     """
     inner = slice(1, lo.shape[0] - 1)
     return float(lo[inner, :, 2].sum(axis=1).mean()), float(hi[inner, :, 2].sum(axis=1).mean())
-
-
-def prior_bound_frames(
-    fz: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    mask: np.ndarray,
-    foot_names: list[str],
-    tol: float = 1e-3,
-) -> dict[str, dict[str, int]]:
-    """Per foot, its stance frames whose vertical GRF lies on the floor or ceiling of its band.
-
-    Where most of a stance is on an edge, the band of the GRF prior set that foot's force
-    rather than the motion: the motion asks for less (floor) or more (ceiling) than the prior.
-
-    Parameters
-    ----------
-    fz, lo, hi : numpy.ndarray
-        ``(n, n_feet)`` vertical GRF and its bounds (body weights).
-    mask : numpy.ndarray
-        ``(n, n_feet)`` frames where the foot may carry load.
-    foot_names : list of str
-        Names of the feet.
-    tol : float
-        Distance (body weights) from a bound that counts as on it.
-
-    Returns
-    -------
-    dict
-        ``{foot: {"floor": n, "ceiling": n, "stance": n}}`` for every foot with stance frames.
-    """
-    out = {}
-    for j, foot in enumerate(foot_names):
-        on = mask[:, j]
-        if on.any():
-            out[foot] = {
-                "floor": int(np.sum(fz[on, j] <= lo[on, j] + tol)),
-                "ceiling": int(np.sum(fz[on, j] >= hi[on, j] - tol)),
-                "stance": int(on.sum()),
-            }
-    return out
 
 
 def _initial_grf(
@@ -556,6 +517,199 @@ def _initial_grf(
     return out
 
 
+def _prepare_stances(skeleton: Skeleton, stances: list[Stance], n_frames: int) -> list[Stance]:
+    """Check the contact windows against the model and trial, and infer missing limb roles."""
+    if n_frames < 5:
+        raise ValueError("K-FTE needs at least 5 frames")
+    unknown = sorted({s.foot for s in stances} - set(skeleton.foot_names))
+    if unknown:
+        raise ValueError(
+            f"contacts name unknown feet {unknown}; the model has {skeleton.foot_names}"
+        )
+    if not stances:
+        raise ValueError("K-FTE needs contact windows (metadata.json 'contacts')")
+    return infer_limb_roles(stances, skeleton.limb_pairs(), n_frames)
+
+
+def _check_weight_support(bounds: GrfBounds, prior: str) -> tuple[float, float]:
+    """:func:`weight_support` of the prior's bounds; warns where it cannot carry the animal."""
+    support = weight_support(bounds.lower, bounds.upper)
+    if not support[0] - WEIGHT_SUPPORT_TOLERANCE <= 1.0 <= support[1] + WEIGHT_SUPPORT_TOLERANCE:
+        log.warning(
+            "the contact windows and the %s GRF prior let the feet carry %.2f-%.2f body weights "
+            "on average over the trial, far from the animal's 1: check the contact windows; "
+            "the K-FTE will bend the motion to fit them",
+            prior,
+            *support,
+        )
+    return support
+
+
+def _fixed_parameters(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    fps: float,
+    heading: np.ndarray,
+    options: KfteOptions,
+) -> dict[str, Any]:
+    """Values of the parameter blocks of :func:`kfte_layout` but the slack weight (per stage)."""
+    fte = options.fte
+    motion_prior = replace(
+        fte, motion_prior_weight=fte.motion_prior_weight * options.motion_prior_scale
+    )
+    return {
+        **reprojection_parameters(skeleton, params, rig, detections, likelihood, fte),
+        **prior_parameters(skeleton, motion_prior, fps),
+        "mass": params.mass,
+        "torque_weight": options.torque_weight,
+        "grf_rate_weight": options.grf_rate_weight,
+        "friction": options.friction,
+        "heading": heading,
+    }
+
+
+def _grf_block(f: np.ndarray) -> np.ndarray:
+    """Per-frame forces ``(n, n_feet, 3)`` as the ``grf`` block ``(3 n_feet, n)``."""
+    return f.reshape(f.shape[0], -1).T
+
+
+def _variable_bounds(
+    layout: KfteLayout, skeleton: Skeleton, bounds: GrfBounds
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the decision variables: the joint limits and the prior's GRF bounds."""
+    n_frames = bounds.lower.shape[0]
+    inner = slice(1, n_frames - 1)
+    lbq, ubq = (b.reshape(n_frames, -1).T for b in coordinate_bounds(skeleton, n_frames))
+    lbx = layout.variables.pack({"q": lbq, "grf": _grf_block(bounds.lower[inner])})
+    ubx = layout.variables.pack({"q": ubq, "grf": _grf_block(bounds.upper[inner])})
+    return lbx, ubx
+
+
+def _initial_guess(
+    layout: KfteLayout, skeleton: Skeleton, q_init: np.ndarray, f0: np.ndarray, bounds: GrfBounds
+) -> np.ndarray:
+    """Start of the solve: the kinematic solution and the balancing GRF, inside the bounds."""
+    inner = slice(1, q_init.shape[0] - 1)
+    q0 = np.clip(q_init, skeleton.lower + 1e-6, skeleton.upper - 1e-6)
+    f = np.clip(f0[inner], bounds.lower[inner], bounds.upper[inner])
+    return layout.variables.pack({"q": q0.T, "grf": _grf_block(f)})
+
+
+def _constraint_bounds(
+    layout: KfteLayout, stance: np.ndarray, ground_height: float, options: KfteOptions
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the constraint blocks of :func:`kfte_layout`.
+
+    The feet within ``foot_band`` of the ground in stance (``stance`` ``(N, n_feet)``) and
+    above ``ground - foot_band`` in flight; no horizontal foot speed above ``no_slip_speed``
+    between two stance frames; the GRF inside the friction pyramid.
+    """
+    band, eps, inf = options.foot_band, options.no_slip_speed, 1e20
+    down = stance.T
+    both = down[:, 1:] & down[:, :-1]
+    friction = layout.constraints.shape("friction")
+    lower = {
+        "foot_height": np.full(down.shape, -band) + ground_height,
+        "foot_speed_x": np.where(both, -eps, -inf),
+        "foot_speed_y": np.where(both, -eps, -inf),
+        "friction": np.zeros(friction),
+    }
+    upper = {
+        "foot_height": np.where(down, band, inf) + ground_height,
+        "foot_speed_x": np.where(both, eps, inf),
+        "foot_speed_y": np.where(both, eps, inf),
+        "friction": np.full(friction, inf),
+    }
+    return layout.constraints.pack(lower), layout.constraints.pack(upper)
+
+
+def _slack_weights(options: KfteOptions) -> list[float]:
+    """Slack weights of the successive solves, ending with ``options.slack_weight``.
+
+    The kinematic start is far from dynamically consistent: the final slack weight is reached
+    from the optimum of a smaller one (``initial_slack_weight``) where that is set.
+    """
+    first = options.initial_slack_weight
+    if first is not None and first < options.slack_weight:
+        return [first, options.slack_weight]
+    return [options.slack_weight]
+
+
+def _solve_stages(
+    solver: CachedSolver,
+    layout: KfteLayout,
+    x0: np.ndarray,
+    fixed: dict[str, Any],
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    options: KfteOptions,
+) -> tuple[np.ndarray, SolveStats]:
+    """Solve once per :func:`_slack_weights`, each from the previous optimum.
+
+    Raises
+    ------
+    SolverError
+        If the last solve does not converge.
+    """
+    lbx, ubx, lbg, ubg = bounds
+    x, stages = x0, []
+    for weight in _slack_weights(options):
+        p = layout.parameters.pack({**fixed, "slack_weight": weight})
+        x, stage = solver.solve(x, p, lbx, ubx, lbg=lbg, ubg=ubg)
+        log.info(
+            "K-FTE with slack weight %g: %s in %d iterations",
+            weight,
+            stage.status,
+            stage.iterations,
+        )
+        stages.append(stage)
+    stats = combined_stats(stages)
+    if not stats.success:
+        raise SolverError(
+            f"K-FTE did not converge: IPOPT returned {stats.status} after {stats.iterations} "
+            f"iterations (max_iter={options.fte.max_iter}); nothing was written"
+        )
+    return x, stats
+
+
+def _loads(
+    dyn: ca.Function,
+    q: np.ndarray,
+    f_in: np.ndarray,
+    params: SegmentParameters,
+    fps: float,
+    heading: np.ndarray,
+    weight: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GRF (world axes), joint torques and dynamics slack in N and N m, NaN at the end frames.
+
+    ``f_in`` is the solution's ``(N-2, n_feet, 3)`` GRF at the interior frames (body weights,
+    track frame).
+    """
+    n_frames, n_dof = q.shape
+    inner = slice(1, n_frames - 1)
+    slack_bw, tau_bwm = dyn.map(n_frames - 2)(
+        q[:-2].T,
+        q[1:-1].T,
+        q[2:].T,
+        f_in.reshape(-1, 3).T,
+        params.length,
+        params.mass,
+        params.radius,
+        fps,
+        heading,
+    )
+    grf = np.full((n_frames, *f_in.shape[1:]), np.nan)
+    grf[inner] = f_in @ track_rotation(heading).T * weight
+    torque = np.full((n_frames, n_dof - 6), np.nan)
+    torque[inner] = np.asarray(tau_bwm).T * weight
+    slack = np.full((n_frames, 6), np.nan)
+    slack[inner] = np.asarray(slack_bw).T * weight
+    return grf, torque, slack
+
+
 def fit_kfte(
     skeleton: Skeleton,
     params: SegmentParameters,
@@ -568,7 +722,7 @@ def fit_kfte(
     ground_height: float,
     options: KfteOptions | None = None,
     verbose: bool = False,
-    prior: GrfPrior = "sinusoidal",
+    prior: str | GrfPrior = "sinusoidal",
 ) -> KfteResult:
     """K-FTE of one trial, initialised from a kinematic solution.
 
@@ -586,183 +740,62 @@ def fit_kfte(
         Estimator options.
     verbose : bool
         Print IPOPT's per-iteration log.
-    prior : {"sinusoidal", "freeform"}
-        GRF prior. Sinusoidal: GRF within ``options.sinusoidal_band`` of the speed-based
-        half-sine profile. Freeform: GRF free inside the contact windows.
+    prior : str or GrfPrior
+        GRF prior: a name of :data:`~wildmotion.estimation.priors.GRF_PRIORS` (built from
+        ``options``) or a prior object. ``"sinusoidal"``: GRF within
+        ``options.sinusoidal_band`` of the speed-based half-sine profile. ``"freeform"``: GRF
+        free inside the contact windows.
 
     Raises
     ------
     SolverError
         If IPOPT does not converge.
     ValueError
-        If the contact windows cannot be used.
+        If the prior is unknown or the contact windows cannot be used.
     """
     options = options or KfteOptions()
-    max_iter, tol = options.fte.max_iter, options.fte.tol
-    n_frames, n_dof, n_feet = q_init.shape[0], skeleton.n_dof, len(skeleton.feet)
-    if n_frames < 5:
-        raise ValueError("K-FTE needs at least 5 frames")
-    unknown = sorted({s.foot for s in stances} - set(skeleton.foot_names))
-    if unknown:
-        raise ValueError(
-            f"contacts name unknown feet {unknown}; the model has {skeleton.foot_names}"
-        )
-    if not stances:
-        raise ValueError("K-FTE needs contact windows (metadata.json 'contacts')")
-    stances = infer_limb_roles(stances, skeleton.limb_pairs(), n_frames)
+    grf_model = grf_prior(prior, options)
+    grf_model.check(skeleton)
+    n_frames, n_feet = q_init.shape[0], len(skeleton.feet)
+    stances = _prepare_stances(skeleton, stances, n_frames)
     timings: dict[str, float] = {}
     weight = params.total_mass * skeleton.gravity
+    speed, com_velocity = running_speed(skeleton, params, q_init, fps)
+    heading = running_heading(com_velocity)
+    schedule = ContactSchedule(skeleton, stances, n_frames, fps, speed)
+    bounds = grf_model.bounds(schedule)
+    support = _check_weight_support(bounds, grf_model.name)
 
-    speed, com_vel = running_speed(skeleton, params, q_init, fps)
-    # the GRF variables, their bounds and the friction pyramid are in the track frame: x along
-    # the running direction (braking is -x there), y to the left, z up
-    heading = running_heading(com_vel)
-    to_world = track_rotation(heading)
-    mask = contact_mask(stances, skeleton.foot_names, n_frames)
-    profile = None
-    if prior == "sinusoidal":
-        profile = grf_profile(skeleton, stances, n_frames, speed, fps, options.peak_grf_bw)
-        mask = mask & (profile[..., 2] > 0)
-    elif prior != "freeform":
-        raise ValueError(f"unknown GRF prior {prior!r}; sinusoidal or freeform")
-    lo_f, hi_f = _grf_bounds(mask, profile, options)
-    support = weight_support(lo_f, hi_f)
-    if not support[0] - WEIGHT_SUPPORT_TOLERANCE <= 1.0 <= support[1] + WEIGHT_SUPPORT_TOLERANCE:
-        log.warning(
-            "the contact windows and the %s GRF prior let the feet carry %.2f-%.2f body weights "
-            "on average over the trial, far from the animal's 1: check the contact windows; "
-            "the K-FTE will bend the motion to fit them",
-            prior,
-            *support,
-        )
-
-    ipopt = ipopt_options(max_iter, tol, verbose)
-    key = (
-        "kfte",
-        skeleton.name,
-        n_frames,
-        rig.models,
-        options.fte.loss_thresholds,
-        max_iter,
-        tol,
-        verbose,
-    )
-    solver = cached_solver(
-        key,
-        skeleton,
-        lambda: _kfte_solver(skeleton, n_frames, rig.models, options.fte.loss_thresholds, ipopt),
-    )
+    solver = _solver(skeleton, n_frames, rig.models, options, verbose)
     dyn, _ = _frame_functions(skeleton)
-
     t0 = time.perf_counter()
-    f0 = _initial_grf(dyn, q_init, params, fps, heading, lo_f, hi_f)
+    f0 = _initial_grf(dyn, q_init, params, fps, heading, bounds.lower, bounds.upper)
     timings["grf_init_s"] = time.perf_counter() - t0
 
-    inner = slice(1, n_frames - 1)
-    prior_w = prior_weights(
-        skeleton,
-        replace(
-            options.fte,
-            motion_prior_weight=options.fte.motion_prior_weight * options.motion_prior_scale,
-        ),
+    layout = kfte_layout(skeleton, n_frames, rig.models)
+    fixed = _fixed_parameters(skeleton, params, rig, detections, likelihood, fps, heading, options)
+    x0 = _initial_guess(layout, skeleton, q_init, f0, bounds)
+    nlp_bounds = (
+        *_variable_bounds(layout, skeleton, bounds),
+        *_constraint_bounds(layout, schedule.mask, ground_height, options),
     )
-    fixed = [
-        reprojection_parameters(skeleton, params, rig, detections, likelihood, options.fte),
-        params.mass,
-        prior_w,
-        [fps],
-    ]
-
-    def parameters(slack_weight: float) -> np.ndarray:
-        weights = [options.torque_weight, slack_weight, options.grf_rate_weight]
-        return np.concatenate([*fixed, weights, [options.friction], heading])
-
-    lbq, ubq = coordinate_bounds(skeleton, n_frames)
-    lbx = np.concatenate([lbq, lo_f[inner].ravel()])
-    ubx = np.concatenate([ubq, hi_f[inner].ravel()])
-    q0 = np.clip(q_init, skeleton.lower + 1e-6, skeleton.upper - 1e-6)
-    x0 = np.concatenate([q0.ravel(), np.clip(f0[inner], lo_f[inner], hi_f[inner]).ravel()])
-
-    band, inf = options.foot_band, 1e20
-    stance_any = mask | contact_mask(stances, skeleton.foot_names, n_frames)
-    lb_h = np.where(stance_any, -band, -band).T.ravel("F") + ground_height
-    ub_h = np.where(stance_any, band, inf).T.ravel("F") + ground_height
-    both = stance_any[1:] & stance_any[:-1]
-    eps = options.no_slip_speed
-    lb_v = np.where(both, -eps, -inf).T.ravel("F")
-    ub_v = np.where(both, eps, inf).T.ravel("F")
-    n_fric = 4 * n_feet * (n_frames - 2)
-    lbg = np.concatenate([lb_h, lb_v, lb_v, np.zeros(n_fric)])
-    ubg = np.concatenate([ub_h, ub_v, ub_v, np.full(n_fric, inf)])
-
-    # the kinematic start is far from dynamically consistent: reach the final slack weight
-    # from the optimum of a smaller one
-    slack_weights = [options.slack_weight]
-    first = options.initial_slack_weight
-    if first is not None and first < options.slack_weight:
-        slack_weights.insert(0, first)
-    stages = []
-    x = x0
-    for weight_k in slack_weights:
-        x, stage = solver.solve(x, parameters(weight_k), lbx, ubx, lbg=lbg, ubg=ubg)
-        log.info(
-            "K-FTE with slack weight %g: %s in %d iterations",
-            weight_k,
-            stage.status,
-            stage.iterations,
-        )
-        stages.append(stage)
-    stats = combined_stats(stages)
+    x, stats = _solve_stages(solver, layout, x0, fixed, nlp_bounds, options)
     timings.update(build_s=stats.build_time_s, solve_s=stats.solve_time_s)
-    if not stats.success:
-        raise SolverError(
-            f"K-FTE did not converge: IPOPT returned {stats.status} after {stats.iterations} "
-            f"iterations (max_iter={max_iter}); nothing was written"
-        )
-    q = x[: n_dof * n_frames].reshape(n_frames, n_dof)
-    f_in = x[n_dof * n_frames :].reshape(n_frames - 2, n_feet, 3)
-    slack_bw, tau_bwm = dyn.map(n_frames - 2)(
-        q[:-2].T,
-        q[1:-1].T,
-        q[2:].T,
-        f_in.reshape(-1, 3).T,
-        params.length,
-        params.mass,
-        params.radius,
-        fps,
-        heading,
-    )
-    bound_frames = None
-    if profile is not None:
-        bound_frames = prior_bound_frames(
-            f_in[..., 2], lo_f[inner, :, 2], hi_f[inner, :, 2], mask[inner], skeleton.foot_names
-        )
-        held = []
-        for foot, n in bound_frames.items():
-            edge = max(("floor", "ceiling"), key=lambda e: n[e])
-            if n[edge] >= PRIOR_BOUND_WARNING * n["stance"]:
-                held.append(f"{foot} ({edge}, {n[edge]}/{n['stance']} stance frames)")
-        if held:
-            log.warning(
-                "the sinusoidal prior's band sets the vertical GRF of %s: the motion asks for "
-                "less (floor) or more (ceiling) force than the prior allows, so these forces "
-                "come from the prior; compare with --method kfte-freeform",
-                ", ".join(held),
-            )
-    grf = np.full((n_frames, n_feet, 3), np.nan)
-    grf[inner] = f_in @ to_world.T * weight
-    torque = np.full((n_frames, n_dof - 6), np.nan)
-    torque[inner] = np.asarray(tau_bwm).T * weight
-    slack = np.full((n_frames, 6), np.nan)
-    slack[inner] = np.asarray(slack_bw).T * weight
+
+    solution = layout.variables.split(x)
+    q = np.ascontiguousarray(solution["q"].T)
+    f_in = solution["grf"].T.reshape(n_frames - 2, n_feet, 3)
+    grf, torque, slack = _loads(dyn, q, f_in, params, fps, heading, weight)
+    bound_frames = grf_model.diagnose(f_in[..., 2], bounds.frames(slice(1, n_frames - 1)))
+    to_world = track_rotation(heading)
     return KfteResult(
         q=q,
         positions=marker_positions(skeleton, q, params),
         grf=grf,
         torque=torque,
         slack=slack,
-        contact=mask,
-        profile=None if profile is None else profile @ to_world.T * weight,
+        contact=bounds.contact,
+        profile=None if bounds.profile is None else bounds.profile @ to_world.T * weight,
         stances=stances,
         body_weight=weight,
         speed=speed,
