@@ -14,7 +14,7 @@ and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
   right about the peaks, so that what is left is the shape of its half-sine and Fx spline;
 - ``freeform``: no GRF profile.
 
-Errors as the demo prints them (:func:`wildmotion.synthetic.kinetics.kinetic_errors`): vertical
+Errors as the demo prints them (:func:`wildmotion.synthetic.demo.kinetic_errors`): vertical
 GRF RMSE in % of the true peak, joint torque RMSE in % of each group's true peak, MPE in mm.
 "floor" counts the stance frames whose vertical GRF the band's floor set (fore feet, hind
 feet). About 2 minutes per truth on the 2-core VM.
@@ -33,8 +33,9 @@ from rich.table import Table
 from wildmotion.api import fit, load_trial
 from wildmotion.estimation.kfte import KfteOptions
 from wildmotion.io.skeleton import load_skeleton
+from wildmotion.synthetic.demo import kinetic_errors
 from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
-from wildmotion.synthetic.kinetics import kinetic_errors, make_kinetic_synthetic_trial
+from wildmotion.synthetic.kinetics import make_kinetic_synthetic_trial
 
 
 def _floor_counts(estimate: xr.Dataset, fore: list[str]) -> str:

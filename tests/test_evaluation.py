@@ -7,6 +7,7 @@ import pytest
 import xarray as xr
 from rich.console import Console
 
+from wildmotion.cli.tables import print_evaluation
 from wildmotion.evaluation import (
     EvaluationReport,
     align_frames,
@@ -76,7 +77,7 @@ def test_reprojection_stats_without_likelihood_and_empty_view() -> None:
 
 
 def test_keypoint_reprojection_hand_computed() -> None:
-    from wildmotion.evaluation import keypoint_reprojection
+    from wildmotion.model.detections import keypoint_reprojection
 
     residual = np.full((1, 3, 2, 2), np.nan)  # frame, view, keypoint, uv
     residual[0, 0, 0] = [3.0, 4.0]  # 5 px
@@ -258,7 +259,12 @@ def make_estimate() -> xr.Dataset:
             "view": ["cam1", "cam2"],
             "uv": ["u", "v"],
         },
-        attrs={"trial": "synthetic", "method": "fte", "cameras": rig_to_attr(make_rig())},
+        attrs={
+            "trial": "synthetic",
+            "method": "fte",
+            "cameras": rig_to_attr(make_rig()),
+            "pck_head_markers": ["nose", "r_eye", "l_eye"],
+        },
     )
 
 
@@ -297,7 +303,7 @@ def test_evaluate_reports_the_sinusoidal_prior_band_edges() -> None:
     assert table.loc["HFL"].tolist() == [9, 9, 0] and table.loc["HBL"].tolist() == [10, 0, 8]
     assert report.to_dict()["grf_prior_bound"]["HBL"] == {"stance": 10, "floor": 0, "ceiling": 8}
     out = StringIO()
-    report.render(Console(file=out, width=120))
+    print_evaluation(Console(file=out, width=120), report)
     assert "prior band's edge" in out.getvalue()
 
 
@@ -367,6 +373,14 @@ def test_evaluate_with_labels() -> None:
     d = report.to_dict()
     assert d["pck"]["count"] == 19
     assert d["pck"]["per_keypoint"]["r_eye"]["n"] == 4
+    # the head markers come from the estimate (the model's), or are given
+    del est.attrs["pck_head_markers"]
+    with pytest.raises(ValueError, match="pck_head_markers"):
+        evaluate_estimate(est, labels=da)
+    given = evaluate_estimate(est, labels=da, nose="nose", eyes=["r_eye", "l_eye"])
+    assert given.pck == report.pck and given.pck_count == report.pck_count
+    one_eye = evaluate_estimate(est, labels=da, nose="nose", eyes=["r_eye"])
+    assert one_eye.pck_images == 4  # frame 101, cam1 has no r_eye label
 
 
 def test_evaluate_labels_need_cameras() -> None:
@@ -390,7 +404,7 @@ def test_report_json_and_render() -> None:
     assert json.loads(text)["position"]["mpe_mm"] is None
     report = evaluate_estimate(est, reference=est)
     console = Console(file=io.StringIO(), width=120, record=True)
-    report.render(console)
+    print_evaluation(console, report)
     out = console.export_text()
     assert "Reprojection error" in out
     assert "MPE 0.00" in out

@@ -8,6 +8,7 @@ import pytest
 import xarray as xr
 from rich.console import Console
 
+from wildmotion.cli.tables import print_evaluation
 from wildmotion.evaluation import (
     GRF_COLUMNS,
     align_grf,
@@ -213,7 +214,7 @@ def test_report_grf_json_and_render() -> None:
     assert d["grf"]["all"]["rmse_z_N"] == pytest.approx(math.sqrt(6.0))
     assert d["grf"]["A"]["impulse_err_pct"] == pytest.approx(-25.0)
     console = Console(file=io.StringIO(), width=250)
-    report.render(console)
+    print_evaluation(console, report)
     text = console.file.getvalue()
     for header in ("RMSE Fz (N)", "RMSE Fz (% peak)", "peak Fz plates (N)", "RMSE Fxy (N)"):
         assert header in text
@@ -222,7 +223,7 @@ def test_report_grf_json_and_render() -> None:
     assert "2.45" in text  # sqrt(6)
     # at the 80 columns rich uses when the output is not a terminal, no number is cut short
     narrow = Console(file=io.StringIO(), width=80)
-    report.render(narrow)
+    print_evaluation(narrow, report)
     assert "\u2026" not in narrow.file.getvalue()
 
 

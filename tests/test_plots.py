@@ -8,6 +8,7 @@ from matplotlib.figure import Figure
 from wildmotion.io.estimate import rig_to_attr
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.estimate import skeleton_attrs
 from wildmotion.viz.calibration import (
     keypoint_centroid_track,
     plot_camera_layout,
@@ -108,6 +109,7 @@ def make_estimate(kinetic: bool = True) -> xr.Dataset:
         "fps": FPS,
         "likelihood_threshold": 0.5,
         "cameras": rig_to_attr(rig),
+        **skeleton_attrs(skeleton),
     }
     if kinetic:
         contact = np.zeros((N_FRAMES, len(FEET)), dtype=np.int8)
@@ -283,6 +285,40 @@ def test_plot_reprojection_other_animal(kinetic: xr.Dataset) -> None:
     fig = plot_reprojection(ds)
     # only neck_base-spine remains of the stick figure (plus the points and residual lines)
     assert len(fig.axes) == 2
+
+
+def test_plot_reprojection_without_model_segments_draws_markers_only(kinetic: xr.Dataset) -> None:
+    bare = kinetic.copy()
+    bare.attrs = {k: v for k, v in kinetic.attrs.items() if k != "segments"}
+    with_lines, without = (len(plot_reprojection(ds).axes[0].lines) for ds in (kinetic, bare))
+    assert with_lines - without == 24  # the cheetah's segments, in the main panel
+
+
+def test_reprojection_used_detections_are_those_the_fit_used(kinetic: xr.Dataset) -> None:
+    ds = kinetic.copy(deep=True)
+    at = {"frame": 115, "view": "cam1"}
+    ds["likelihood"].loc[at] = 0.9
+    ds["likelihood"].loc[{**at, "keypoint": "nose"}] = 0.5  # at the threshold: not used
+    title = plot_reprojection(ds, frame=115).axes[0].get_title()
+    assert f"{len(ds['keypoint']) - 1} used, 1 rejected" in title
+    errors = reprojection_errors(ds)
+    lik = ds["likelihood"].sel(view="cam1").to_numpy()
+    assert errors["cam1"].size == int((lik > 0.5).sum())
+
+
+def test_figures_without_model_attrs(tmp_path: Path, kinetic: xr.Dataset) -> None:
+    bare = kinetic.copy()
+    bare.attrs = {
+        k: v
+        for k, v in kinetic.attrs.items()
+        if k not in ("segments", "foot_titles", "joint_panels", "pck_head_markers")
+    }
+    assert [ax.get_title() for ax in plot_grf(bare).axes] == FEET  # titles: the foot names
+    with pytest.raises(ValueError, match="joint panels"):
+        plot_joint_kinetics(bare)
+    paths = write_report(bare, tmp_path, formats=("png",))
+    assert "joint_kinetics.png" not in [p.name for p in paths]
+    assert "stick_figures.png" in [p.name for p in paths]
 
 
 def test_plot_stick_figures(kinetic: xr.Dataset, kinematic: xr.Dataset) -> None:

@@ -10,10 +10,14 @@ import pytest
 
 from wildmotion.api import load_trial
 from wildmotion.io.estimate import read_reference_npz
-from wildmotion.io.keypoints import keypoints_from_deeplabcut, read_deeplabcut
+from wildmotion.io.keypoints import (
+    keypoints_from_deeplabcut,
+    read_deeplabcut,
+    write_deeplabcut_csv,
+)
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
-from wildmotion.synthetic.folder import write_deeplabcut_csv, write_synthetic_trial
+from wildmotion.synthetic.folder import write_synthetic_trial
 from wildmotion.synthetic.gallop import (
     CONTACT_HEIGHT,
     SyntheticTrial,

@@ -12,12 +12,11 @@ from wildmotion.api import load_trial
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
+from wildmotion.synthetic.demo import JOINT_GROUPS, kinetic_errors
 from wildmotion.synthetic.folder import read_kinetic_truth, write_kinetic_synthetic_trial
 from wildmotion.synthetic.kinetics import (
-    JOINT_GROUPS,
     KineticSyntheticTrial,
     balanced_gallop,
-    kinetic_errors,
     make_kinetic_synthetic_trial,
     project_to_dynamics,
     tile_stride,

@@ -1,8 +1,9 @@
 """Evaluation metrics: each one a small pure function with its definition in the docstring.
 
 The metric functions take numpy arrays and return numbers or tables; :func:`evaluate_estimate`
-applies them to an estimate dataset (layout in :mod:`wildmotion.io.estimate`) and collects the
-results in an :class:`EvaluationReport`.
+applies them to an estimate dataset (layout in :mod:`wildmotion.model.estimate`) and collects
+the results in an :class:`EvaluationReport` (printed by :mod:`wildmotion.cli.tables`). Which
+detections count is :func:`wildmotion.model.detections.used_detections`.
 """
 
 from __future__ import annotations
@@ -10,14 +11,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 import xarray as xr
 
-if TYPE_CHECKING:
-    from rich.console import Console
+from wildmotion.model.detections import detection_errors
+from wildmotion.model.estimate import frame_rate, pck_head_markers, rig_from_estimate
 
 #: Name of the row of :func:`reprojection_stats` that pools all views.
 ALL_VIEWS = "all"
@@ -43,60 +44,6 @@ def _norm_stats(norms: np.ndarray) -> dict[str, float]:
         "median": float(np.median(norms)),
         "p90": float(np.percentile(norms, 90)),
     }
-
-
-def _detection_errors(
-    residual: np.ndarray, likelihood: np.ndarray | None, threshold: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Residual norms ``(frame, view, keypoint)`` (px) and which detections count.
-
-    A detection counts where its residual is finite and (with ``likelihood``) its likelihood is
-    above ``threshold``.
-    """
-    res = np.asarray(residual, dtype=float)
-    if res.ndim != 4 or res.shape[-1] != 2:
-        raise ValueError(f"residual must have shape (frame, view, keypoint, 2), got {res.shape}")
-    norms = np.linalg.norm(res, axis=-1)
-    valid = np.isfinite(norms)
-    if likelihood is not None:
-        lik = np.asarray(likelihood, dtype=float)
-        if lik.shape != norms.shape:
-            raise ValueError(f"likelihood shape {lik.shape} does not match residual {norms.shape}")
-        with np.errstate(invalid="ignore"):
-            valid &= lik > threshold
-    return norms, valid
-
-
-def keypoint_reprojection(
-    residual: np.ndarray, likelihood: np.ndarray, threshold: float = 0.5
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame and keypoint: mean reprojection error, cameras counted and mean likelihood.
-
-    Over the detections that count in :func:`reprojection_stats` (finite residual, likelihood
-    above ``threshold``): the mean of ``||r_uv||_2`` (px), their number, and the mean of their
-    likelihoods; NaN error and score where no camera counts. These are the ``error``, ``ncams``
-    and ``score`` of Anipose's 3D tables.
-
-    Parameters
-    ----------
-    residual : numpy.ndarray
-        Residuals ``(frame, view, keypoint, 2)`` in px, NaN where there is no detection.
-    likelihood : numpy.ndarray
-        Detection confidences ``(frame, view, keypoint)``.
-    threshold : float, optional
-        Likelihood threshold (strict), by default 0.5.
-
-    Returns
-    -------
-    error, n_views, score : numpy.ndarray
-        ``(frame, keypoint)`` each; ``n_views`` is an integer array.
-    """
-    norms, valid = _detection_errors(residual, likelihood, threshold)
-    n_views = valid.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        error = np.where(valid, norms, 0.0).sum(axis=1) / n_views
-        score = np.where(valid, np.asarray(likelihood, dtype=float), 0.0).sum(axis=1) / n_views
-    return error, n_views, score
 
 
 def reprojection_stats(
@@ -129,7 +76,7 @@ def reprojection_stats(
     pandas.DataFrame
         Index ``view`` (each view, then ``"all"``), columns ``n``, ``mean``, ``median``, ``p90``.
     """
-    norms, valid = _detection_errors(residual, likelihood, threshold)
+    norms, valid = detection_errors(residual, likelihood, threshold)
     n_views = norms.shape[1]
     names = [str(i) for i in range(n_views)] if views is None else [str(v) for v in views]
     if len(names) != n_views:
@@ -651,124 +598,6 @@ class EvaluationReport:
             }
         return out
 
-    def render(self, console: Console) -> None:
-        """Print the report as ``rich`` tables.
-
-        Parameters
-        ----------
-        console : rich.console.Console
-            Where to print.
-        """
-        from rich.table import Table
-
-        console.print(
-            f"[bold]{self.trial or 'estimate'}[/bold] ({self.method or 'unknown method'}), "
-            f"{self.n_frames} frames"
-        )
-        table = Table(title=f"Reprojection error (px), likelihood > {self.likelihood_threshold:g}")
-        for col in ("view", "n", "mean", "median", "p90"):
-            table.add_column(col, justify="left" if col == "view" else "right")
-        for view, row in self.reprojection.iterrows():
-            table.add_row(
-                str(view),
-                str(int(row["n"])),
-                *(_fmt(row[c]) for c in ("mean", "median", "p90")),
-            )
-        console.print(table)
-        if self.mpe_mm is not None and self.position_per_keypoint is not None:
-            console.print(
-                f"Position error vs {self.reference_method or 'reference'} over "
-                f"{self.n_frames_compared} frames: MPE {_fmt(self.mpe_mm)} mm, "
-                f"MPJPE {_fmt(self.mpjpe_mm)} mm"
-            )
-            table = Table(title="Position error per keypoint (mm)")
-            for col in ("keypoint", "MPE", "MPJPE", "frames"):
-                table.add_column(col, justify="left" if col == "keypoint" else "right")
-            for kp, row in self.position_per_keypoint.iterrows():
-                table.add_row(
-                    str(kp), _fmt(row["mpe_mm"]), _fmt(row["mpjpe_mm"]), str(int(row["n_frames"]))
-                )
-            console.print(table)
-        if self.pck is not None:
-            console.print(
-                f"PCK (nose-eye length): {_fmt(100 * self.pck)} % of {self.pck_count} keypoints "
-                f"in {self.pck_images} images"
-            )
-        if self.grf is not None:
-            _render_grf(self.grf, console)
-        if self.grf_prior_bound is not None:
-            table = Table(title="Stance frames with the vertical GRF on the prior band's edge")
-            for col in ("foot", "stance", "floor", "ceiling"):
-                table.add_column(col, justify="left" if col == "foot" else "right")
-            for foot, row in self.grf_prior_bound.iterrows():
-                table.add_row(
-                    str(foot), *(str(int(row[c])) for c in ("stance", "floor", "ceiling"))
-                )
-            console.print(table)
-
-
-#: Tables printed by :meth:`EvaluationReport.render` for :func:`grf_errors`: title and
-#: ``(column, header)`` pairs; other columns go to a last table under their own names.
-_GRF_TABLES = (
-    (
-        "Ground reaction force error vs force plates",
-        (
-            ("n_z", "n Fz"),
-            ("rmse_z_N", "RMSE Fz (N)"),
-            ("rmse_z_pct_peak", "RMSE Fz (% peak)"),
-            ("peak_z_est_N", "peak Fz est (N)"),
-            ("peak_z_meas_N", "peak Fz plates (N)"),
-            ("n_xy", "n Fxy"),
-            ("rmse_xy_N", "RMSE Fxy (N)"),
-        ),
-    ),
-    *(
-        (
-            f"Impulse of {label} vs force plates",
-            (
-                (f"impulse{key}_est_Ns", "est (N s)"),
-                (f"impulse{key}_meas_Ns", "plates (N s)"),
-                (f"impulse{key}_err_pct", "error (%)"),
-            ),
-        )
-        for key, label in (("", "|F|"), ("_z", "Fz"), ("_xy", "|Fxy|"))
-    ),
-)
-
-
-def _render_grf(grf: pd.DataFrame, console: Console) -> None:
-    """Print a :func:`grf_errors` table (or any table) as ``rich`` tables with unit headers."""
-    from rich.table import Table
-
-    known = {col for _, cols in _GRF_TABLES for col, _ in cols}
-    groups = [(title, [c for c in cols if c[0] in grf.columns]) for title, cols in _GRF_TABLES]
-    extra = [(str(c), str(c)) for c in grf.columns if c not in known]
-    groups.append(("Ground reaction forces", extra))
-    for title, cols in groups:
-        if not cols:
-            continue
-        table = Table(title=title)
-        table.add_column(str(grf.index.name or ""))
-        for _, header in cols:
-            table.add_column(header, justify="right")
-        for idx in grf.index:
-            cells = []
-            for col, _ in cols:
-                value = grf.at[idx, col]
-                is_count = col.startswith("n_") and isinstance(value, int | np.integer)
-                cells.append(str(int(value)) if is_count else _fmt(value))
-            table.add_row(str(idx), *cells)
-        console.print(table)
-
-
-def _fmt(value: Any) -> str:
-    """Format a number for the tables."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        return str(value)
-    return "-" if not math.isfinite(value) else f"{value:.2f}"
-
 
 def _json_number(value: Any) -> Any:
     """Python number, with NaN and infinities as None."""
@@ -795,11 +624,7 @@ def _project_labels(
     estimate: xr.Dataset, labels: xr.DataArray
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Reproject the estimate into the labelled images: ``pred, label (frame, view, kp, 2)``."""
-    from wildmotion.io.estimate import rig_from_attr
-
-    if "cameras" not in estimate.attrs:
-        raise ValueError("the estimate has no 'cameras' attribute: cannot reproject for PCK")
-    rig = rig_from_attr(estimate.attrs["cameras"])
+    rig = rig_from_estimate(estimate)
     missing = {"frame", "view", "keypoint", "uv"} - set(labels.dims)
     if missing:
         raise ValueError(f"labels need dims (frame, view, keypoint, uv); missing {sorted(missing)}")
@@ -829,8 +654,8 @@ def evaluate_estimate(
     labels: xr.DataArray | None = None,
     threshold: float = 0.5,
     *,
-    nose: str = "nose",
-    eyes: Sequence[str] = ("r_eye", "l_eye"),
+    nose: str | None = None,
+    eyes: Sequence[str] | None = None,
     force_plates: xr.DataArray | None = None,
 ) -> EvaluationReport:
     """Evaluate an estimate.
@@ -840,18 +665,20 @@ def evaluate_estimate(
     - With ``reference``: :func:`mpe`, :func:`mpjpe` and :func:`keypoint_position_errors` of
       ``position`` on the frames and keypoints both share (:func:`align_frames`).
     - With ``labels``: :func:`pck` of ``position`` reprojected through the estimate's cameras
-      (attr ``cameras``) against the labels, on the frames, views and keypoints both share.
+      (attr ``cameras``) against the labels, on the frames, views and keypoints both share;
+      the head size from the model's PCK markers (attr ``pck_head_markers``: nose, then eyes)
+      unless ``nose`` and ``eyes`` are given.
     - With ``force_plates`` and where the estimate has ``grf(frame, foot, space)`` (N):
       :func:`grf_errors` on the frames and feet both share (:func:`align_grf`), with the frame
-      rate from the estimate's attr ``fps`` (else its ``time`` coordinate, else that of the
-      force plates).
+      rate of the estimate (:func:`wildmotion.model.estimate.frame_rate`), else that of the
+      force plates.
     - Where the estimate has the attr ``grf_prior_bound_frames`` (sinusoidal K-FTE): its
       counts per foot as ``grf_prior_bound``.
 
     Parameters
     ----------
     estimate : xarray.Dataset
-        The estimate (layout in :mod:`wildmotion.io.estimate`).
+        The estimate (layout in :mod:`wildmotion.model.estimate`).
     reference : xarray.Dataset, optional
         A dataset with ``position(frame, keypoint, space)`` in m, e.g. from
         :func:`wildmotion.io.estimate.read_reference_npz`.
@@ -861,9 +688,10 @@ def evaluate_estimate(
     threshold : float, optional
         Likelihood threshold of the reprojection statistics, by default 0.5.
     nose : str, optional
-        Nose keypoint name for PCK, by default ``"nose"``.
+        Nose keypoint name for PCK, by default the first of the estimate's
+        ``pck_head_markers``.
     eyes : sequence of str, optional
-        Eye keypoint names for PCK, by default ``("r_eye", "l_eye")``.
+        Eye keypoint names for PCK, by default the others of ``pck_head_markers``.
     force_plates : xarray.DataArray, optional
         Force-plate GRF ``(frame, foot, space)`` in N, NaN where unknown, as from
         :func:`wildmotion.io.forceplates.load_force_plates`; ignored if the estimate has no
@@ -878,7 +706,7 @@ def evaluate_estimate(
     ------
     ValueError
         Where a comparison is asked for but the data share nothing (frames, keypoints, views,
-        feet) or the GRF frame rate is unknown.
+        feet), PCK's head markers are unknown, or the GRF frame rate is unknown.
     """
     residual = estimate["reprojection_residual"].transpose("frame", "view", "keypoint", "uv")
     likelihood = None
@@ -912,6 +740,7 @@ def evaluate_estimate(
             index=pd.Index([str(k) for k in est_pos["keypoint"].values], name="keypoint"),
         )
     if labels is not None:
+        nose, eyes = _head_markers(estimate, nose, eyes)
         pred_uv, lab_uv, keypoints = _project_labels(estimate, labels)
         needed = [nose, *eyes]
         absent = [k for k in needed if k not in keypoints]
@@ -938,7 +767,7 @@ def evaluate_estimate(
         report.grf = grf_errors(
             est_grf.values,
             meas_grf.values,
-            _frame_rate(estimate, force_plates),
+            _grf_frame_rate(estimate, force_plates),
             feet=[str(f) for f in est_grf["foot"].values],
         )
     bound = estimate.attrs.get("grf_prior_bound_frames")
@@ -949,20 +778,30 @@ def evaluate_estimate(
     return report
 
 
-def _frame_rate(estimate: xr.Dataset, force_plates: xr.DataArray) -> float:
-    """Frame rate (Hz): attr ``fps``, else from the ``time`` coordinate of either array."""
-    fps = estimate.attrs.get("fps")
-    if fps is not None and math.isfinite(float(fps)) and float(fps) > 0:
-        return float(fps)
-    for data in (estimate, force_plates):
-        if "time" in data.coords and data.sizes.get("frame", 0) > 1:
-            frame = np.asarray(data["frame"].values, dtype=float)
-            time = np.asarray(data["time"].values, dtype=float)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                rate = np.median(np.diff(frame) / np.diff(time))
-            if math.isfinite(rate) and rate > 0:
-                return float(rate)
-    raise ValueError(
-        "cannot compare GRF impulses: the estimate has no attr 'fps' and no usable 'time' "
-        "coordinate"
-    )
+def _head_markers(
+    estimate: xr.Dataset, nose: str | None, eyes: Sequence[str] | None
+) -> tuple[str, list[str]]:
+    """PCK's nose and eyes: as given, else from the estimate's ``pck_head_markers``."""
+    head = pck_head_markers(estimate)
+    if nose is None:
+        if not head:
+            raise ValueError(
+                "PCK needs the head markers (nose, then eyes): the estimate records no "
+                "'pck_head_markers' (fit it again with this version of wildmotion, or give "
+                "nose and eyes)"
+            )
+        nose = head[0]
+    if eyes is None:
+        eyes = [m for m in head if m != nose]
+    return nose, list(eyes)
+
+
+def _grf_frame_rate(estimate: xr.Dataset, force_plates: xr.DataArray) -> float:
+    """Frame rate (Hz) of the estimate, else of the force plates."""
+    fps = frame_rate(estimate) or frame_rate(force_plates)
+    if fps is None:
+        raise ValueError(
+            "cannot compare GRF impulses: the estimate has no attr 'fps' and no usable 'time' "
+            "coordinate"
+        )
+    return fps

@@ -256,7 +256,9 @@ def evaluate(
         report = wm.evaluate(estimate, reference, labels, force_plates)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
-    report.render(console)
+    from wildmotion.cli.tables import print_evaluation
+
+    print_evaluation(console, report)
     if json_out is not None:
         from wildmotion.io.estimate import write_json
 

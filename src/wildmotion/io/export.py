@@ -43,9 +43,8 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from wildmotion.evaluation import keypoint_reprojection
-from wildmotion.io.estimate import rig_from_attr
-from wildmotion.synthetic.folder import write_deeplabcut_csv
+from wildmotion.io.keypoints import write_deeplabcut_csv
+from wildmotion.model.estimate import frame_rate, reprojection_per_keypoint, rig_from_estimate
 
 #: Rotation from the estimate's world frame (z up) to OpenSim's (y up): ``v_os = R @ v``.
 OPENSIM_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -186,11 +185,7 @@ def _estimate_table(ds: xr.Dataset) -> pd.DataFrame:
 
 def _anipose_table(ds: xr.Dataset) -> pd.DataFrame:
     """The Anipose-style 3D table of an estimate (world axes)."""
-    error, n_views, score = keypoint_reprojection(
-        _values(ds, "reprojection_residual", "frame", "view", "keypoint", "uv"),
-        _values(ds, "likelihood", "frame", "view", "keypoint"),
-        float(ds.attrs.get("likelihood_threshold", 0.5)),
-    )
+    error, n_views, score = reprojection_per_keypoint(ds)
     position = _values(ds, "position", "frame", "keypoint", "space")
     columns: dict[str, np.ndarray] = {}
     for k, name in enumerate(ds["keypoint"].to_numpy()):
@@ -207,7 +202,7 @@ def _anipose_table(ds: xr.Dataset) -> pd.DataFrame:
 def _write_reprojections(ds: xr.Dataset, folder: Path) -> list[str]:
     """One DeepLabCut CSV per camera of the estimate's markers projected into it."""
     folder.mkdir()
-    rig = rig_from_attr(ds.attrs["cameras"])
+    rig = rig_from_estimate(ds)
     offsets = ds.attrs.get("frame_offsets") or {}
     position = _values(ds, "position", "frame", "keypoint", "space")
     keypoints = [str(k) for k in ds["keypoint"].to_numpy()]
@@ -257,8 +252,8 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     Raises
     ------
     ValueError
-        If a kinetic estimate has no ``foot_position`` (the points of application in
-        ``grf.mot``; estimates written before wildmotion wrote it).
+        If the estimate has no frame rate, or a kinetic estimate has no ``foot_position`` (the
+        points of application in ``grf.mot``; estimates written before wildmotion wrote it).
     """
     kinetic = "grf" in ds
     if kinetic:
@@ -267,6 +262,9 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
                 "the estimate has GRF but no 'foot_position' (the feet's contact points, where "
                 "grf.mot applies the forces): fit it again with this version of wildmotion"
             )
+    fps = frame_rate(ds)
+    if fps is None:
+        raise ValueError("the estimate has no frame rate (attribute 'fps' or a 'time' coordinate)")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     frames = ds["frame"].to_numpy()
@@ -275,7 +273,7 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     with tempfile.TemporaryDirectory(dir=folder, prefix=".export-") as tmp:
         staging = Path(tmp)
         position = _values(ds, "position", "frame", "keypoint", "space")
-        markers, fps = [str(k) for k in ds["keypoint"].to_numpy()], float(ds.attrs["fps"])
+        markers = [str(k) for k in ds["keypoint"].to_numpy()]
         write_trc(staging / "markers.trc", markers, _opensim(position), frames, time, fps)
         write_c3d(staging / "markers.c3d", markers, position, int(frames[0]), fps)
         angles = pd.DataFrame(

@@ -1,4 +1,4 @@
-"""Read 2D keypoints from DeepLabCut and SLEAP pose files.
+"""Read 2D keypoints from DeepLabCut and SLEAP pose files, and write DeepLabCut CSV files.
 
 DeepLabCut writes its predictions with pandas: a DataFrame with MultiIndex columns
 ``(scorer, bodyparts, coords)``, ``coords`` being ``x``, ``y`` and ``likelihood``, saved as
@@ -18,6 +18,7 @@ Body parts are always selected by name, never by column position.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -405,3 +406,83 @@ def _head(values: np.ndarray, n: int = 5) -> str:
     items = [str(v) for v in np.asarray(values).ravel()[:n]]
     more = "" if len(values) <= n else f", ... ({len(values)} in all)"
     return "[" + ", ".join(items) + more + "]"
+
+
+#: Scorer (network name) written by :func:`write_deeplabcut_csv` unless told otherwise.
+DEFAULT_SCORER = "wildmotion"
+
+
+def _csv_number(value: float) -> str:
+    """Shortest text that reads back as the same float; ``NaN`` for missing values."""
+    value = float(value)
+    return "NaN" if np.isnan(value) else repr(value)
+
+
+def _csv_field(text: str) -> str:
+    """A CSV field, quoted where it holds a comma, a quote or a line break."""
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def write_deeplabcut_csv(
+    path: Path,
+    frames: np.ndarray,
+    keypoint_names: Sequence[str],
+    xy: np.ndarray,
+    likelihood: np.ndarray,
+    scorer: str = DEFAULT_SCORER,
+) -> None:
+    """Write single-animal 2D detections as a DeepLabCut CSV file.
+
+    The layout is DeepLabCut's: three header rows ``scorer`` / ``bodyparts`` / ``coords``
+    (coords ``x``, ``y``, ``likelihood`` for each body part), then one row per frame with the
+    frame number in the first column. Numbers are written so that they read back exactly;
+    missing values as ``NaN``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Output file; its folder must exist.
+    frames : numpy.ndarray
+        Frame numbers ``(n_frames,)`` (the camera's own video frames), unique integers.
+    keypoint_names : sequence of str
+        Body-part names, in column order.
+    xy : numpy.ndarray
+        Pixel coordinates ``(n_frames, n_keypoints, 2)``, NaN where missing.
+    likelihood : numpy.ndarray
+        Confidences ``(n_frames, n_keypoints)``.
+    scorer : str, optional
+        Network name written in the ``scorer`` row.
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree, or the frame numbers are not unique integers.
+    """
+    frames = np.asarray(frames)
+    names = [str(k) for k in keypoint_names]
+    xy = np.asarray(xy, dtype=float)
+    likelihood = np.asarray(likelihood, dtype=float)
+    n, m = frames.shape[0], len(names)
+    if frames.ndim != 1 or xy.shape != (n, m, 2) or likelihood.shape != (n, m):
+        raise ValueError(
+            f"expected frames (n,), xy (n, {m}, 2) and likelihood (n, {m}) for {m} keypoints; "
+            f"got {frames.shape}, {xy.shape} and {likelihood.shape}"
+        )
+    if not np.all(np.isfinite(frames.astype(float))) or np.any(frames != np.round(frames)):
+        raise ValueError(f"frame numbers must be integers, got {frames[:5]}...")
+    if len(np.unique(frames)) != n:
+        raise ValueError("frame numbers must be unique")
+    if len(set(names)) != m:
+        raise ValueError(f"duplicated keypoint names in {names}")
+    header = [
+        ["scorer"] + [scorer] * (3 * m),
+        ["bodyparts"] + [b for b in names for _ in range(3)],
+        ["coords"] + ["x", "y", "likelihood"] * m,
+    ]
+    lines = [",".join(_csv_field(c) for c in row) for row in header]
+    values = np.concatenate([xy, likelihood[..., None]], axis=-1).reshape(n, 3 * m)
+    for frame, row in zip(frames, values, strict=True):
+        lines.append(",".join([str(int(frame)), *(_csv_number(v) for v in row)]))
+    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")

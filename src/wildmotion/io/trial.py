@@ -36,6 +36,7 @@ from wildmotion.io.keypoints import (
     keypoints_from_deeplabcut,
     read_pose_file,
 )
+from wildmotion.model.cameras import CameraRig
 from wildmotion.model.trial import ContactWindow, Trial
 
 #: File suffixes read as pose files in ``pose_2d/``.
@@ -486,3 +487,101 @@ def _span(index: np.ndarray) -> str:
     gaps = "" if index.size == hi - lo + 1 else ", with gaps"
     return f"{lo}..{hi} ({index.size} rows{gaps})"
 
+
+def write_trial_folder(
+    folder: Path,
+    name: str,
+    fps: float,
+    frames: np.ndarray,
+    rig: CameraRig,
+    keypoint_names: list[str],
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    metadata: dict[str, Any] | None = None,
+    *,
+    frame_offsets: dict[str, int] | None = None,
+    scorer: str = "wildmotion",
+    pose_suffix: str = "DLC",
+) -> Path:
+    """Write detections and cameras as a trial folder that :func:`read_trial` reads.
+
+    Writes ``metadata.json`` (``trial``, ``fps``, ``start_frame``, ``end_frame``, ``n_frames``,
+    ``cameras`` and ``cam_sync`` from the arguments, with the other entries of ``metadata``,
+    kept in its order), ``pose_2d/<camera><pose_suffix>.csv`` (one DeepLabCut CSV per camera,
+    numbered by that camera's own video frames) and ``calibration/calibration.toml`` (Anipose).
+    Existing files of these names are replaced; other files in the folder are left alone.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        Trial folder, created if needed.
+    name : str
+        Trial name.
+    fps : float
+        Frame rate (Hz).
+    frames : numpy.ndarray
+        Consecutive camera-1 frame numbers ``(N,)``.
+    rig : CameraRig
+        The cameras, in the order of the view axis.
+    keypoint_names : list of str
+        Keypoints, in the order of the keypoint axis (and of the CSV columns).
+    detections : numpy.ndarray
+        Pixels ``(N, C, M, 2)``, NaN where missing.
+    likelihood : numpy.ndarray
+        Confidences ``(N, C, M)``.
+    metadata : dict, optional
+        Further JSON-compatible ``metadata.json`` entries (``subject``, ``contacts``,
+        ``ground_plane_height_m``, ``body_weight_N``, ``notes``, ...).
+    frame_offsets : dict of str to int, optional
+        ``frame_offset`` of each camera (video frame = camera-1 frame - offset); default 0.
+    scorer : str, optional
+        Network name written in the pose files.
+    pose_suffix : str, optional
+        What follows the camera name in the pose file names.
+
+    Returns
+    -------
+    pathlib.Path
+        The trial folder.
+
+    Raises
+    ------
+    ValueError
+        If the array shapes do not match the frames, cameras and keypoints.
+    """
+    from wildmotion.io.calibration import write_anipose_toml
+    from wildmotion.io.keypoints import write_deeplabcut_csv
+
+    folder = Path(folder)
+    frames = np.asarray(frames)
+    shape = (frames.size, len(rig), len(keypoint_names))
+    if np.shape(detections) != (*shape, 2) or np.shape(likelihood) != shape:
+        raise ValueError(
+            f"expected detections {(*shape, 2)} and likelihood {shape} (frames, cameras, "
+            f"keypoints); got {np.shape(detections)} and {np.shape(likelihood)}"
+        )
+    offsets = {cam: int((frame_offsets or {}).get(cam, 0)) for cam in rig.names}
+    meta = dict(metadata or {})
+    meta.update(
+        trial=str(name),
+        fps=float(fps),
+        start_frame=int(frames[0]),
+        end_frame=int(frames[-1]),
+        n_frames=int(frames.size),
+        cameras=list(rig.names),
+        cam_sync=[{"cam": cam, "frame_offset": offsets[cam]} for cam in rig.names],
+    )
+    for sub in ("pose_2d", "calibration"):
+        (folder / sub).mkdir(parents=True, exist_ok=True)
+    (folder / "metadata.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+    for j, cam in enumerate(rig.names):
+        write_deeplabcut_csv(
+            folder / "pose_2d" / f"{cam}{pose_suffix}.csv",
+            frames - offsets[cam],
+            keypoint_names,
+            np.asarray(detections)[:, j],
+            np.asarray(likelihood)[:, j],
+            scorer,
+        )
+    write_anipose_toml(rig, folder / "calibration" / "calibration.toml")
+    return folder

@@ -1,7 +1,8 @@
-"""Write trial folders: DeepLabCut CSV pose files and complete synthetic trials.
+"""Write synthetic trials as trial folders, with their truth.
 
 A trial folder written by :func:`write_synthetic_trial` has the layout that
-:func:`wildmotion.io.trial.load_trial` reads, as the shared kinetic trials::
+:func:`wildmotion.io.trial.read_trial` reads (written by
+:func:`wildmotion.io.trial.write_trial_folder`), as the shared kinetic trials, plus the truth::
 
     metadata.json                    trial, subject, fps, frames, cameras, contacts, ...
     pose_2d/<cam>DLC_synthetic.csv   DeepLabCut CSV, one per camera
@@ -13,15 +14,13 @@ A trial folder written by :func:`write_synthetic_trial` has the layout that
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import xarray as xr
 
-from wildmotion.io.calibration import write_anipose_toml
+from wildmotion.io.trial import write_trial_folder
 from wildmotion.synthetic.gallop import SyntheticTrial
 
 if TYPE_CHECKING:
@@ -30,111 +29,8 @@ if TYPE_CHECKING:
 #: Kinetic truth of a synthetic trial, relative to its folder.
 KINETIC_TRUTH_FILE = Path("truth") / "kinetics.npz"
 
-#: Body parts in the output order of the cheetah DeepLabCut network of the shared data.
-DLC_BODYPARTS = (
-    "r_eye",
-    "l_eye",
-    "r_shoulder",
-    "r_front_knee",
-    "r_front_ankle",
-    "r_front_paw",
-    "spine",
-    "r_hip",
-    "r_back_knee",
-    "r_back_ankle",
-    "r_back_paw",
-    "tail1",
-    "tail2",
-    "l_shoulder",
-    "l_front_knee",
-    "l_front_ankle",
-    "l_front_paw",
-    "l_hip",
-    "l_back_knee",
-    "l_back_ankle",
-    "l_back_paw",
-    "tail_base",
-    "nose",
-    "neck_base",
-)
-
 #: Scorer (network name) written in the synthetic pose files.
 SYNTHETIC_SCORER = "wildmotion_synthetic"
-
-
-def _csv_number(value: float) -> str:
-    """Shortest text that reads back as the same float; ``NaN`` for missing values."""
-    value = float(value)
-    return "NaN" if math.isnan(value) else repr(value)
-
-
-def _csv_field(text: str) -> str:
-    if any(c in text for c in ',"\n\r'):
-        return '"' + text.replace('"', '""') + '"'
-    return text
-
-
-def write_deeplabcut_csv(
-    path: Path,
-    frames: np.ndarray,
-    keypoint_names: Sequence[str],
-    xy: np.ndarray,
-    likelihood: np.ndarray,
-    scorer: str = SYNTHETIC_SCORER,
-) -> None:
-    """Write single-animal 2D detections as a DeepLabCut CSV file.
-
-    The layout is DeepLabCut's: three header rows ``scorer`` / ``bodyparts`` / ``coords``
-    (coords ``x``, ``y``, ``likelihood`` for each body part), then one row per frame with the
-    frame number in the first column. Numbers are written so that they read back exactly;
-    missing values as ``NaN``.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-        Output file; its folder must exist.
-    frames : numpy.ndarray
-        Frame numbers ``(n_frames,)`` (the camera's own video frames), unique integers.
-    keypoint_names : sequence of str
-        Body-part names, in column order.
-    xy : numpy.ndarray
-        Pixel coordinates ``(n_frames, n_keypoints, 2)``, NaN where missing.
-    likelihood : numpy.ndarray
-        Confidences ``(n_frames, n_keypoints)``.
-    scorer : str, optional
-        Network name written in the ``scorer`` row.
-
-    Raises
-    ------
-    ValueError
-        If the shapes disagree, or the frame numbers are not unique integers.
-    """
-    frames = np.asarray(frames)
-    names = [str(k) for k in keypoint_names]
-    xy = np.asarray(xy, dtype=float)
-    likelihood = np.asarray(likelihood, dtype=float)
-    n, m = frames.shape[0], len(names)
-    if frames.ndim != 1 or xy.shape != (n, m, 2) or likelihood.shape != (n, m):
-        raise ValueError(
-            f"expected frames (n,), xy (n, {m}, 2) and likelihood (n, {m}) for {m} keypoints; "
-            f"got {frames.shape}, {xy.shape} and {likelihood.shape}"
-        )
-    if not np.all(np.isfinite(frames.astype(float))) or np.any(frames != np.round(frames)):
-        raise ValueError(f"frame numbers must be integers, got {frames[:5]}...")
-    if len(np.unique(frames)) != n:
-        raise ValueError("frame numbers must be unique")
-    if len(set(names)) != m:
-        raise ValueError(f"duplicated keypoint names in {names}")
-    header = [
-        ["scorer"] + [scorer] * (3 * m),
-        ["bodyparts"] + [b for b in names for _ in range(3)],
-        ["coords"] + ["x", "y", "likelihood"] * m,
-    ]
-    lines = [",".join(_csv_field(c) for c in row) for row in header]
-    values = np.concatenate([xy, likelihood[..., None]], axis=-1).reshape(n, 3 * m)
-    for frame, row in zip(frames, values, strict=True):
-        lines.append(",".join([str(int(frame)), *(_csv_number(v) for v in row)]))
-    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def _json_ready(value: Any) -> Any:
@@ -185,8 +81,9 @@ def write_synthetic_trial(trial: SyntheticTrial, folder: Path) -> Path:
     """Write a synthetic trial as a trial folder.
 
     Writes ``metadata.json``, ``pose_2d/<cam>DLC_synthetic.csv`` for every camera (body
-    parts in the DeepLabCut network's order where the trial has exactly those keypoints),
-    ``calibration/calibration.toml`` and ``truth/truth.npz`` (keys ``positions``,
+    parts in the trial's keypoint order, that of the model's markers),
+    ``calibration/calibration.toml`` (all three with
+    :func:`wildmotion.io.trial.write_trial_folder`) and ``truth/truth.npz`` (keys ``positions``,
     ``marker_names``, ``q``, ``q_names``, ``start_frame``, ``fps``, ``source``: the layout of
     the shared ``reference/*.npz`` files, readable with
     :func:`wildmotion.io.estimate.read_reference_npz`). Existing files of these names are
@@ -204,24 +101,21 @@ def write_synthetic_trial(trial: SyntheticTrial, folder: Path) -> Path:
     pathlib.Path
         The trial folder.
     """
-    folder = Path(folder)
-    for sub in ("pose_2d", "calibration", "truth"):
-        (folder / sub).mkdir(parents=True, exist_ok=True)
-    meta = synthetic_metadata(trial)
-    (folder / "metadata.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-
     names = list(trial.keypoint_names)
-    order = list(DLC_BODYPARTS) if sorted(names) == sorted(DLC_BODYPARTS) else names
-    columns = [names.index(b) for b in order]
-    for j, cam in enumerate(trial.camera_names):
-        write_deeplabcut_csv(
-            folder / "pose_2d" / f"{cam}DLC_synthetic.csv",
-            trial.frames,
-            order,
-            trial.detections[:, j][:, columns],
-            trial.likelihood[:, j][:, columns],
-        )
-    write_anipose_toml(trial.rig, folder / "calibration" / "calibration.toml")
+    folder = write_trial_folder(
+        Path(folder),
+        trial.name,
+        trial.fps,
+        trial.frames,
+        trial.rig,
+        names,
+        trial.detections,
+        trial.likelihood,
+        synthetic_metadata(trial),
+        scorer=SYNTHETIC_SCORER,
+        pose_suffix="DLC_synthetic",
+    )
+    (folder / "truth").mkdir(exist_ok=True)
     np.savez(
         folder / "truth" / "truth.npz",
         positions=np.asarray(trial.positions_true, dtype=float),

@@ -47,13 +47,11 @@ from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
-import xarray as xr
 from scipy import sparse
 
 from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.estimation.fte import FteOptions
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
-from wildmotion.evaluation import grf_errors, mpe
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.dynamics import dynamics_functions, inverse_dynamics
@@ -70,19 +68,6 @@ from wildmotion.synthetic.gallop import (
 #: Paw height (m) under which a paw of the kinematic gallop is in stance (its stance paws lie
 #: exactly on the ground, its swinging paws rise at once).
 STANCE_HEIGHT = 1e-6
-
-#: Leg joints of the cheetah model by group, for the torque errors of :func:`kinetic_errors`.
-JOINT_GROUPS: dict[str, tuple[str, ...]] = {
-    "shoulder_hip": ("l_shoulder_pitch", "r_shoulder_pitch", "l_hip_pitch", "r_hip_pitch"),
-    "knee": ("l_front_knee_pitch", "r_front_knee_pitch", "l_back_knee_pitch", "r_back_knee_pitch"),
-    "ankle": (
-        "l_front_ankle_pitch",
-        "r_front_ankle_pitch",
-        "l_back_ankle_pitch",
-        "r_back_ankle_pitch",
-    ),
-}
-
 
 @dataclass(frozen=True)
 class BalanceOptions:
@@ -1011,57 +996,3 @@ def make_kinetic_synthetic_trial(
         sim_offset=int(margin),
         sim_stats=stats,
     )
-
-
-def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[str, float]:
-    """Errors of a K-FTE estimate against the truth of a kinetic synthetic trial.
-
-    Over the frames of ``estimate`` (frame numbers of the trial) where its GRF is finite:
-
-    - ``grf_z_rmse_pct_peak``: RMSE of the vertical GRF over all feet and frames, in % of the
-      true peak vertical GRF (the convention of :func:`wildmotion.evaluation.grf_errors`);
-      ``grf_rmse_pct_peak`` the same over all three components;
-    - ``torque_rmse_pct_<group>`` for each group of :data:`JOINT_GROUPS`: RMSE over the
-      group's joints and frames, in % of the group's largest true ``|torque|``, and
-      ``torque_peak_<group>_Nm`` that peak;
-    - ``vertical_impulse_ratio``: estimated over true vertical impulse;
-    - ``mpe_mm``: mean position error of the markers over all frames
-      (:func:`wildmotion.evaluation.mpe`).
-
-    Parameters
-    ----------
-    estimate : xarray.Dataset
-        A K-FTE estimate (:func:`wildmotion.api.fit_trial`).
-    trial : KineticSyntheticTrial
-        The trial it estimates.
-
-    Returns
-    -------
-    dict of str to float
-        The errors.
-    """
-    index = np.asarray(estimate["frame"].values) - trial.start_frame
-    grf = np.asarray(estimate["grf"].values, dtype=float)
-    torque = np.asarray(estimate["torque"].values, dtype=float)
-    true_grf, true_torque = trial.grf_true[index], trial.torque_true[index]
-    ok = np.isfinite(grf).all(axis=(1, 2)) & np.isfinite(torque).all(axis=1)
-    peak = float(true_grf[ok][..., 2].max())
-
-    def rmse(d: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(d**2)))
-
-    pooled = grf_errors(grf[ok], true_grf[ok], trial.fps).loc["all"]
-    out = {
-        "grf_z_rmse_pct_peak": float(pooled["rmse_z_pct_peak"]),
-        "grf_rmse_pct_peak": 100 * rmse(grf[ok] - true_grf[ok]) / peak,
-        "vertical_impulse_ratio": float(pooled["impulse_z_est_Ns"] / pooled["impulse_z_meas_Ns"]),
-    }
-    joints = [str(j) for j in estimate["joint"].values]
-    for group, names in JOINT_GROUPS.items():
-        est = torque[:, [joints.index(n) for n in names]]
-        true = true_torque[:, [trial.joint_names.index(n) for n in names]]
-        group_peak = float(np.abs(true).max())
-        out[f"torque_rmse_pct_{group}"] = 100 * rmse(est[ok] - true[ok]) / group_peak
-        out[f"torque_peak_{group}_Nm"] = group_peak
-    out["mpe_mm"] = mpe(np.asarray(estimate["position"].values), trial.positions_true[index])
-    return out

@@ -1,7 +1,7 @@
 """Publication figures of an estimate: GRF, joint kinetics, stick figures and reprojection.
 
 Every plotting function takes an estimate dataset (the ``estimate.nc`` layout, see
-:mod:`wildmotion.io.estimate`) and returns a :class:`matplotlib.figure.Figure` built without
+:mod:`wildmotion.model.estimate`) and returns a :class:`matplotlib.figure.Figure` built without
 pyplot, so no global state is touched and no display is needed; :func:`write_report` saves all
 the figures that apply to an estimate.
 
@@ -23,58 +23,19 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from wildmotion.io.estimate import rig_from_attr
 from wildmotion.io.files import atomic_write
-
-#: Standard gravity (m/s^2), for a body weight derived from ``body_mass_kg``.
-GRAVITY = 9.81
-
-#: Stick-figure segments of the cheetah model, as pairs of marker names. Pairs with a marker
-#: that a dataset lacks are skipped, so other animals still show their points.
-CHEETAH_SEGMENTS: tuple[tuple[str, str], ...] = (
-    ("nose", "r_eye"),
-    ("nose", "l_eye"),
-    ("r_eye", "l_eye"),
-    ("neck_base", "nose"),
-    ("neck_base", "spine"),
-    ("spine", "tail_base"),
-    ("tail_base", "tail1"),
-    ("tail1", "tail2"),
-    ("neck_base", "r_shoulder"),
-    ("r_shoulder", "r_front_knee"),
-    ("r_front_knee", "r_front_ankle"),
-    ("r_front_ankle", "r_front_paw"),
-    ("neck_base", "l_shoulder"),
-    ("l_shoulder", "l_front_knee"),
-    ("l_front_knee", "l_front_ankle"),
-    ("l_front_ankle", "l_front_paw"),
-    ("tail_base", "r_hip"),
-    ("r_hip", "r_back_knee"),
-    ("r_back_knee", "r_back_ankle"),
-    ("r_back_ankle", "r_back_paw"),
-    ("tail_base", "l_hip"),
-    ("l_hip", "l_back_knee"),
-    ("l_back_knee", "l_back_ankle"),
-    ("l_back_ankle", "l_back_paw"),
+from wildmotion.model.detections import used_detections, view_errors
+from wildmotion.model.estimate import (
+    body_weight,
+    foot_title,
+    frame_rate,
+    joint_panels,
+    likelihood_threshold,
+    require_variables,
+    rig_from_estimate,
+    segments,
 )
 
-#: Panel titles of the feet (H = hoof/paw, F/B = fore/back (hind), L/R = left/right).
-FOOT_TITLES = {
-    "HFL": "Fore left (HFL)",
-    "HFR": "Fore right (HFR)",
-    "HBL": "Hind left (HBL)",
-    "HBR": "Hind right (HBR)",
-}
-
-#: Columns of :func:`plot_joint_kinetics`: title, left joint, right joint, left foot, right foot.
-KINETICS_COLUMNS: tuple[tuple[str, str, str, str, str], ...] = (
-    ("Fore shoulder", "l_shoulder_pitch", "r_shoulder_pitch", "HFL", "HFR"),
-    ("Fore ankle", "l_front_ankle_pitch", "r_front_ankle_pitch", "HFL", "HFR"),
-    ("Hind hip", "l_hip_pitch", "r_hip_pitch", "HBL", "HBR"),
-    ("Hind ankle", "l_back_ankle_pitch", "r_back_ankle_pitch", "HBL", "HBR"),
-)
-
-_FOOT_ORDER = ("HFL", "HFR", "HBL", "HBR")
 _FZ_COLOUR = "tab:blue"
 _FX_COLOUR = "tab:orange"
 _LEFT_COLOUR = "tab:blue"
@@ -93,7 +54,7 @@ class _TimeAxis:
     def __init__(self, ds: xr.Dataset) -> None:
         frames = np.asarray(ds["frame"].to_numpy(), dtype=float)
         self.frame0 = float(frames[0]) if frames.size else 0.0
-        fps = _frame_rate(ds)
+        fps = frame_rate(ds)
         self.fps = fps
         if fps is None:
             self.t0 = 0.0
@@ -117,31 +78,6 @@ class _TimeAxis:
         return 1.0 if self.fps is None else 1e3 / self.fps
 
 
-def _frame_rate(ds: xr.Dataset) -> float | None:
-    """Frame rate (Hz) from ``attrs["fps"]`` or, failing that, the ``time`` coordinate."""
-    fps = ds.attrs.get("fps")
-    if isinstance(fps, int | float | np.number) and np.isfinite(fps) and fps > 0:
-        return float(fps)
-    if "time" in ds.coords and ds.sizes.get("frame", 0) > 1:
-        dt = np.diff(np.asarray(ds["time"].to_numpy(), dtype=float))
-        df = np.diff(np.asarray(ds["frame"].to_numpy(), dtype=float))
-        ok = np.isfinite(dt) & (dt > 0) & (df > 0)
-        if ok.any():
-            return float(np.median(df[ok] / dt[ok]))
-    return None
-
-
-def _body_weight(ds: xr.Dataset) -> float | None:
-    """Body weight (N) from ``body_weight_N`` or ``body_mass_kg``; None if neither is usable."""
-    bw = ds.attrs.get("body_weight_N")
-    if isinstance(bw, int | float | np.number) and np.isfinite(bw) and bw > 0:
-        return float(bw)
-    mass = ds.attrs.get("body_mass_kg")
-    if isinstance(mass, int | float | np.number) and np.isfinite(mass) and mass > 0:
-        return float(mass) * GRAVITY
-    return None
-
-
 def _describe(ds: xr.Dataset) -> str:
     """``"<trial> (<method>)"`` for figure titles, from whatever attributes exist."""
     trial = str(ds.attrs.get("trial", "") or "").strip()
@@ -153,9 +89,7 @@ def _describe(ds: xr.Dataset) -> str:
 
 def _require(ds: xr.Dataset, *names: str) -> None:
     """Raise a clear error if a variable the figure needs is missing."""
-    missing = [n for n in names if n not in ds.variables]
-    if missing:
-        raise ValueError(f"the estimate has no {', '.join(missing)}; cannot draw this figure")
+    require_variables(ds, *names, purpose="cannot draw this figure")
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -187,12 +121,6 @@ def _shade_contacts(ax: Axes, windows: Sequence[tuple[int, int]], tx: _TimeAxis)
             lw=0,
             zorder=0,
         )
-
-
-def _ordered_feet(names: Sequence[str]) -> list[str]:
-    """The quadruped feet in reading order (fore left, fore right, hind left, hind right) first."""
-    known = [f for f in _FOOT_ORDER if f in names]
-    return known + [f for f in names if f not in known]
 
 
 def _plates_in_range(force_plates: xr.DataArray | None, ds: xr.Dataset) -> xr.DataArray | None:
@@ -273,13 +201,13 @@ def plot_grf(
     """
     _require(ds, "grf")
     grf = ds["grf"].transpose("frame", "foot", "space")
-    feet = _ordered_feet([str(f) for f in grf["foot"].values])
+    feet = [str(f) for f in grf["foot"].values]
     prior = ds["grf_prior"] if "grf_prior" in ds.data_vars else None
     plates = _plates_in_range(force_plates, ds)
     plate_feet = [] if plates is None else [str(f) for f in plates["foot"].values]
     tx = _TimeAxis(ds)
     x = tx(ds["frame"].to_numpy())
-    bw = _body_weight(ds)
+    bw = body_weight(ds)
     heading = ds.attrs.get("running_direction")
 
     nrows, ncols = _grid(len(feet), 2)
@@ -307,7 +235,7 @@ def plot_grf(
                     has_plates = True
             y = _component(grf.sel(foot=foot), comp, heading)
             ax.plot(x, y, color=colour, lw=1.9, zorder=4)
-        ax.set_title(FOOT_TITLES.get(foot, foot))
+        ax.set_title(foot_title(ds, foot))
         ax.set_xlabel(tx.label)
         ax.set_ylabel("Force (N)")
         ax.tick_params(labelbottom=True, labelleft=True)
@@ -378,13 +306,16 @@ def plot_vertical_grf_bw(
         If the estimate has no ``grf`` or no body weight.
     """
     _require(ds, "grf")
-    bw = _body_weight(ds)
+    bw = body_weight(ds)
     if bw is None:
-        raise ValueError("the estimate has no body weight (attrs body_weight_N or body_mass_kg)")
+        raise ValueError(
+            "the estimate has no body weight (attrs body_weight_N, or body_mass_kg and "
+            "gravity_m_s2)"
+        )
     tx = _TimeAxis(ds)
     frames = ds["frame"].to_numpy()
     x = tx(frames)
-    feet = _ordered_feet([str(f) for f in ds["grf"]["foot"].values])
+    feet = [str(f) for f in ds["grf"]["foot"].values]
     windows = {foot: _contact_runs(ds, foot) for foot in feet}
     gait = any(windows.values())
 
@@ -451,19 +382,21 @@ def _stance_percent(ds: xr.Dataset, foot: str) -> tuple[np.ndarray, np.ndarray] 
 
 
 def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = None) -> Figure:
-    """Joint angles and torques of the fore and hind limbs over stance, left against right.
+    """Joint angles and torques of the limbs over stance, left against right.
 
-    Columns: fore shoulder, fore ankle, hind hip and hind ankle (pitch joints); rows: joint
-    angle (deg) and, for a kinetic estimate, joint torque (N m). Each limb's curves run over the
-    first contact window of its foot (fore limbs HFL/HFR, hind limbs HBL/HBR, from ``contact``)
-    as 0-100 % of stance. Without ``contact`` (a kinematic estimate) the angles are drawn over
-    the whole trial against time; without ``torque`` only the angle row is drawn.
+    Columns: the model's joint panels (attribute ``joint_panels``, e.g. for the cheetah fore
+    shoulder, fore ankle, hind hip and hind ankle), each a left and a right joint with their
+    feet; rows: joint angle (deg) and, for a kinetic estimate, joint torque (N m). Each joint's
+    curve runs over the first contact window of its foot (from ``contact``) as 0-100 % of
+    stance. Without ``contact`` (a kinematic estimate) the angles are drawn over the whole
+    trial against time; without ``torque`` only the angle row is drawn.
 
     Parameters
     ----------
     ds : xarray.Dataset
-        An estimate with ``joint_angle(frame, joint)`` in rad; optionally ``torque(frame,
-        joint)`` in N m and ``contact(frame, foot)``.
+        An estimate with ``joint_angle(frame, joint)`` in rad and the attribute
+        ``joint_panels`` (:func:`wildmotion.model.estimate.skeleton_attrs`); optionally
+        ``torque(frame, joint)`` in N m and ``contact(frame, foot)``.
     torque_reference : xarray.DataArray, optional
         Known torques ``(frame, joint)`` in N m (a synthetic trial's truth), drawn dashed
         over the estimate's on the frames both have.
@@ -471,12 +404,12 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
     Returns
     -------
     matplotlib.figure.Figure
-        A grid of 1 (angles) or 2 (angles, torques) rows by 4 columns.
+        A grid of 1 (angles) or 2 (angles, torques) rows by one column per panel.
 
     Raises
     ------
     ValueError
-        If the estimate has no ``joint_angle``.
+        If the estimate has no ``joint_angle`` or no joint panels.
     """
     _require(ds, "joint_angle")
     rows: list[tuple[str, str, Callable[[np.ndarray], np.ndarray]]] = [
@@ -491,10 +424,17 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
     if torque_reference is not None and "torque" in ds.data_vars:
         reference = torque_reference.transpose("frame", "joint")
 
-    ncols = len(KINETICS_COLUMNS)
+    panels = joint_panels(ds)
+    if not panels:
+        raise ValueError(
+            "the estimate names no joint panels (attribute 'joint_panels', from the model's "
+            "display.joint_panels); cannot draw the joint kinetics"
+        )
+    ncols = len(panels)
     fig = Figure(figsize=(3.1 * ncols, 2.7 * len(rows) + 1.0), layout="constrained")
     axes = fig.subplots(len(rows), ncols, sharex=True, squeeze=False)
-    for col, (title, left, right, left_foot, right_foot) in enumerate(KINETICS_COLUMNS):
+    for col, panel in enumerate(panels):
+        (left, right), (left_foot, right_foot) = panel.joints, panel.feet
         notes: list[str] = []
         for joint, foot, colour in (
             (left, left_foot, _LEFT_COLOUR),
@@ -534,6 +474,7 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
                     color="0.4",
                     va="bottom",
                 )
+        title = panel.title
         axes[0, col].set_title(f"{title}\n({left_foot}, {right_foot})" if use_stance else title)
         axes[-1, col].set_xlabel("Stance (%)" if use_stance else tx.label)
         if use_stance:
@@ -576,11 +517,15 @@ def _segment_colour(a: str, b: str) -> str:
     return _MIDLINE_COLOUR
 
 
-def _segments(keypoints: Sequence[str]) -> list[tuple[int, int, str]]:
-    """Stick-figure segments among ``keypoints``: index pairs and colours (both ends present)."""
+def _segments(ds: xr.Dataset) -> list[tuple[int, int, str]]:
+    """The model's stick-figure segments: keypoint index pairs and colours (both ends present).
+
+    An estimate that records no segments is drawn as its keypoints only.
+    """
+    keypoints = [str(k) for k in ds["keypoint"].values]
     return [
         (keypoints.index(a), keypoints.index(b), _segment_colour(a, b))
-        for a, b in CHEETAH_SEGMENTS
+        for a, b in segments(ds)
         if a in keypoints and b in keypoints
     ]
 
@@ -626,7 +571,7 @@ class _View:
         return _axis_limits(self.width, pts[:, 0]), _axis_limits(self.height, pts[:, 1])
 
 
-def _draw_view(ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]]) -> None:
+def _draw_view(ax: Axes, view: _View, lines: Sequence[tuple[int, int, str]]) -> None:
     """Draw the image rectangle, detections, residuals and reprojected stick figure."""
     det, proj = view.detection, view.projection
     ax.add_patch(
@@ -636,7 +581,7 @@ def _draw_view(ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]]) 
     )
     for k in np.flatnonzero(view.used & np.isfinite(proj).all(axis=1)):
         ax.plot([det[k, 0], proj[k, 0]], [det[k, 1], proj[k, 1]], color="0.55", lw=0.8, zorder=2)
-    for a, b, colour in segments:
+    for a, b, colour in lines:
         ax.plot(
             proj[[a, b], 0],
             proj[[a, b], 1],
@@ -660,7 +605,7 @@ def _draw_view(ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]]) 
 
 
 def _add_zoom(
-    ax: Axes, view: _View, segments: Sequence[tuple[int, int, str]], size: float = 0.46
+    ax: Axes, view: _View, lines: Sequence[tuple[int, int, str]], size: float = 0.46
 ) -> Axes | None:
     """Add an inset magnifying the animal, in a corner clear of it; None if not worth it."""
     pts = view.projection[np.isfinite(view.projection).all(axis=1)]
@@ -700,7 +645,7 @@ def _add_zoom(
         grow = 0.5 * (dv / ratio - du)
         box_u = (box_u[0] - grow, box_u[1] + grow)
     inset = ax.inset_axes((x0, y0, size, size))
-    _draw_view(inset, view, segments)
+    _draw_view(inset, view, lines)
     inset.set_xlim(*box_u)
     inset.set_ylim(box_v[1], box_v[0])
     inset.set_aspect("equal", adjustable="box")
@@ -715,7 +660,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     """Detections and the reprojected model of one frame, one panel per camera.
 
     Each panel shows the image rectangle (from the camera's image size), the 2D detections
-    (filled: likelihood at or above the threshold, i.e. used; hollow: below it, rejected), the
+    (filled: likelihood above the threshold, i.e. used; hollow: the others, rejected), the
     estimated 3D keypoints projected through the camera and joined as a stick figure (left
     limbs blue, right limbs red), and grey lines from each used detection to its reprojection.
     Where the animal covers a small part of the image, an inset magnifies it. Image
@@ -725,7 +670,8 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     ----------
     ds : xarray.Dataset
         An estimate with ``position``, ``detection``, ``likelihood`` and the ``cameras``
-        attribute (see :func:`wildmotion.io.estimate.rig_to_attr`).
+        attribute (see :func:`wildmotion.model.estimate.rig_to_attr`); the stick figure joins
+        the attribute ``segments`` (none: keypoints only).
     frame : int, optional
         Camera-1 frame number; default the middle frame of the estimate.
 
@@ -740,19 +686,16 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
         If a needed variable or the cameras are missing, or ``frame`` is not in the estimate.
     """
     _require(ds, "position", "detection", "likelihood")
-    if "cameras" not in ds.attrs:
-        raise ValueError("the estimate has no 'cameras' attribute; cannot reproject")
-    rig = rig_from_attr(ds.attrs["cameras"])
+    rig = rig_from_estimate(ds)
     frame = _resolve_frame(ds, frame)
-    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
-    keypoints = [str(k) for k in ds["keypoint"].values]
+    threshold = likelihood_threshold(ds)
     names = [str(v) for v in ds["view"].values]
     missing = [v for v in names if v not in rig.names]
     if missing:
         raise ValueError(f"no camera in the 'cameras' attribute for views {missing}")
     at = ds.sel(frame=frame)
     position = at["position"].transpose("keypoint", "space").to_numpy()
-    segments = _segments(keypoints)
+    lines = _segments(ds)
     views = []
     for name in names:
         cam = rig[name]
@@ -760,7 +703,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
         det = at["detection"].sel(view=name).transpose("keypoint", "uv").to_numpy()
         lik = at["likelihood"].sel(view=name).transpose("keypoint").to_numpy()
         seen = np.isfinite(det).all(axis=1)
-        used = seen & (np.nan_to_num(lik, nan=-np.inf) >= threshold)
+        used = used_detections(det, lik, threshold)
         views.append(_View(name, cam.image_size, proj, det, used, seen & ~used))
 
     nrows, ncols = _grid(len(views), 3)
@@ -773,7 +716,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
     )
     axes = _drop_unused(fig, fig.subplots(nrows, ncols, squeeze=False), len(views))
     for ax, view, (u_lim, v_lim) in zip(axes, views, limits, strict=True):
-        _draw_view(ax, view, segments)
+        _draw_view(ax, view, lines)
         ax.set_xlim(*u_lim)
         ax.set_ylim(v_lim[1], v_lim[0])
         ax.set_aspect("equal", adjustable="box")
@@ -784,7 +727,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
             f"{int(view.rejected.sum())} rejected",
             fontsize="medium",
         )
-        _add_zoom(ax, view, segments)
+        _add_zoom(ax, view, lines)
     handles = [
         Line2D(
             [],
@@ -793,7 +736,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
             marker="o",
             ms=5,
             color=_USED_COLOUR,
-            label=f"detection, likelihood \u2265 {threshold:g} (used)",
+            label=f"detection, likelihood > {threshold:g} (used)",
         ),
         Line2D(
             [],
@@ -803,7 +746,7 @@ def plot_reprojection(ds: xr.Dataset, frame: int | None = None) -> Figure:
             ms=5,
             markerfacecolor="none",
             markeredgecolor=_REJECTED_COLOUR,
-            label=f"detection, likelihood < {threshold:g} (rejected)",
+            label=f"detection, likelihood \u2264 {threshold:g} (rejected)",
         ),
         Line2D([], [], color=_LEFT_COLOUR, lw=1.6, label="reprojected model, left"),
         Line2D([], [], color=_RIGHT_COLOUR, lw=1.6, label="reprojected model, right"),
@@ -852,7 +795,8 @@ def plot_stick_figures(
     ground plane (attribute ``ground_height_m``), the top view the horizontal plane with the
     lateral offset (left positive), both to scale. Each pose is centred on its own keypoint
     centroid along the run and the poses are laid out left to right in time, one body length
-    apart, so that they do not overlap. Left limbs are blue, right limbs red. For a kinetic
+    apart, so that they do not overlap. The model's segments (attribute ``segments``; none:
+    keypoints only) join them, left limbs blue, right limbs red. For a kinetic
     estimate, the GRF of every foot in contact at a drawn frame is an arrow from its contact
     point (``foot_position``), ``metres_per_body_weight`` long per body weight of force.
 
@@ -881,8 +825,8 @@ def plot_stick_figures(
     ahead = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], heading)
     spacing = 1.15 * float(np.nanmax(ahead) - np.nanmin(ahead))
 
-    segments = _segments([str(k) for k in ds["keypoint"].values])
-    weight = _body_weight(ds)
+    lines = _segments(ds)
+    weight = body_weight(ds)
     arrows = weight is not None and all(v in ds for v in ("grf", "contact", "foot_position"))
     height = position[picks, :, 2] - ground
     lateral = np.einsum("pki,i->pk", position[picks, :, :2] - centroid[:, None, :2], left)
@@ -905,7 +849,7 @@ def plot_stick_figures(
     for rank, i in enumerate(picks):
         shift = rank * spacing - centroid[rank, :2] @ heading  # pose centred at rank * spacing
         x, z = position[i, :, :2] @ heading + shift, position[i, :, 2] - ground
-        for a, b, colour in segments:
+        for a, b, colour in lines:
             for ax, v in ((side, z), (top, lateral[rank])):
                 ax.plot(x[[a, b]], v[[a, b]], color=colour, lw=1.5, solid_capstyle="round")
         side.plot(x, z, ls="none", marker="o", ms=2.0, color="k")
@@ -985,22 +929,23 @@ def reprojection_errors(ds: xr.Dataset) -> dict[str, np.ndarray]:
     Returns
     -------
     dict of str to numpy.ndarray
-        Per view, the Euclidean residuals of the detections whose likelihood is at or above
-        ``attrs["likelihood_threshold"]`` (default 0.5), NaN residuals left out.
+        Per view, the Euclidean residuals of the detections the fit used (likelihood above
+        ``attrs["likelihood_threshold"]``, default 0.5; see
+        :func:`wildmotion.model.detections.used_detections`), NaN residuals left out.
     """
     _require(ds, "reprojection_residual", "likelihood")
-    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
-    residual = ds["reprojection_residual"].transpose("frame", "view", "keypoint", "uv").to_numpy()
-    error = np.hypot(residual[..., 0], residual[..., 1])
-    lik = ds["likelihood"].transpose("frame", "view", "keypoint").to_numpy()
-    used = np.isfinite(error) & (np.nan_to_num(lik, nan=-np.inf) >= threshold)
-    return {str(view): error[:, i][used[:, i]] for i, view in enumerate(ds["view"].values)}
+    return view_errors(
+        ds["reprojection_residual"].transpose("frame", "view", "keypoint", "uv").to_numpy(),
+        ds["likelihood"].transpose("frame", "view", "keypoint").to_numpy(),
+        likelihood_threshold(ds),
+        [str(view) for view in ds["view"].values],
+    )
 
 
 def plot_reprojection_errors(ds: xr.Dataset) -> Figure:
     """Distribution of the reprojection error per camera (box plot).
 
-    Only detections with a likelihood at or above the threshold (those the estimator used)
+    Only detections with a likelihood above the threshold (those the estimator used)
     count. Boxes span the quartiles with the median marked, whiskers reach the furthest point
     within 1.5 interquartile ranges, points beyond are drawn individually; the median and the
     number of detections are written per camera.
@@ -1017,7 +962,7 @@ def plot_reprojection_errors(ds: xr.Dataset) -> Figure:
     """
     errors = reprojection_errors(ds)
     views = list(errors)
-    threshold = float(ds.attrs.get("likelihood_threshold", 0.5))
+    threshold = likelihood_threshold(ds)
     fig = Figure(figsize=(max(4.5, 1.3 * len(views) + 2.0), 4.2), layout="constrained")
     ax = fig.subplots()
     positions = np.arange(1, len(views) + 1)
@@ -1059,7 +1004,7 @@ def plot_reprojection_errors(ds: xr.Dataset) -> Figure:
     ax.set_xlabel("Camera")
     ax.set_ylabel("Reprojection error (px)")
     ax.set_title(
-        f"Reprojection error, detections with likelihood \u2265 {threshold:g}\n"
+        f"Reprojection error, detections with likelihood > {threshold:g}\n"
         f"{_describe(ds)}; {summary}",
         fontsize="medium",
     )
@@ -1085,8 +1030,9 @@ def write_report(
     """Write every figure that applies to an estimate.
 
     Figures (file stems): ``grf`` and ``vertical_grf_bw`` (kinetic estimates, the latter with a
-    known body weight), ``joint_kinetics``, ``stick_figures``, ``reprojection_frame<N>`` (with
-    the cameras and detections) and ``reprojection_errors``. Each file is written atomically.
+    known body weight), ``joint_kinetics`` (with the model's joint panels), ``stick_figures``,
+    ``reprojection_frame<N>`` (with the cameras and detections) and ``reprojection_errors``.
+    Each file is written atomically.
 
     Parameters
     ----------
@@ -1119,9 +1065,9 @@ def write_report(
         forces, labels = truth["grf"], ("synthetic truth", "synthetic truth")
     if "grf" in ds.data_vars:
         figures.append(("grf", lambda: plot_grf(ds, forces, labels[0])))
-        if _body_weight(ds) is not None:
+        if body_weight(ds) is not None:
             figures.append(("vertical_grf_bw", lambda: plot_vertical_grf_bw(ds, forces, labels[1])))
-    if "joint_angle" in ds.data_vars:
+    if "joint_angle" in ds.data_vars and joint_panels(ds):
         torque = None if truth is None else truth["torque"]
         figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds, torque)))
     if "position" in ds.data_vars:
