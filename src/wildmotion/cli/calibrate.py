@@ -323,8 +323,8 @@ def report(
     from wildmotion.io.targets import observations_path, read_observations
     from wildmotion.viz.calibration import (
         keypoint_centroid_track,
+        write_calibration_report,
         write_camera_layout,
-        write_report,
     )
 
     try:
@@ -344,7 +344,7 @@ def report(
                 f"{bold(layout)}"
             )
             return
-        summary = write_report(rig, read_observations(obs_file), out, path_xyz)
+        summary = write_calibration_report(rig, read_observations(obs_file), out, path_xyz)
     except WildmotionError as err:
         fail(err)
     table = Table(title=f"reprojection error of {rig_file.name} (px)")

@@ -332,7 +332,7 @@ def write_camera_layout(rig: CameraRig, out_dir: Path, path_xyz: np.ndarray | No
     return out
 
 
-def write_report(
+def write_calibration_report(
     rig: CameraRig,
     observations: Observations,
     out_dir: Path,
