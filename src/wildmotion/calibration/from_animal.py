@@ -40,6 +40,7 @@ from wildmotion.calibration.geometry import cv_message
 from wildmotion.errors import CalibrationError
 from wildmotion.estimation.initialise import triangulate
 from wildmotion.model.cameras import Camera, CameraRig, undistort
+from wildmotion.model.detections import used_detections
 from wildmotion.model.geometry import rodrigues, rotation_angle_deg, rotation_vector
 
 #: Robust losses accepted by :func:`recover_cameras`.
@@ -291,8 +292,7 @@ def _usable(
     u, v = uv[..., 0], uv[..., 1]
     with np.errstate(invalid="ignore"):
         return (
-            (likelihood > threshold)
-            & np.isfinite(uv).all(axis=-1)
+            used_detections(uv, likelihood, threshold)
             & (u >= border_px)
             & (u <= width - 1 - border_px)
             & (v >= border_px)

@@ -36,6 +36,7 @@ from wildmotion.estimation.fte import (
 )
 from wildmotion.estimation.nlp import frame_map, ipopt_options
 from wildmotion.model.cameras import CameraRig
+from wildmotion.model.detections import view_errors
 from wildmotion.model.geometry import cayley_rotation
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.kinematics import marker_positions
@@ -120,13 +121,9 @@ def median_errors(
     dict of str to float
         NaN for a camera without such detections.
     """
-    uv = rig.project(positions).transpose(1, 0, 2, 3)
-    err = np.linalg.norm(uv - detections, axis=-1)
-    used = (likelihood > threshold) & np.isfinite(err)
-    return {
-        name: float(np.median(err[:, c][used[:, c]])) if used[:, c].any() else float("nan")
-        for c, name in enumerate(rig.names)
-    }
+    residual = rig.project(positions).transpose(1, 0, 2, 3) - detections
+    errors = view_errors(residual, likelihood, threshold, rig.names)
+    return {name: float(np.median(e)) if e.size else float("nan") for name, e in errors.items()}
 
 
 def refine_with_trajectory(

@@ -35,6 +35,7 @@ from wildmotion.estimation.nlp import (
     ipopt_options,
 )
 from wildmotion.model.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
+from wildmotion.model.detections import used_detections
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 
@@ -432,7 +433,7 @@ def reprojection_weights(
         else np.full(len(skeleton.markers), options.sigma_px)
     )
     sigma = sigma * options.sigma_scale
-    used = (likelihood > options.likelihood_threshold) & np.isfinite(detections).all(axis=-1)
+    used = used_detections(detections, likelihood, options.likelihood_threshold)
     return np.where(used, cam_w[None, :, None] / sigma[None, None, :], 0.0)
 
 

@@ -8,6 +8,7 @@ from itertools import combinations
 import numpy as np
 
 from wildmotion.model.cameras import CameraRig, undistort
+from wildmotion.model.detections import used_detections
 from wildmotion.model.skeleton import Skeleton
 
 
@@ -87,7 +88,7 @@ def triangulate(
     n_frames, n_views, n_kp, _ = detections.shape
     # one row per (frame, keypoint) point, views along the second axis
     uv = detections.transpose(0, 2, 1, 3).reshape(-1, n_views, 2)
-    usable = ((likelihood > threshold) & np.isfinite(detections).all(axis=-1)).transpose(0, 2, 1)
+    usable = used_detections(detections, likelihood, threshold).transpose(0, 2, 1)
     usable = usable.reshape(-1, n_views)
     conf = np.clip(likelihood.transpose(0, 2, 1).reshape(-1, n_views), 1e-3, 1.0)
     normalised = np.zeros(uv.shape)
