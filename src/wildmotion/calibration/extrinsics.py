@@ -419,6 +419,46 @@ def calibrate_extrinsics(
     """
     cameras = list(cameras)
     names = [c.name for c in cameras]
+    _check_rig_inputs(cameras, detections, board)
+    views, data, skipped = _single_view_poses(cameras, detections)
+    placed = _chain_camera_poses(names, views)
+    frames, seen = _shared_frames(views, skipped)
+    frame_poses = [_frame_pose(f, seen[f], views, data, placed) for f in frames]
+    problem = _rig_problem(cameras, frames, seen, data)
+    x = np.concatenate(
+        [np.concatenate([rotation_vector(r), t]) for r, t in (placed[n] for n in names[1:])]
+        + [np.concatenate([rotation_vector(r), t]) for r, t in frame_poses]
+    )
+    initial = problem.residuals(x).reshape(-1, 2)
+    initial_rms = float(np.sqrt(np.mean(np.sum(initial**2, axis=1))))
+    x, inlier = _adjust_rig(
+        problem, x, loss, f_scale, outlier_factor, outlier_floor_px, max_rounds, max_nfev
+    )
+    r_cam, t_cam, r_frm, t_frm = problem.unpack(x)
+    rig = CameraRig(
+        [
+            Camera(c.name, c.model, c.matrix, c.distortion, r_cam[i], t_cam[i], c.image_size)
+            for i, c in enumerate(cameras)
+        ]
+    )
+    norms = np.linalg.norm(problem.residuals(x).reshape(-1, 2), axis=1)
+    report = ExtrinsicsReport(
+        rms=float(np.sqrt(np.mean(norms[inlier] ** 2))),
+        per_camera={n: _camera_summary(problem, norms, inlier, i) for i, n in enumerate(names)},
+        n_frames=len(frames),
+        n_outliers=int((~inlier).sum()),
+        board_poses={f: (r_frm[i], t_frm[i]) for i, f in enumerate(frames)},
+        initial_rms=initial_rms,
+        skipped=skipped,
+    )
+    return rig, report
+
+
+def _check_rig_inputs(
+    cameras: list[Camera], detections: Mapping[str, Detections], board: Board | None
+) -> None:
+    """Refuse too few or repeated cameras, an ambiguous board, missing detections, wrong sizes."""
+    names = [c.name for c in cameras]
     if len(cameras) < 2:
         raise CalibrationError(f"an extrinsic calibration needs at least 2 cameras, got {names}")
     if len(set(names)) != len(names):
@@ -440,9 +480,27 @@ def calibrate_extrinsics(
                 f"{cam.image_size[0]}x{cam.image_size[1]} (inconsistent image sizes)"
             )
 
+
+def _single_view_poses(
+    cameras: list[Camera], detections: Mapping[str, Detections]
+) -> tuple[
+    dict[tuple[str, str], Pose],
+    dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+    dict[str, str],
+]:
+    """Board pose of every usable view by PnP, keyed by ``(camera, frame)``.
+
+    Returns the poses, the views' object and image points, and the views skipped (keyed
+    ``camera/frame``) with the reason.
+
+    Raises
+    ------
+    CalibrationError
+        If some camera has no usable view.
+    """
     views: dict[tuple[str, str], Pose] = {}
-    skipped: dict[str, str] = {}
     data: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]] = {}
+    skipped: dict[str, str] = {}
     for cam in cameras:
         for v in detections[cam.name].views:
             key = f"{cam.name}/{v.frame}"
@@ -460,16 +518,23 @@ def calibrate_extrinsics(
                 continue
             views[(cam.name, v.frame)] = pose
             data[(cam.name, v.frame)] = (v.object_points, v.image_points)
-    counts = {n: sum(1 for (c, _) in views if c == n) for n in names}
+    counts = {c.name: sum(1 for (n, _) in views if n == c.name) for c in cameras}
     empty = [n for n, k in counts.items() if k == 0]
     if empty:
         raise CalibrationError(
             f"too few detections: cameras {empty} have no usable board view "
             f"(views per camera: {counts})"
         )
-    placed = _chain_camera_poses(names, views)
+    return views, data, skipped
 
-    # Board poses (in the rig frame) of the frames seen by at least two cameras.
+
+def _shared_frames(
+    views: dict[tuple[str, str], Pose], skipped: dict[str, str]
+) -> tuple[list[str], dict[str, list[str]]]:
+    """Frames seen by at least two cameras (sorted) and the cameras seeing each frame.
+
+    Views of frames seen by one camera only are added to ``skipped``.
+    """
     seen: dict[str, list[str]] = {}
     for c, f in views:
         seen.setdefault(f, []).append(c)
@@ -479,11 +544,29 @@ def calibrate_extrinsics(
     for f, cams in seen.items():
         if len(cams) < 2:
             skipped[f"{cams[0]}/{f}"] = "board seen by this camera only"
-    frame_poses = []
-    for f in frames:
-        best = max(seen[f], key=lambda c: len(data[(c, f)][0]))
-        frame_poses.append(compose_poses(invert_pose(*placed[best]), views[(best, f)]))
+    return frames, seen
 
+
+def _frame_pose(
+    frame: str,
+    cameras: list[str],
+    views: dict[tuple[str, str], Pose],
+    data: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+    placed: dict[str, Pose],
+) -> Pose:
+    """Board pose of one frame in the rig frame, from the camera that sees most of its points."""
+    best = max(cameras, key=lambda c: len(data[(c, frame)][0]))
+    return compose_poses(invert_pose(*placed[best]), views[(best, frame)])
+
+
+def _rig_problem(
+    cameras: list[Camera],
+    frames: list[str],
+    seen: dict[str, list[str]],
+    data: dict[tuple[str, str], tuple[np.ndarray, np.ndarray]],
+) -> _Problem:
+    """The bundle adjustment over every point of the shared frames' views."""
+    names = [c.name for c in cameras]
     cam_idx, frm_idx, obj, img = [], [], [], []
     for fi, f in enumerate(frames):
         for c in seen[f]:
@@ -492,7 +575,7 @@ def calibrate_extrinsics(
             frm_idx.append(np.full(len(o), fi))
             obj.append(o)
             img.append(u)
-    problem = _Problem(
+    return _Problem(
         cameras,
         np.concatenate(cam_idx),
         np.concatenate(frm_idx),
@@ -500,58 +583,49 @@ def calibrate_extrinsics(
         np.concatenate(img),
         len(frames),
     )
-    x = np.concatenate(
-        [np.concatenate([rotation_vector(r), t]) for r, t in (placed[n] for n in names[1:])]
-        + [np.concatenate([rotation_vector(r), t]) for r, t in frame_poses]
-    )
-    initial = problem.residuals(x).reshape(-1, 2)
-    initial_rms = float(np.sqrt(np.mean(np.sum(initial**2, axis=1))))
 
+
+def _adjust_rig(
+    problem: _Problem,
+    x: np.ndarray,
+    loss: str,
+    f_scale: float,
+    outlier_factor: float,
+    outlier_floor_px: float,
+    max_rounds: int,
+    max_nfev: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Solve-and-reject rounds; returns the solution and the inlier observations."""
     inlier = np.ones(len(problem.cam_index), dtype=bool)
     for _ in range(max_rounds):
-        result = _solve(problem.select(inlier), x, loss, f_scale, max_nfev)
-        x = result.x
+        x = _solve(problem.select(inlier), x, loss, f_scale, max_nfev).x
         norms = np.linalg.norm(problem.residuals(x).reshape(-1, 2), axis=1)
         limit = max(outlier_factor * float(np.median(norms[inlier])), outlier_floor_px)
         new_inlier = norms <= limit
         if np.array_equal(new_inlier, inlier):
             break
         inlier = new_inlier
-        if np.bincount(problem.cam_index[inlier], minlength=len(names)).min() == 0:
+        if np.bincount(problem.cam_index[inlier], minlength=len(problem.cameras)).min() == 0:
             raise CalibrationError(
                 "bundle adjustment: every observation of some camera was rejected as an "
                 "outlier; the detections or intrinsics are inconsistent"
             )
+    return x, inlier
 
-    r_cam, t_cam, r_frm, t_frm = problem.unpack(x)
-    rig = CameraRig(
-        [
-            Camera(c.name, c.model, c.matrix, c.distortion, r_cam[i], t_cam[i], c.image_size)
-            for i, c in enumerate(cameras)
-        ]
-    )
-    norms = np.linalg.norm(problem.residuals(x).reshape(-1, 2), axis=1)
-    per_camera = {}
-    for i, n in enumerate(names):
-        sel = problem.cam_index == i
-        good = sel & inlier
-        per_camera[n] = {
-            "rms": float(np.sqrt(np.mean(norms[good] ** 2))) if good.any() else float("nan"),
-            "median": float(np.median(norms[good])) if good.any() else float("nan"),
-            "observations": float(sel.sum()),
-            "outliers": float((sel & ~inlier).sum()),
-            "frames": float(len(np.unique(problem.frame_index[sel]))),
-        }
-    report = ExtrinsicsReport(
-        rms=float(np.sqrt(np.mean(norms[inlier] ** 2))),
-        per_camera=per_camera,
-        n_frames=len(frames),
-        n_outliers=int((~inlier).sum()),
-        board_poses={f: (r_frm[i], t_frm[i]) for i, f in enumerate(frames)},
-        initial_rms=initial_rms,
-        skipped=skipped,
-    )
-    return rig, report
+
+def _camera_summary(
+    problem: _Problem, norms: np.ndarray, inlier: np.ndarray, camera: int
+) -> dict[str, float]:
+    """``rms``, ``median`` (px, inliers), ``observations``, ``outliers``, ``frames`` of a camera."""
+    sel = problem.cam_index == camera
+    good = sel & inlier
+    return {
+        "rms": float(np.sqrt(np.mean(norms[good] ** 2))) if good.any() else float("nan"),
+        "median": float(np.median(norms[good])) if good.any() else float("nan"),
+        "observations": float(sel.sum()),
+        "outliers": float((sel & ~inlier).sum()),
+        "frames": float(len(np.unique(problem.frame_index[sel]))),
+    }
 
 
 # --------------------------------------------------------------------------- rig-fixed board pose
@@ -803,6 +877,50 @@ def world_frame(
         If labels name unknown cameras or points, there are too few points, the points are
         collinear, or the result is not finite.
     """
+    used = _check_world_labels(rig, world_points, labels)
+    seen_by = {p: {c: np.asarray(labels[c][p]) for c in labels if p in labels[c]} for p in used}
+    multi = [p for p in used if len(seen_by[p]) >= 2]
+    if method not in ("auto", "triangulation", "pnp"):
+        raise CalibrationError(f"unknown method {method!r}; expected auto, triangulation or pnp")
+    use_tri = method == "triangulation" or (method == "auto" and len(multi) >= 3)
+    scale = 1.0
+    if use_tri:
+        init, tri, scale = _world_pose_by_triangulation(rig, world_points, seen_by, multi)
+    else:
+        init = _world_pose_by_pnp(rig, world_points, labels)
+    views = {
+        c: (
+            np.array([world_points[p] for p in sorted(labels[c])]),
+            np.array([labels[c][p] for p in sorted(labels[c])], dtype=float),
+        )
+        for c in labels
+        if labels[c]
+    }
+    rot_wr, t_wr = _refine_object_pose(rig, views, init, loss)  # world -> rig frame
+    cameras = []
+    for cam in rig.cameras:
+        r, t = compose_poses((cam.rotation, cam.translation), (rot_wr, t_wr))
+        cameras.append(replace(cam, rotation=r, translation=t))
+    new_rig = CameraRig(cameras)
+    if not all(np.all(np.isfinite(c.translation)) for c in cameras):
+        raise CalibrationError("world frame: the result is not finite")
+    tri_err: dict[str, float] = {}
+    if use_tri:
+        inv = invert_pose(rot_wr, t_wr)  # rig -> world
+        for p, x in zip(multi, tri, strict=True):
+            tri_err[p] = float(np.linalg.norm(inv[0] @ x + inv[1] - world_points[p]))
+    lowest = float(min(world_points[p][2] for p in used))
+    used_method = "triangulation" if use_tri else "pnp"
+    report = _world_report(new_rig, world_points, labels, used_method, tri_err, scale, lowest)
+    return new_rig, report
+
+
+def _check_world_labels(
+    rig: CameraRig,
+    world_points: Mapping[str, np.ndarray],
+    labels: Mapping[str, Mapping[str, np.ndarray]],
+) -> list[str]:
+    """The labelled world points (sorted); refuses unknown names, too few or collinear points."""
     unknown_cams = sorted(set(labels) - set(rig.names))
     if unknown_cams:
         raise CalibrationError(
@@ -821,74 +939,75 @@ def world_frame(
     s = np.linalg.svd(xyz - xyz.mean(axis=0), compute_uv=False)
     if s[1] <= 1e-6 * max(s[0], 1e-12):
         raise CalibrationError(f"the labelled world points {used} are collinear")
-    seen_by = {p: {c: np.asarray(labels[c][p]) for c in labels if p in labels[c]} for p in used}
-    multi = [p for p in used if len(seen_by[p]) >= 2]
-    if method not in ("auto", "triangulation", "pnp"):
-        raise CalibrationError(f"unknown method {method!r}; expected auto, triangulation or pnp")
-    use_tri = method == "triangulation" or (method == "auto" and len(multi) >= 3)
-    tri_err: dict[str, float] = {}
-    scale = 1.0
-    if use_tri:
-        if len(multi) < 3:
-            raise CalibrationError(
-                f"triangulation needs at least 3 points labelled in two or more cameras, got "
-                f"{multi}"
-            )
-        tri = np.array([triangulate_point_linear(rig, seen_by[p]) for p in multi])
-        target = np.array([world_points[p] for p in multi])
-        scale, _, _ = similarity_transform(tri, target, with_scale=True)
-        _, rot, t = similarity_transform(tri, target, with_scale=False)
-        # world = rot @ rig + t  ->  rig = rot^T world - rot^T t  (world-to-rig pose)
-        init = invert_pose(rot, t)
-        used_method = "triangulation"
-    else:
-        best = max(labels, key=lambda c: len(labels[c]))
-        names = sorted(labels[best])
-        if len(names) < 4:
-            raise CalibrationError(
-                f"PnP needs at least 4 world points in one camera; {best} has {names}"
-            )
-        cam = rig[best]
-        obj = np.array([world_points[p] for p in names])
-        uv = np.array([labels[best][p] for p in names])
-        pose_cam = board_pose_pnp(cam, obj, uv)
-        init = compose_poses(invert_pose(cam.rotation, cam.translation), pose_cam)
-        used_method = "pnp"
-    views = {
-        c: (
-            np.array([world_points[p] for p in sorted(labels[c])]),
-            np.array([labels[c][p] for p in sorted(labels[c])], dtype=float),
+    return used
+
+
+def _world_pose_by_triangulation(
+    rig: CameraRig,
+    world_points: Mapping[str, np.ndarray],
+    seen_by: Mapping[str, Mapping[str, np.ndarray]],
+    multi: list[str],
+) -> tuple[Pose, np.ndarray, float]:
+    """World-to-rig pose aligning the points ``multi`` triangulated in the rig to the world's.
+
+    Returns the pose, the triangulated points (rig frame) and the rig-to-world scale.
+    """
+    if len(multi) < 3:
+        raise CalibrationError(
+            f"triangulation needs at least 3 points labelled in two or more cameras, got {multi}"
         )
-        for c in labels
-        if labels[c]
-    }
-    rot_wr, t_wr = _refine_object_pose(rig, views, init, loss)  # world -> rig frame
-    cameras = []
-    for cam in rig.cameras:
-        r, t = compose_poses((cam.rotation, cam.translation), (rot_wr, t_wr))
-        cameras.append(replace(cam, rotation=r, translation=t))
-    new_rig = CameraRig(cameras)
-    if not all(np.all(np.isfinite(c.translation)) for c in cameras):
-        raise CalibrationError("world frame: the result is not finite")
+    tri = np.array([triangulate_point_linear(rig, seen_by[p]) for p in multi])
+    target = np.array([world_points[p] for p in multi])
+    scale, _, _ = similarity_transform(tri, target, with_scale=True)
+    _, rot, t = similarity_transform(tri, target, with_scale=False)
+    # world = rot @ rig + t  ->  rig = rot^T world - rot^T t  (world-to-rig pose)
+    return invert_pose(rot, t), tri, scale
+
+
+def _world_pose_by_pnp(
+    rig: CameraRig,
+    world_points: Mapping[str, np.ndarray],
+    labels: Mapping[str, Mapping[str, np.ndarray]],
+) -> Pose:
+    """World-to-rig pose by PnP of the camera with the most labelled points."""
+    best = max(labels, key=lambda c: len(labels[c]))
+    names = sorted(labels[best])
+    if len(names) < 4:
+        raise CalibrationError(
+            f"PnP needs at least 4 world points in one camera; {best} has {names}"
+        )
+    cam = rig[best]
+    obj = np.array([world_points[p] for p in names])
+    uv = np.array([labels[best][p] for p in names])
+    pose_cam = board_pose_pnp(cam, obj, uv)
+    return compose_poses(invert_pose(cam.rotation, cam.translation), pose_cam)
+
+
+def _world_report(
+    rig: CameraRig,
+    world_points: Mapping[str, np.ndarray],
+    labels: Mapping[str, Mapping[str, np.ndarray]],
+    method: str,
+    triangulation_error: dict[str, float],
+    scale: float,
+    lowest: float,
+) -> WorldReport:
+    """Reprojection errors of the labels with the rig in the world frame, and its checks.
+
+    ``lowest`` is the height (m) of the lowest labelled world point.
+    """
     per_point: dict[str, list[float]] = {}
     for c, per in labels.items():
-        cam = new_rig[c]
+        cam = rig[c]
         for p, uv in per.items():
             err = float(np.linalg.norm(cam.project(world_points[p]) - uv))
             per_point.setdefault(p, []).append(err)
     all_err = np.concatenate([np.asarray(v) for v in per_point.values()])
-    if use_tri:
-        inv = invert_pose(rot_wr, t_wr)  # rig -> world
-        for p, x in zip(multi, tri, strict=True):
-            tri_err[p] = float(np.linalg.norm(inv[0] @ x + inv[1] - world_points[p]))
-    lowest = float(xyz[:, 2].min())
-    below = [c.name for c in cameras if c.center[2] < lowest]
-    report = WorldReport(
-        method=used_method,
+    return WorldReport(
+        method=method,
         rms=float(np.sqrt(np.mean(all_err**2))),
         per_point={p: float(np.sqrt(np.mean(np.square(v)))) for p, v in per_point.items()},
-        triangulation_error=tri_err,
+        triangulation_error=triangulation_error,
         scale=scale,
-        cameras_below=below,
+        cameras_below=[c.name for c in rig.cameras if c.center[2] < lowest],
     )
-    return new_rig, report
