@@ -18,8 +18,9 @@ from wildmotion.evaluation import (
     pck,
     reprojection_stats,
 )
-from wildmotion.io.estimate import read_reference_npz, rig_to_attr
+from wildmotion.io.estimate import read_reference_npz
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.estimate import rig_to_attr
 
 SHARED_CHEETAH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 

@@ -5,14 +5,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from wildmotion.io.estimate import (
-    read_estimate,
-    read_reference_npz,
-    rig_from_attr,
-    rig_to_attr,
-    write_estimate,
-)
+from wildmotion.io.estimate import read_estimate, read_reference_npz, write_estimate
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.estimate import rig_from_attr, rig_to_attr
 
 SHARED_CHEETAH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 

@@ -15,8 +15,8 @@ import xarray as xr
 from typer.testing import CliRunner
 
 from wildmotion.io import export as export_module
-from wildmotion.io.estimate import rig_to_attr
 from wildmotion.io.export import OPENSIM_AXES, export_estimate
+from wildmotion.model.estimate import rig_to_attr
 from wildmotion.synthetic.gallop import virtual_rig
 
 runner = CliRunner()

@@ -5,10 +5,9 @@ import pytest
 import xarray as xr
 from matplotlib.figure import Figure
 
-from wildmotion.io.estimate import rig_to_attr
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.cameras import Camera, CameraRig
-from wildmotion.model.estimate import skeleton_attrs
+from wildmotion.model.estimate import rig_to_attr, skeleton_attrs
 from wildmotion.viz.calibration import (
     keypoint_centroid_track,
     plot_camera_layout,

@@ -18,8 +18,6 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.io.files import atomic_write
-from wildmotion.model.estimate import rig_from_attr as rig_from_attr
-from wildmotion.model.estimate import rig_to_attr as rig_to_attr
 from wildmotion.model.estimate import validate_estimate
 
 #: Attribute naming the attributes that were JSON-encoded on write.
