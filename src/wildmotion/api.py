@@ -16,6 +16,8 @@ methods; the method name alone chooses the GRF prior.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import platform
 import time
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import xarray as xr
 
-from wildmotion.errors import TrialError, WildmotionError
+from wildmotion.errors import OutputError, TrialError, WildmotionError
 from wildmotion.estimation.contact import kinematic_foot_heights, schedule_stances
 from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
 from wildmotion.estimation.kfte import (
@@ -39,6 +41,7 @@ from wildmotion.estimation.kfte import (
     running_speed,
 )
 from wildmotion.io.estimate import read_estimate, write_estimate
+from wildmotion.io.files import check_output_file, check_output_folder, output_lock
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.io.trial import read_trial
 from wildmotion.model.detections import used_detections
@@ -241,15 +244,59 @@ def fit_and_save(
     model: str | Path | Skeleton = "cheetah",
     subject: str | None = None,
     verbose: bool = False,
+    overwrite: bool = False,
 ) -> xr.Dataset:
     """Read a trial (unless given loaded), fit it and write its estimate to ``path``.
 
-    ``model`` is used only where ``trial`` is a folder. Returns the estimate.
+    ``path`` is checked before any work (a writable folder, not an existing file unless
+    ``overwrite``) and locked while the fit runs, so that two runs cannot both write it. The
+    estimate records :func:`inputs_hash` as its ``inputs_hash`` attribute. ``model`` is used
+    only where ``trial`` is a folder. Returns the estimate.
+
+    Raises
+    ------
+    OutputError
+        If ``path`` cannot be written, exists (without ``overwrite``) or is locked.
     """
-    loaded = trial if isinstance(trial, Trial) else load_trial(trial, model)
-    estimate = fit(loaded, method, options, subject, verbose)
-    save_estimate(estimate, path)
+    path = Path(path)
+    check_output_file(path, overwrite)
+    with output_lock(path):
+        loaded = trial if isinstance(trial, Trial) else load_trial(trial, model)
+        estimate = fit(loaded, method, options, subject, verbose)
+        estimate.attrs["inputs_hash"] = inputs_hash(loaded, method, options, subject)
+        save_estimate(estimate, path)
     return estimate
+
+
+def inputs_hash(
+    trial: Trial, method: str, options: Options | None = None, subject: str | None = None
+) -> str:
+    """A digest of everything a fit depends on: files, model, method, options, version.
+
+    The bytes of the trial's metadata, pose, calibration and force-plate files; the body
+    model; the method, the options (defaults filled in), the subject and wildmotion's version.
+    Two fits with the same digest give the same estimate, so :func:`fit_many` skips a trial
+    whose estimate carries the digest it would compute.
+    """
+    digest = hashlib.sha256()
+    files = [trial.path / "metadata.json", *trial.pose_files.values()]
+    if trial.calibration_file is not None:
+        calib = trial.calibration_file
+        files += sorted(calib.iterdir()) if calib.is_dir() else [calib]
+    if trial.force_plate_file is not None:
+        files.append(trial.force_plate_file)
+    for file in files:
+        digest.update(file.name.encode())
+        digest.update(Path(file).read_bytes())
+    settings = {
+        "method": method,
+        "options": _method_options(method, options).to_dict(),
+        "subject": subject,
+        "model": repr(trial.model),
+        "version": package_versions().get("wildmotion", ""),
+    }
+    digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    return digest.hexdigest()
 
 
 @dataclass
@@ -263,7 +310,9 @@ class TrialFit:
     estimate_path : pathlib.Path
         Where its estimate is (or would have been) written.
     error : str or None
-        Why it failed; None where it was fitted.
+        Why it failed; None where it was fitted or skipped.
+    skipped : bool
+        Whether an existing estimate of the same inputs was kept (see :func:`fit_many`).
     summary : dict
         For a fitted trial: ``frames``, ``cameras``, ``solver_status``, ``iterations``,
         ``build_time_s``, ``total_time_s`` and ``median_px`` (median reprojection residual of
@@ -273,11 +322,12 @@ class TrialFit:
     name: str
     estimate_path: Path
     error: str | None = None
+    skipped: bool = False
     summary: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        """Whether the trial was fitted and written."""
+        """Whether the trial has its estimate (fitted now, or kept from an earlier run)."""
         return self.error is None
 
 
@@ -304,6 +354,33 @@ def estimate_summary(estimate: xr.Dataset) -> dict[str, Any]:
     }
 
 
+def _fit_or_keep(
+    outcome: TrialFit,
+    trial: str | Path | Trial,
+    method: str,
+    options: Options,
+    skeleton: Skeleton,
+    subject: str | None,
+    verbose: bool,
+    force: bool,
+) -> None:
+    """Fit one trial of :func:`fit_many` into ``outcome``, or keep its up-to-date estimate."""
+    loaded = trial if isinstance(trial, Trial) else load_trial(trial, skeleton)
+    path = outcome.estimate_path
+    if path.is_file() and not force:
+        existing = read_estimate(path)
+        if existing.attrs.get("inputs_hash") != inputs_hash(loaded, method, options, subject):
+            raise OutputError(
+                f"{path}: holds an estimate fitted from other inputs or settings; pass "
+                "--force (force=True) to refit it"
+            )
+        outcome.skipped = True
+        outcome.summary = estimate_summary(existing)
+        return
+    estimate = fit_and_save(loaded, path, method, options, skeleton, subject, verbose, force)
+    outcome.summary = estimate_summary(estimate)
+
+
 def _trial_name(trial: str | Path | Trial) -> str:
     return trial.name if isinstance(trial, Trial) else Path(trial).resolve().name
 
@@ -317,12 +394,17 @@ def fit_many(
     subject: str | None = None,
     verbose: bool = False,
     on_result: Callable[[TrialFit], None] | None = None,
+    force: bool = False,
 ) -> list[TrialFit]:
     """Fit several trials, one after another, writing ``out/<trial>/estimate.nc`` for each.
 
     A trial that fails (bad input, no convergence) is reported in its :class:`TrialFit` and
     the others are still fitted. Trials of the same structure (frame count, camera models)
-    share one solver, built once.
+    share one solver, built once. The run can be resumed: a trial whose estimate exists and
+    records the :func:`inputs_hash` it would be fitted with now is skipped (unless
+    ``force``); one whose estimate was fitted from other inputs or settings is refitted only
+    with ``force``, and is otherwise reported as failed. Each estimate is written atomically,
+    so a run killed at any moment leaves only complete estimates.
 
     Parameters
     ----------
@@ -336,6 +418,8 @@ def fit_many(
         Body model of the trials given as folders.
     on_result : callable, optional
         Called with each trial's :class:`TrialFit` as soon as it is done (progress).
+    force : bool
+        Refit every trial, replacing existing estimates.
 
     Returns
     -------
@@ -350,13 +434,11 @@ def fit_many(
     options = _method_options(method, options)
     skeleton = load_model(model)
     outcomes = []
+    check_output_folder(Path(out))
     for trial, name in zip(trials, names, strict=True):
         outcome = TrialFit(name, Path(out) / name / "estimate.nc")
         try:
-            estimate = fit_and_save(
-                trial, outcome.estimate_path, method, options, skeleton, subject, verbose
-            )
-            outcome.summary = estimate_summary(estimate)
+            _fit_or_keep(outcome, trial, method, options, skeleton, subject, verbose, force)
         except (WildmotionError, ValueError) as err:
             outcome.error = str(err)
         outcomes.append(outcome)

@@ -27,3 +27,29 @@ class CalibrationError(WildmotionError, ValueError):
     that does not match its labels, or a bundle adjustment that diverged. The message says
     what was found and what is needed.
     """
+
+
+class OutputError(WildmotionError, ValueError):
+    """An output path that cannot be used: not a folder, not writable, already there, or locked.
+
+    Raised before any work is done, so that a long fit never fails at its last step.
+    """
+
+
+class Interrupted(BaseException):  # noqa: N818 (not an error: a request to stop)
+    """A run stopped by SIGINT (Ctrl-C) or SIGTERM; nothing unfinished was written.
+
+    A ``BaseException``, like :class:`KeyboardInterrupt`, so that code catching errors (a batch
+    going on after a failed trial) does not catch it.
+
+    Attributes
+    ----------
+    signum : int
+        The signal received.
+    """
+
+    def __init__(self, signum: int) -> None:
+        import signal
+
+        self.signum = signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")

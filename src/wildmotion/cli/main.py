@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -11,7 +13,7 @@ import typer
 from rich.table import Table
 
 from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging
-from wildmotion.errors import WildmotionError
+from wildmotion.errors import Interrupted, WildmotionError
 
 if TYPE_CHECKING:
     from wildmotion.synthetic.demo import KineticDemoResult
@@ -149,6 +151,17 @@ def fit(
             "animal)."
         ),
     ] = None,
+    overwrite: Annotated[
+        bool, typer.Option(help="One trial: replace an existing OUT/estimate.nc.")
+    ] = False,
+    force: Annotated[
+        bool,
+        typer.Option(
+            help="Several trials: refit every trial (by default a trial whose estimate exists "
+            "and was fitted from the same inputs and settings is skipped, so that a stopped "
+            "run goes on where it stopped)."
+        ),
+    ] = False,
     verbose: Annotated[
         bool,
         typer.Option(
@@ -185,7 +198,9 @@ def fit(
         path = out / "estimate.nc"
         try:
             with _spinner(f"fitting {trials[0].name} ({method})", verbose):
-                ds = wm.fit_and_save(trials[0], path, method, options, skeleton, subject, verbose)
+                ds = wm.fit_and_save(
+                    trials[0], path, method, options, skeleton, subject, verbose, overwrite
+                )
         except (WildmotionError, ValueError) as err:
             fail(err)
         console.print(_summary_table(ds.attrs["trial"], method, wm.estimate_summary(ds)))
@@ -193,7 +208,9 @@ def fit(
         return
 
     def show(outcome) -> None:
-        if outcome.ok:
+        if outcome.skipped:
+            console.print(f"{outcome.name}: up to date, kept {bold(outcome.estimate_path)}")
+        elif outcome.ok:
             console.print(_summary_table(outcome.name, method, outcome.summary))
             console.print(f"wrote {bold(outcome.estimate_path)}")
         else:
@@ -202,7 +219,7 @@ def fit(
     try:
         with _spinner(f"fitting {len(trials)} trials ({method})", verbose):
             outcomes = wm.fit_many(
-                trials, out, method, options, skeleton, subject, verbose, on_result=show
+                trials, out, method, options, skeleton, subject, verbose, show, force
             )
     except (WildmotionError, ValueError) as err:
         raise typer.BadParameter(str(err)) from None
@@ -429,11 +446,29 @@ def export(
 _BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def main() -> None:  # pragma: no cover
-    """The ``wildmotion`` command: one BLAS thread (unless set), then the app."""
+def _interrupt(signum: int, frame: object) -> None:
+    raise Interrupted(signum)
+
+
+def main() -> None:  # pragma: no cover (run as a process by the tests)
+    """The ``wildmotion`` command: one BLAS thread (unless set), then the app.
+
+    SIGINT (Ctrl-C) and SIGTERM stop a command promptly, solves included; what was not
+    finished is not written (every output is written atomically), and the command exits with
+    130 or 143 after one line saying so.
+    """
     for var in _BLAS_THREAD_VARIABLES:
         os.environ.setdefault(var, "1")
-    app()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
+    try:
+        app()
+    except Interrupted as stop:
+        console.print(
+            f"[bold red]stopped:[/] {stop}; nothing unfinished was written "
+            "(a batch keeps the estimates it had completed)"
+        )
+        sys.exit(128 + stop.signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

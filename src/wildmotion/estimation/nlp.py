@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import os
+import signal
+import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from wildmotion.errors import Interrupted
 from wildmotion.model.skeleton import Skeleton
 
 
@@ -220,9 +224,16 @@ class CachedSolver:
         self.uses = 0
 
     def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, **bounds):
-        """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``."""
+        """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``.
+
+        Raises
+        ------
+        Interrupted
+            If SIGINT or SIGTERM arrives during the solve (IPOPT is stopped at once).
+        """
         t0 = time.perf_counter()
-        sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, **bounds)
+        with stop_on_signals():
+            sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, **bounds)
         elapsed = time.perf_counter() - t0
         st = self.solver.stats()
         status = str(st.get("return_status", "unknown"))
@@ -237,6 +248,42 @@ class CachedSolver:
         )
         self.uses += 1
         return np.asarray(sol["x"]).ravel(), stats
+
+
+#: The signals that stop a solve (see :func:`stop_on_signals`).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM abort a running IPOPT solve and raise Interrupted.
+
+    CasADi polls Python's signal handlers during a solve and, when one raises, ends the solve
+    early and returns normally (a Ctrl-C then looked like a converged or failed fit). Here the
+    handler records the signal and raises, so that CasADi stops; on leaving the block the
+    recorded signal becomes :class:`~wildmotion.errors.Interrupted`. Outside the main thread
+    (where handlers cannot be set) the block does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+
+    def handler(signum: int, frame: Any) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not received:
+            raise
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+    if received:
+        raise Interrupted(received[0])
 
 
 _SOLVERS: dict[tuple, tuple[Skeleton, CachedSolver]] = {}
