@@ -142,3 +142,41 @@ def test_a_signal_stops_the_solve_and_writes_nothing(
         "(a batch keeps the estimates it had completed)"
     ]
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def estimate_file(trial_folder: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("fit") / "estimate.nc"
+    wm.fit_and_save(trial_folder, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda ref: ref.assign_attrs(trial="another_trial"), "is a reference of trial"),
+        (lambda ref: ref.assign_coords(frame=ref["frame"] + 1000), "covers 0 of the estimate's"),
+        (lambda ref: ref.assign(position=ref["position"] + 6.0), "a median 10.39 m from"),
+    ],
+)
+def test_evaluate_refuses_another_trials_reference(
+    estimate_file: Path, tmp_path: Path, edit, message: str
+):
+    reference = edit(wm.open_estimate(estimate_file).load())
+    path = tmp_path / "reference.nc"
+    wm.save_estimate(reference, path)
+    result = runner.invoke(app, ["evaluate", str(estimate_file), "--reference", str(path)])
+    assert result.exit_code == 1
+    assert message in _one_line(result.output) and "pass --force" in _one_line(result.output)
+    forced = runner.invoke(
+        app, ["evaluate", str(estimate_file), "--reference", str(path), "--force"]
+    )
+    if "covers 0" in message:  # forced, it still has no frame to compare
+        assert forced.exit_code == 1 and "no frame in common" in forced.output
+    else:
+        assert forced.exit_code == 0, forced.output
+
+
+def test_evaluate_accepts_its_own_trials_reference(estimate_file: Path):
+    report = wm.evaluate(estimate_file, reference=estimate_file)
+    assert report.mpe_mm == pytest.approx(0.0, abs=1e-9)

@@ -261,6 +261,13 @@ def evaluate(
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the metrics as JSON.")
     ] = None,
+    force: Annotated[
+        bool,
+        typer.Option(
+            help="Compare even with a reference or force plates that seem to belong to another "
+            "trial (another name, few shared frames, keypoints metres apart, unknown feet)."
+        ),
+    ] = False,
 ) -> None:
     """Evaluate an estimate: reprojection, PCK, MPE/MPJPE and GRF against force plates.
 
@@ -270,7 +277,7 @@ def evaluate(
     import wildmotion as wm
 
     try:
-        report = wm.evaluate(estimate, reference, labels, force_plates)
+        report = wm.evaluate(estimate, reference, labels, force_plates, force)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     from wildmotion.cli.tables import print_evaluation
