@@ -9,6 +9,7 @@ from wildmotion.calibration import (
     Detections,
     Observations,
     calibrate_extrinsics,
+    cameras_for_rig,
     detect_frames,
     parse_board,
     world_frame,
@@ -18,6 +19,7 @@ from wildmotion.calibration.extrinsics import (
     _solve,
     reprojection_residuals,
     similarity_transform,
+    triangulate_point_linear,
 )
 from wildmotion.calibration.render import (
     board_in_camera,
@@ -295,6 +297,26 @@ def test_world_frame_errors(scene):
     few = {c: {p: v[p] for p in ("p1", "p2")} for c, v in world_labels(rig, rng).items()}
     with pytest.raises(CalibrationError, match="at least 3"):
         world_frame(rig, points, few)
+
+
+def test_triangulate_point_linear(scene):
+    rig, _ = scene
+    point = np.array([0.1, -0.2, 0.3])
+    labels = {c.name: c.project(point) for c in rig.cameras}
+    np.testing.assert_allclose(triangulate_point_linear(rig, labels), point, atol=1e-9)
+    with pytest.raises(CalibrationError, match="at least two cameras"):
+        triangulate_point_linear(rig, {"cam1": labels["cam1"]})
+
+
+def test_cameras_for_rig(scene):
+    rig, _ = scene
+    files = [CameraRig([c]) for c in intrinsics_only(rig)]
+    assert [c.name for c in cameras_for_rig(files)] == rig.names
+    assert [c.name for c in cameras_for_rig(files, ["cam3", "cam1"])] == ["cam3", "cam1"]
+    with pytest.raises(CalibrationError, match=r"cameras \['cam9'\] are not in the intrinsics"):
+        cameras_for_rig(files, ["cam9"])
+    with pytest.raises(CalibrationError, match=r"\['cam1'\] appear in more than one"):
+        cameras_for_rig([*files, files[0]])
 
 
 def test_similarity_transform():

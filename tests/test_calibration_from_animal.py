@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from wildmotion.calibration import cameras_from_animal
 from wildmotion.calibration.from_animal import (
     FromAnimalReport,
     RecoveryOptions,
@@ -295,6 +296,41 @@ def test_trajectory_refinement_checks_its_arguments(synthetic):
 @pytest.fixture(scope="module")
 def trial_folder(tmp_path_factory, synthetic):
     return write_synthetic_trial(synthetic, tmp_path_factory.mktemp("from_animal") / "trial")
+
+
+def test_cameras_from_animal_is_the_bundle_adjustment_of_the_trial(trial_folder):
+    from wildmotion.api import load_trial
+
+    trial = load_trial(trial_folder, model="cheetah")
+    result = cameras_from_animal(trial, ["cam3", "cam4"])
+    direct, report = recover_cameras(
+        trial.rig, trial.keypoints.values, trial.likelihood.values, ["cam3", "cam4"]
+    )
+    for name in ("cam3", "cam4"):
+        np.testing.assert_array_equal(result.rig[name].rotation, direct[name].rotation)
+        np.testing.assert_array_equal(result.rig[name].translation, direct[name].translation)
+    assert result.method == "bundle" and result.refinement is None and result.given is trial.rig
+    assert result.lines() == report.lines()
+    rows = result.comparisons()
+    assert [r.name for r in rows] == ["cam3", "cam4"]
+    angle, dist = pose_difference(result.rig["cam3"], trial.rig["cam3"])
+    assert rows[0].rotation_deg == angle and rows[0].position_m == dist
+    assert rows[0].inliers == report.cameras["cam3"].inliers
+    assert rows[0].given_focal_px == trial.rig["cam3"].matrix[0, 0]
+    assert rows[0].trajectory_median_px is None
+
+
+def test_cameras_from_animal_errors(trial_folder):
+    from wildmotion.api import load_trial
+
+    trial = load_trial(trial_folder, model="cheetah")
+    with pytest.raises(CalibrationError, match="unknown method 'magic'"):
+        cameras_from_animal(trial, ["cam3"], method="magic")
+    with pytest.raises(CalibrationError, match=r"unknown camera names \['cam7'\]"):
+        cameras_from_animal(trial, ["cam7"])
+    trial.model = None
+    with pytest.raises(CalibrationError, match="needs the trial's body model"):
+        cameras_from_animal(trial, ["cam3"], method="trajectory")
 
 
 def test_cli_recovers_and_writes_the_full_rig(tmp_path, trial_folder, synthetic):

@@ -9,9 +9,8 @@ TOML files; next to each, ``<name>.observations.npz`` keeps the board observatio
 from __future__ import annotations
 
 import contextlib
-import logging
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -20,6 +19,9 @@ from wildmotion.cli.terminal import bold, console, fail, setup_logging
 from wildmotion.errors import WildmotionError
 from wildmotion.model.cameras import CameraRig
 
+if TYPE_CHECKING:
+    from wildmotion.calibration.workflows import AnimalCalibration
+
 calibrate_app = typer.Typer(
     help="Calibrate cameras: intrinsics from board or labelled views, rig extrinsics by "
     "bundle adjustment, a world frame from known points, and reprojection reports.",
@@ -27,7 +29,6 @@ calibrate_app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-log = logging.getLogger(__name__)
 
 #: Failed frames listed in full before the rest are counted.
 MAX_LISTED = 20
@@ -222,7 +223,7 @@ def extrinsics(
     _check_out(out)
     from wildmotion.calibration.boards import parse_board
     from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
-    from wildmotion.errors import CalibrationError
+    from wildmotion.calibration.workflows import cameras_for_rig
     from wildmotion.io.calibration import read_calibration
     from wildmotion.io.targets import observations_path, write_observations
     from wildmotion.model.targets import Observations
@@ -231,18 +232,7 @@ def extrinsics(
         raise typer.BadParameter(f"--loss must be soft_l1, huber, cauchy or linear, got {loss!r}")
     try:
         spec = parse_board(board)
-        cams = []
-        for path in intrinsics_files:
-            cams += read_calibration(path).cameras
-        names = [c.name for c in cams]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise CalibrationError(f"cameras {dup} appear in more than one intrinsics file")
-        if camera:
-            unknown = [n for n in camera if n not in names]
-            if unknown:
-                raise CalibrationError(f"cameras {unknown} are not in the intrinsics {names}")
-            cams = [cams[names.index(n)] for n in camera]
+        cams = cameras_for_rig([read_calibration(path) for path in intrinsics_files], camera)
         with console.status(f"detecting {spec} in {images_dir}", spinner="dots"):
             dets = detect_rig(
                 images_dir, [c.name for c in cams], spec, every=every, max_frames=max_frames
@@ -427,13 +417,9 @@ def from_animal(
     (--method bundle), and optionally with the skeleton's full trajectory (--method
     trajectory).
     """
-    from wildmotion.calibration.from_animal import (
-        RecoveryOptions,
-        pose_difference,
-        recover_cameras,
-    )
-    from wildmotion.io.skeleton import load_skeleton
-    from wildmotion.io.trial import read_trial
+    from wildmotion.api import load_trial
+    from wildmotion.calibration.from_animal import RecoveryOptions
+    from wildmotion.calibration.workflows import FROM_ANIMAL_METHODS, cameras_from_animal
 
     _check_out(out)
     if loss not in ("soft_l1", "huber", "cauchy", "linear"):
@@ -444,77 +430,52 @@ def from_animal(
         )
     if verbose:
         setup_logging(True)
-    if method not in ("bundle", "trajectory"):
+    if method not in FROM_ANIMAL_METHODS:
         raise typer.BadParameter(f"--method must be bundle or trajectory, got {method!r}")
     names = [c.strip() for c in cameras.split(",") if c.strip()]
     if not names:
         raise typer.BadParameter("--cameras needs at least one camera name, e.g. cam3,cam4")
+    options = RecoveryOptions(
+        estimate_focal=estimate_focal,
+        straight_line_prior=straight_line,
+        likelihood_threshold=likelihood_threshold,
+        loss=loss,
+        f_scale=f_scale,
+        max_rotation_sd_deg=max_rotation_sd,
+    )
     try:
-        skeleton = load_skeleton(model)
-        trial = read_trial(trial_dir, skeleton.marker_names)
+        trial = load_trial(trial_dir, model=model)
         status = (
             console.status("recovering " + ", ".join(names), spinner="dots")
             if not verbose
             else contextlib.nullcontext()
         )
         with status:
-            log.info("bundle adjustment of %s from the animal's keypoints", ", ".join(names))
-            rig, summary = recover_cameras(
-                trial.rig,
-                trial.keypoints.to_numpy(),
-                trial.likelihood.to_numpy(),
-                names,
-                options=RecoveryOptions(
-                    estimate_focal=estimate_focal,
-                    straight_line_prior=straight_line,
-                    likelihood_threshold=likelihood_threshold,
-                    loss=loss,
-                    f_scale=f_scale,
-                    max_rotation_sd_deg=max_rotation_sd,
-                ),
-            )
-            refinement = None
-            if method == "trajectory":
-                from wildmotion.calibration.trajectory import refine_with_trajectory
-                from wildmotion.estimation.fte import FteOptions
-
-                log.info("refining jointly with the full trajectory")
-                rig, refinement = refine_with_trajectory(
-                    skeleton,
-                    skeleton.parameters(trial.subject),
-                    rig,
-                    trial.keypoints.to_numpy(),
-                    trial.likelihood.to_numpy(),
-                    trial.fps,
-                    names,
-                    options=FteOptions(likelihood_threshold=likelihood_threshold),
-                    estimate_focal=estimate_focal,
-                    verbose=verbose,
-                )
-        _write_rig(rig, out)
+            result = cameras_from_animal(trial, names, method, options, verbose=verbose)
+        _write_rig(result.rig, out)
     except WildmotionError as err:
         fail(err)
-    for line in summary.lines() + (refinement.lines() if refinement is not None else []):
+    for line in result.lines():
         console.print(line)
-    table = Table(title=f"recovered cameras: difference from the calibration of {trial.name}")
+    console.print(_comparison_table(result, trial.name))
+    console.print(f"wrote {bold(out)} (all {len(result.rig)} cameras, {len(names)} recovered)")
+
+
+def _comparison_table(result: AnimalCalibration, trial_name: str) -> Table:
+    """The recovered cameras beside the trial's calibration, one row per camera."""
+    refined, focal = result.refinement is not None, result.estimate_focal
+    table = Table(title=f"recovered cameras: difference from the calibration of {trial_name}")
     columns = ["camera", "rotation (deg)", "position (m)"]
-    columns += ["fx (px)", "given fx (px)"] if estimate_focal else []
-    bundle = "" if refinement is None else "bundle "
+    columns += ["fx (px)", "given fx (px)"] if focal else []
+    bundle = "bundle " if refined else ""
     columns += [f"{bundle}inliers", f"{bundle}median (px)", f"{bundle}RMS (px)"]
-    columns += ["trajectory median (px)"] if refinement is not None else []
+    columns += ["trajectory median (px)"] if refined else []
     for col in columns:
         table.add_column(col, justify="left" if col == "camera" else "right")
-    for name in names:
-        rec = summary.cameras[name]
-        angle, dist = pose_difference(rig[name], trial.rig[name])
-        row = [name, f"{angle:.3f}", f"{dist:.3f}"]
-        if estimate_focal:
-            row += [f"{rec.focal_px:.1f}", f"{trial.rig[name].matrix[0, 0]:.1f}"]
-        if estimate_focal and refinement is not None:
-            row[3] = f"{refinement.focal_px[name]:.1f}"
-        row += [f"{rec.inliers}/{rec.observations}", f"{rec.median_px:.2f}", f"{rec.rms_px:.2f}"]
-        if refinement is not None:
-            row.append(f"{refinement.median_px[name]:.2f}")
+    for c in result.comparisons():
+        row = [c.name, f"{c.rotation_deg:.3f}", f"{c.position_m:.3f}"]
+        row += [f"{c.focal_px:.1f}", f"{c.given_focal_px:.1f}"] if focal else []
+        row += [f"{c.inliers}/{c.observations}", f"{c.median_px:.2f}", f"{c.rms_px:.2f}"]
+        row += [f"{c.trajectory_median_px:.2f}"] if refined else []
         table.add_row(*row)
-    console.print(table)
-    console.print(f"wrote {bold(out)} (all {len(rig)} cameras, {len(names)} recovered)")
+    return table
