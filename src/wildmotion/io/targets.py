@@ -90,16 +90,16 @@ def read_target(path: Path) -> PlanarTarget:
 
 def _plane_point(key: str, value: object, path: Path) -> list[float]:
     """``[x, y]`` of one target point (a third coordinate, if given, must be 0)."""
-    ok = (
+    if (
         isinstance(value, list)
         and len(value) in (2, 3)
         and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        and (len(value) == 2 or value[2] == 0)
+    ):
+        return [float(value[0]), float(value[1])]
+    raise CalibrationError(
+        f"{path}: point {key!r}: expected [x, y] in metres on the plane, got {value!r}"
     )
-    if not ok or (len(value) == 3 and value[2] != 0):  # type: ignore[arg-type, index]
-        raise CalibrationError(
-            f"{path}: point {key!r}: expected [x, y] in metres on the plane, got {value!r}"
-        )
-    return [float(value[0]), float(value[1])]  # type: ignore[index]
 
 
 def _is_collinear(points: np.ndarray, rel_tol: float = 1e-3) -> bool:
@@ -217,9 +217,7 @@ def _labelled_image_size(
     return size
 
 
-def _image_sizes(
-    folder: Path, names: list[str], path: Path
-) -> dict[tuple[int, int], list[str]]:
+def _image_sizes(folder: Path, names: list[str], path: Path) -> dict[tuple[int, int], list[str]]:
     """The images ``names`` of ``folder`` grouped by ``(width, height)``; all must be readable."""
     import cv2
 
