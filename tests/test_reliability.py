@@ -180,3 +180,26 @@ def test_evaluate_refuses_another_trials_reference(
 def test_evaluate_accepts_its_own_trials_reference(estimate_file: Path):
     report = wm.evaluate(estimate_file, reference=estimate_file)
     assert report.mpe_mm == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--max-iter", "-5"], "FteOptions.max_iter: expected a whole number >= 1, got -5"),
+        (["--likelihood-threshold", "1.5"], "FteOptions.likelihood_threshold: expected a number"),
+        (["--camera-weight", "cam1=-1"], "FteOptions.camera_weights['cam1']: expected a finite"),
+        (["--camera-weight", "cam9=1"], "camera weights name unknown cameras ['cam9']"),
+        (
+            ["--method", "kfte-freeform", "--friction", "-1"],
+            "KfteOptions.friction: expected a finite number > 0, got -1.0",
+        ),
+    ],
+)
+def test_options_out_of_range_are_refused_before_the_fit(
+    trial_folder: Path, tmp_path: Path, args: list[str], message: str
+):
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["fit", str(trial_folder), "--out", str(out), *args])
+    assert result.exit_code == 1, result.output
+    assert message in _one_line(result.output)
+    assert not out.exists()

@@ -190,6 +190,12 @@ def fit(
     options = _method_options(method, options)
     fte_options = options.fte if isinstance(options, KfteOptions) else options
     check_detections(trial, fte_options.likelihood_threshold)
+    unknown = sorted(set(fte_options.camera_weights or {}) - set(trial.camera_names))
+    if unknown:
+        raise ValueError(
+            f"camera weights name unknown cameras {unknown}; the trial's cameras are "
+            f"{trial.camera_names}"
+        )
     skeleton = trial.model
     params = skeleton.parameters(subject or trial.subject)
     if isinstance(options, KfteOptions):

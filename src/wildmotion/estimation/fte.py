@@ -37,6 +37,15 @@ from wildmotion.estimation.nlp import (
 from wildmotion.model.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
 from wildmotion.model.detections import used_detections
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.validation import (
+    AT_LEAST_ONE,
+    COUNT,
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    check_fields,
+    optional,
+)
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 
 log = logging.getLogger(__name__)
@@ -91,6 +100,35 @@ class FteOptions:
     gauss_newton_iterations: int = 20
     max_iter: int = 1000
     tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            {
+                "likelihood_threshold": FRACTION,
+                "sigma_scale": POSITIVE,
+                "sigma_px": optional(POSITIVE),
+                "motion_prior_weight": NON_NEGATIVE,
+                "pose_prior_weight": NON_NEGATIVE,
+                "inlier_px": POSITIVE,
+                "ik_sigma_m": POSITIVE,
+                "gauss_newton_iterations": COUNT,
+                "max_iter": AT_LEAST_ONE,
+                "tol": POSITIVE,
+            },
+        )
+        a, b, c = self.loss_thresholds
+        if not all(POSITIVE.test(v) for v in (a, b, c)) or not a <= b <= c:
+            raise ValueError(
+                "FteOptions.loss_thresholds: expected three increasing numbers > 0, got "
+                f"{self.loss_thresholds!r}"
+            )
+        for camera, weight in (self.camera_weights or {}).items():
+            if not NON_NEGATIVE.test(weight):
+                raise ValueError(
+                    f"FteOptions.camera_weights[{camera!r}]: expected a finite number >= 0, "
+                    f"got {weight!r}"
+                )
 
     def to_dict(self) -> dict[str, Any]:
         """Options as a plain dict (for provenance)."""

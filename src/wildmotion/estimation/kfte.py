@@ -60,6 +60,13 @@ from wildmotion.estimation.priors import GrfBounds, GrfPrior, grf_prior
 from wildmotion.estimation.priors import check_peak_grf as check_peak_grf  # re-export (api)
 from wildmotion.model.cameras import CameraRig
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
+from wildmotion.model.validation import (
+    FRACTION,
+    NON_NEGATIVE,
+    POSITIVE,
+    check_fields,
+    optional,
+)
 from wildmotion.skeleton.dynamics import centre_of_mass, dynamics_functions
 from wildmotion.skeleton.kinematics import kinematic_functions, marker_positions
 
@@ -143,6 +150,26 @@ class KfteOptions:
     motion_prior_scale: float = 0.1
     retime_auto_contacts: bool = True
     fte: FteOptions = field(default_factory=FteOptions)
+
+    def __post_init__(self) -> None:
+        check_fields(
+            self,
+            {
+                "friction": POSITIVE,
+                "no_slip_speed": POSITIVE,
+                "foot_band": POSITIVE,
+                "sinusoidal_band": FRACTION,
+                "sinusoidal_zero_band_bw": NON_NEGATIVE,
+                "max_grf_bw": POSITIVE,
+                "torque_weight": NON_NEGATIVE,
+                "slack_weight": POSITIVE,
+                "initial_slack_weight": optional(POSITIVE),
+                "grf_rate_weight": NON_NEGATIVE,
+                "motion_prior_scale": NON_NEGATIVE,
+            },
+        )
+        if not isinstance(self.fte, FteOptions):
+            raise ValueError(f"KfteOptions.fte: expected FteOptions, got {self.fte!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Options as a plain dict (for provenance)."""
