@@ -203,3 +203,55 @@ def test_options_out_of_range_are_refused_before_the_fit(
     assert result.exit_code == 1, result.output
     assert message in _one_line(result.output)
     assert not out.exists()
+
+
+def _preset_text() -> str:
+    from importlib import resources
+
+    return (resources.files("wildmotion.presets") / "cheetah.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (
+            "bodyF = [0.444, 14, 0.1141140942]",
+            "bodyF = [0.444, -14, 0.1141140942]",
+            "link 'bodyF': length, mass and radius must be finite and > 0",
+        ),
+        (
+            "neck = [0.350, 0.4, 0.1]",
+            "neck = [-0.350, 0.4, 0.1]",
+            "link 'neck': length, mass and radius must be finite and > 0",
+        ),
+        (
+            'limits = [[0, "pi"]], motion_sd = [186]',
+            'limits = [["pi", 0]], motion_sd = [186]',
+            "joint 'l_front_knee' (l_front_knee_pitch): lower limit 3.14",
+        ),
+    ],
+)
+def test_a_physically_impossible_model_is_refused(
+    trial_folder: Path, tmp_path: Path, old: str, new: str, message: str
+):
+    text = _preset_text()
+    assert old in text
+    model = tmp_path / "model.toml"
+    model.write_text(text.replace(old, new, 1))
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app, ["fit", str(trial_folder), "--out", str(out), "--model", str(model)]
+    )
+    assert result.exit_code == 1
+    assert f"{model}: subject" in _one_line(result.output) or f"{model}: joint" in _one_line(
+        result.output
+    )
+    assert message in _one_line(result.output)
+    assert not out.exists()
+
+
+def test_a_model_file_that_is_not_text_is_named(tmp_path: Path):
+    model = tmp_path / "model.toml"
+    model.write_bytes(b"\xff\xfe[model]\x00\x81")
+    with pytest.raises(wm.ModelError, match=r"model\.toml: not a text model file"):
+        wm.load_model(model)

@@ -236,7 +236,16 @@ def load_skeleton(model: str | Path = "cheetah") -> Skeleton:
     if path.suffix.lower() in (".toml", ".yaml", ".yml"):
         if not path.is_file():
             raise ModelError(f"{path}: model file not found")
-        text, source = path.read_text(), str(path)
+        source = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as err:
+            raise ModelError(
+                f"{path}: not a text model file (byte {err.start} is not UTF-8); expected TOML "
+                "or YAML text"
+            ) from None
+        except OSError as err:
+            raise ModelError(f"{path}: cannot read the model file ({err.strerror})") from None
     else:
         preset = resources.files("wildmotion.presets") / f"{model}.toml"
         if not preset.is_file():

@@ -252,6 +252,38 @@ class Skeleton:
                     f"{self.source}: foot {foot.name!r} has limb {foot.limb!r}; expected one of "
                     f"{', '.join(LIMBS)} (or none)"
                 )
+        self._check_physics()
+
+    def _check_physics(self) -> None:
+        """Physically valid joints, markers, gravity and subject dimensions, else ModelError."""
+        if not (math.isfinite(self.gravity) and self.gravity > 0):
+            raise ModelError(
+                f"{self.source}: gravity must be a number > 0 (m/s2), got {self.gravity}"
+            )
+        for lk in self.links:
+            joint = lk.joint
+            names = joint.dof_names
+            for name, lo, hi in zip(names, joint.lower, joint.upper, strict=True):
+                if not lo <= hi:  # also refuses NaN
+                    raise ModelError(
+                        f"{self.source}: joint {joint.name!r} ({name}): lower limit {lo} is above "
+                        f"its upper limit {hi}; expected limits ordered [lower, upper]"
+                    )
+            for field_name in ("motion_sd", "pose_sd"):
+                values = getattr(joint, field_name)
+                if any(not (math.isfinite(v) and v >= 0) for v in values):
+                    raise ModelError(
+                        f"{self.source}: joint {joint.name!r}: {field_name} must be numbers >= 0, "
+                        f"got {list(values)}"
+                    )
+        for marker in self.markers:
+            if not (math.isfinite(marker.sigma_px) and marker.sigma_px > 0):
+                raise ModelError(
+                    f"{self.source}: marker {marker.name!r}: sigma_px must be > 0, got "
+                    f"{marker.sigma_px}"
+                )
+        for subject in self.subjects:
+            self.parameters(subject)  # every subject's lengths, masses and radii are checked
 
     def limb_pairs(self) -> dict[str, tuple[str, ...]]:
         """Feet by limb (``{"fore": ("HFL", "HFR"), "hind": ("HBL", "HBR")}`` for the cheetah).
@@ -356,6 +388,17 @@ class Skeleton:
                 raise ModelError(f"{self.source}: subject {key!r} has no dimensions for {name!r}")
             rows.append(row)
         arr = np.asarray(rows, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ModelError(
+                f"{self.source}: subject {key!r}: each link needs [length, mass, radius]"
+            )
+        for name, row in zip(self.link_names, arr, strict=True):
+            bad = [q for q, v in zip(("length", "mass", "radius"), row, strict=True) if not v > 0]
+            if bad or not np.isfinite(row).all():
+                raise ModelError(
+                    f"{self.source}: subject {key!r}, link {name!r}: length, mass and radius "
+                    f"must be finite and > 0 (m, kg, m), got {row.tolist()}"
+                )
         return SegmentParameters(str(key), arr[:, 0], arr[:, 1], arr[:, 2])
 
 
