@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -11,6 +12,10 @@ import pytest
 
 from wildmotion.errors import TrialError
 from wildmotion.io.calibration import (
+    FORMAT_UNITS,
+    default_units,
+    read_acinoset_json,
+    read_anipose_toml,
     read_calibration,
     read_opencv_yaml,
     write_acinoset_json,
@@ -461,3 +466,86 @@ def test_write_calibration_chooses_the_format_by_suffix(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unsupported calibration output.*.toml"):
         write_calibration(pinhole, tmp_path / "rig.yaml")
     assert not (tmp_path / "rig.json").exists() and not (tmp_path / "rig.yaml").exists()
+
+
+# --- units of every format ------------------------------------------------------------------
+
+
+def test_every_format_has_its_default_unit(tmp_path: Path) -> None:
+    (tmp_path / "jarvis").mkdir()
+    assert default_units(tmp_path / "calibration.toml") == "m"
+    assert default_units(tmp_path / "4_cam_scene_sba.json") == "m"
+    assert default_units(tmp_path / "jarvis") == default_units(tmp_path / "cam1.yaml") == "mm"
+    assert set(FORMAT_UNITS.values()) <= {"m", "mm"}
+    with pytest.raises(TrialError, match=r"calib\.xml: unsupported calibration file type"):
+        default_units(tmp_path / "calib.xml")
+
+
+@pytest.mark.parametrize(("units", "factor"), [("mm", 1000.0), ("cm", 100.0), (0.001, 1000.0)])
+def test_anipose_units(tmp_path: Path, units: str | float, factor: float) -> None:
+    rig = make_rig("pinhole")
+    path = tmp_path / "calibration.toml"
+    write_anipose_toml(rig, path, units=units)
+    t_file = tomllib.loads(path.read_text())["cam_1"]["translation"]
+    np.testing.assert_allclose(t_file, rig[1].translation * factor, rtol=1e-12)
+    for back in (read_calibration(path, units=units), read_anipose_toml(path, units=units)):
+        for a, b in zip(back.cameras, rig.cameras, strict=True):
+            np.testing.assert_allclose(a.translation, b.translation, rtol=1e-12)
+    # read in the format's own unit (metres), the rig is `factor` times too large
+    wrong = read_calibration(path)
+    np.testing.assert_allclose(wrong[0].center, rig[0].center * factor, rtol=1e-12)
+
+
+def test_acinoset_units(tmp_path: Path) -> None:
+    rig = make_rig("fisheye", n=2)
+    path = tmp_path / "scene.json"
+    write_acinoset_json(rig, path, units="mm")
+    t_file = np.ravel(json.loads(path.read_text())["cameras"][0]["t"])
+    np.testing.assert_allclose(t_file, rig[0].translation * 1000, rtol=1e-12)
+    for back in (read_calibration(path, units="mm"), read_acinoset_json(path, units="mm")):
+        np.testing.assert_allclose(back[1].translation, rig[1].translation, rtol=1e-12)
+    np.testing.assert_allclose(
+        read_calibration(path)[1].translation, rig[1].translation * 1000, rtol=1e-12
+    )
+
+
+def test_the_default_unit_reads_metres_exactly(tmp_path: Path) -> None:
+    rig = make_rig("pinhole")
+    write_anipose_toml(rig, tmp_path / "a.toml", units="m")
+    assert_rigs_equal(read_calibration(tmp_path / "a.toml", units="m"), rig)
+    assert_rigs_equal(read_calibration(tmp_path / "a.toml", units=None), rig)
+
+
+def test_an_unknown_unit_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "calibration.toml"
+    write_anipose_toml(make_rig("pinhole"), path)
+    with pytest.raises(TrialError, match=r"calibration\.toml: unknown length unit 'inch'"):
+        read_calibration(path, units="inch")
+    with pytest.raises(ValueError, match="unknown length unit"):
+        write_anipose_toml(make_rig("pinhole"), path, units="inch")
+
+
+def test_anipose_names_differ_shows_the_tables(tmp_path: Path) -> None:
+    path = tmp_path / "calibration.toml"
+    write_anipose_toml(make_rig("pinhole", n=2), path)
+    with pytest.raises(TrialError) as err:
+        read_calibration(path, camera_names=["camA", "camB"])
+    message = str(err.value)
+    assert "[cam_0] name = 'cam1', [cam_1] name = 'cam2'" in message
+    assert "metadata.json 'cameras'" in message
+
+
+def test_trial_calibration_units_apply_to_anipose(shared_data: Path, tmp_path: Path) -> None:
+    from wildmotion.io.trial import read_trial
+
+    source = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    folder = Path(shutil.copytree(source, tmp_path / "trial"))
+    metres = read_trial(folder).rig
+    toml = folder / "calibration" / "calibration.toml"
+    write_anipose_toml(read_anipose_toml(toml), toml, units="mm")
+    meta = json.loads((folder / "metadata.json").read_text())
+    meta["calibration_units"] = "mm"
+    (folder / "metadata.json").write_text(json.dumps(meta))
+    back = read_trial(folder).rig
+    for a, b in zip(back.cameras, metres.cameras, strict=True):
+        np.testing.assert_allclose(a.translation, b.translation, rtol=1e-12)

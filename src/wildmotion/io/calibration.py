@@ -1,7 +1,7 @@
 """Read and write multi-camera calibrations.
 
-Two formats are supported, both with the world-to-camera convention
-``x_cam = R X_world + t`` (metres):
+Three formats are supported, all with the world-to-camera convention
+``x_cam = R X_world + t`` (the rig is in metres):
 
 - AcinoSet scene JSON (``<C>_cam_scene_sba.json``)::
 
@@ -16,9 +16,13 @@ Two formats are supported, both with the world-to-camera convention
   ``fisheye = true``), ``rotation`` (Rodrigues vector) and ``translation``. A
   ``[metadata]`` table is ignored.
 - OpenCV FileStorage YAML as used by JARVIS (JARVIS-HybridNet / JARVIS AnnotationTool): a
-  folder with one ``<camera>.yaml`` per camera, see :func:`read_opencv_yaml`. Its
-  translations are in the unit of the calibration board (millimetres in JARVIS), converted
-  to metres on reading (``units``, default ``"mm"``).
+  folder with one ``<camera>.yaml`` per camera, see :func:`read_opencv_yaml`.
+
+Every format's translations are in the unit of its calibration board, converted to metres on
+reading (``units``; a trial's metadata gives it as ``calibration_units``). Unless told, each
+format is read in the unit it means by default (:data:`FORMAT_UNITS`): metres for Anipose TOML
+and AcinoSet JSON, millimetres for JARVIS YAML. An Anipose file calibrated with a board given in
+millimetres (as sleap-anipose writes them) holds millimetres: read it with ``units="mm"``.
 """
 
 from __future__ import annotations
@@ -42,14 +46,91 @@ from wildmotion.model.cameras import Camera, CameraRig
 ROTATION_TOLERANCE = 1e-6
 #: File suffixes read as OpenCV YAML calibrations (one camera per file).
 YAML_SUFFIXES = (".yaml", ".yml")
-#: Length units understood by the YAML reader and writer, in metres.
+#: Length units understood by the readers and writers, in metres.
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+#: The unit of each format's translations where none is given: its meaning by default.
+FORMAT_UNITS = {"Anipose TOML": "m", "AcinoSet JSON": "m", "OpenCV YAML (JARVIS)": "mm"}
 
 log = logging.getLogger(__name__)
 
 
+def calibration_format(path: Path) -> str:
+    """The format of a calibration file or folder, a key of :data:`FORMAT_UNITS`.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A ``.toml`` or ``.json`` file, a ``.yaml`` / ``.yml`` file or a folder of them.
+
+    Returns
+    -------
+    str
+        ``"Anipose TOML"``, ``"AcinoSet JSON"`` or ``"OpenCV YAML (JARVIS)"``.
+
+    Raises
+    ------
+    TrialError
+        If the suffix is none of these (and the path is not a folder).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if path.is_dir() or suffix in YAML_SUFFIXES:
+        return "OpenCV YAML (JARVIS)"
+    if suffix == ".json":
+        return "AcinoSet JSON"
+    if suffix == ".toml":
+        return "Anipose TOML"
+    raise TrialError(
+        f"{path}: unsupported calibration file type {path.suffix!r}; expected an AcinoSet "
+        "scene '.json', an Anipose '.toml' file, or OpenCV '.yaml' file(s) (JARVIS)"
+    )
+
+
+def default_units(path: Path) -> str:
+    """The unit a calibration's translations are read in unless told (:data:`FORMAT_UNITS`).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        Calibration file or folder (see :func:`calibration_format`).
+
+    Returns
+    -------
+    str
+        ``"m"`` for Anipose TOML and AcinoSet JSON, ``"mm"`` for OpenCV YAML (JARVIS).
+
+    Raises
+    ------
+    TrialError
+        If the format is not known.
+    """
+    return FORMAT_UNITS[calibration_format(path)]
+
+
+def length_scale(units: str | float) -> float:
+    """Metres per unit of ``units``.
+
+    Parameters
+    ----------
+    units : str or float
+        A name of :data:`LENGTH_UNITS` (``"m"``, ``"cm"``, ``"mm"``) or a positive number of
+        metres per unit.
+
+    Returns
+    -------
+    float
+        Metres per unit.
+
+    Raises
+    ------
+    TrialError
+        If ``units`` is neither.
+    """
+    return _length_scale(units)
+
+
 def read_calibration(
-    path: Path, camera_names: list[str] | None = None, units: str | float = "mm"
+    path: Path, camera_names: list[str] | None = None, units: str | float | None = None
 ) -> CameraRig:
     """Read a calibration file or folder, choosing the format by its suffix.
 
@@ -64,37 +145,41 @@ def read_calibration(
         ...); for TOML files they are matched to the ``name`` fields and the rig is
         reordered accordingly (default: file order); for YAML they select and order the
         files by stem (default: all files, sorted by name).
-    units : str or float
-        YAML only: unit of the file's translations, ``"m"``, ``"cm"``, ``"mm"`` (default,
-        as JARVIS writes) or metres per file unit. JSON and TOML files are in metres.
+    units : str or float, optional
+        Unit of the file's translations: ``"m"``, ``"cm"``, ``"mm"`` or metres per file unit.
+        Default: the format's own (:func:`default_units`: metres for TOML and JSON, ``"mm"``
+        for YAML, as JARVIS writes).
 
     Returns
     -------
     CameraRig
-        The cameras, in the order of ``camera_names`` where given.
+        The cameras, in the order of ``camera_names`` where given; translations in metres.
 
     Raises
     ------
     TrialError
         If the file is missing, cannot be parsed, lacks a field or has a field of the
-        wrong shape, or if its cameras do not match ``camera_names``.
+        wrong shape, if its cameras do not match ``camera_names``, or if ``units`` is not a
+        unit.
 
     """
     path = Path(path)
-    suffix = path.suffix.lower()
-    if path.is_dir() or suffix in YAML_SUFFIXES:
+    kind = calibration_format(path)
+    units = FORMAT_UNITS[kind] if units is None else units
+    try:
+        _length_scale(units)
+    except TrialError as err:
+        raise TrialError(f"{path}: {err}") from None
+    if kind == "OpenCV YAML (JARVIS)":
         return read_opencv_yaml(path, camera_names, units=units)
-    if suffix == ".json":
-        return read_acinoset_json(path, camera_names)
-    if suffix == ".toml":
-        return read_anipose_toml(path, camera_names)
-    raise TrialError(
-        f"{path}: unsupported calibration file type {path.suffix!r}; expected an AcinoSet "
-        "scene '.json', an Anipose '.toml' file, or OpenCV '.yaml' file(s) (JARVIS)"
-    )
+    if kind == "AcinoSet JSON":
+        return read_acinoset_json(path, camera_names, units=units)
+    return read_anipose_toml(path, camera_names, units=units)
 
 
-def read_acinoset_json(path: Path, camera_names: list[str] | None = None) -> CameraRig:
+def read_acinoset_json(
+    path: Path, camera_names: list[str] | None = None, units: str | float = "m"
+) -> CameraRig:
     """Read an AcinoSet scene JSON file as fisheye cameras.
 
     Parameters
@@ -104,6 +189,9 @@ def read_acinoset_json(path: Path, camera_names: list[str] | None = None) -> Cam
     camera_names : list of str, optional
         Names of the cameras in file order; their number must match the file. Default
         ``cam1``, ``cam2``, ...
+    units : str or float, optional
+        Unit of ``t``: ``"m"`` (default, as AcinoSet writes), ``"cm"``, ``"mm"`` or metres
+        per file unit.
 
     Returns
     -------
@@ -113,11 +201,12 @@ def read_acinoset_json(path: Path, camera_names: list[str] | None = None) -> Cam
     Raises
     ------
     TrialError
-        If the file cannot be parsed, a field is missing or malformed, or the number of
-        cameras differs from ``camera_names``.
+        If the file cannot be parsed, a field is missing or malformed, the number of
+        cameras differs from ``camera_names``, or ``units`` is not a unit.
 
     """
     path = Path(path)
+    scale = _length_scale(units)
     data = _load_json(path)
     if not isinstance(data, dict):
         raise TrialError(f"{path}: expected a JSON object at the top level")
@@ -141,11 +230,13 @@ def read_acinoset_json(path: Path, camera_names: list[str] | None = None) -> Cam
         dist = _array(_field(entry, "d", path, f"{where}.d"), path, f"{where}.d", (4,))
         rot = _rotation(_field(entry, "r", path, f"{where}.r"), path, f"{where}.r")
         trans = _array(_field(entry, "t", path, f"{where}.t"), path, f"{where}.t", (3,))
-        cameras.append(Camera(name, "fisheye", matrix, dist, rot, trans, size))
+        cameras.append(Camera(name, "fisheye", matrix, dist, rot, trans * scale, size))
     return CameraRig(cameras)
 
 
-def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> CameraRig:
+def read_anipose_toml(
+    path: Path, camera_names: list[str] | None = None, units: str | float = "m"
+) -> CameraRig:
     """Read an Anipose calibration TOML file.
 
     Parameters
@@ -155,6 +246,10 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
     camera_names : list of str, optional
         Camera names in the order wanted; they must be exactly the ``name`` fields of the
         file. Default: file order.
+    units : str or float, optional
+        Unit of ``translation``: ``"m"`` (default, as aniposelib writes with a board in
+        metres), ``"cm"``, ``"mm"`` (sleap-anipose with a board in millimetres) or metres per
+        file unit.
 
     Returns
     -------
@@ -164,11 +259,13 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
     Raises
     ------
     TrialError
-        If the file cannot be parsed, a field is missing or malformed, or the camera
-        names differ from ``camera_names``.
+        If the file cannot be parsed, a field is missing or malformed, the camera names
+        differ from ``camera_names`` (the message shows each table's name), or ``units`` is
+        not a unit.
 
     """
     path = Path(path)
+    scale = _length_scale(units)
     try:
         with path.open("rb") as f:
             data = tomllib.load(f)
@@ -213,7 +310,7 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
             (3,),
         )
         model = "fisheye" if fisheye else "pinhole"
-        cameras.append(Camera(name, model, matrix, dist, rot, trans, size))
+        cameras.append(Camera(name, model, matrix, dist, rot, trans * scale, size))
     names = [c.name for c in cameras]
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:
@@ -221,10 +318,15 @@ def read_anipose_toml(path: Path, camera_names: list[str] | None = None) -> Came
     if camera_names is None:
         return CameraRig(cameras)
     if sorted(names) != sorted(camera_names) or len(names) != len(camera_names):
+        listing = ", ".join(
+            f"[{key}] name = {c.name!r}" for key, c in zip(tables, cameras, strict=True)
+        )
         raise TrialError(
             f"{path}: the 'name' fields {names} differ from the expected cameras "
             f"{list(camera_names)}; missing: {[n for n in camera_names if n not in names]}, "
-            f"unexpected: {[n for n in names if n not in camera_names]}"
+            f"unexpected: {[n for n in names if n not in camera_names]}. The file's tables: "
+            f"{listing}; rename the tables' 'name' fields (or the cameras expected, e.g. "
+            "metadata.json 'cameras' and the pose files) so that they match"
         )
     by_name = {c.name: c for c in cameras}
     return CameraRig([by_name[n] for n in camera_names])
@@ -276,7 +378,7 @@ def write_calibration(rig: CameraRig, path: Path) -> None:
         raise ValueError(f"{path}: {err}; write a .toml file instead") from err
 
 
-def write_anipose_toml(rig: CameraRig, path: Path) -> None:
+def write_anipose_toml(rig: CameraRig, path: Path, units: str | float = "m") -> None:
     """Write a rig as an Anipose calibration TOML file.
 
     Parameters
@@ -286,8 +388,17 @@ def write_anipose_toml(rig: CameraRig, path: Path) -> None:
         cameras are written with ``fisheye = true`` (as ``aniposelib`` does).
     path : pathlib.Path
         Output file.
+    units : str or float, optional
+        Unit of the translations written: ``"m"`` (default), ``"cm"``, ``"mm"`` or metres
+        per unit (a file in another unit than metres reads right with that ``units``).
+
+    Raises
+    ------
+    ValueError
+        If ``units`` is not a unit.
 
     """
+    scale = _length_scale(units, error=ValueError)
     lines: list[str] = []
     for i, cam in enumerate(rig.cameras):
         rvec, _ = cv2.Rodrigues(np.asarray(cam.rotation, dtype=float))
@@ -298,7 +409,7 @@ def write_anipose_toml(rig: CameraRig, path: Path) -> None:
             f"matrix = {_toml_value(cam.matrix.tolist())}",
             f"distortions = {_toml_value(cam.distortion.tolist())}",
             f"rotation = {_toml_value(rvec.ravel().tolist())}",
-            f"translation = {_toml_value(cam.translation.tolist())}",
+            f"translation = {_toml_value((cam.translation / scale).tolist())}",
         ]
         if cam.model == "fisheye":
             lines.append("fisheye = true")
@@ -307,7 +418,9 @@ def write_anipose_toml(rig: CameraRig, path: Path) -> None:
     atomic_write(Path(path), lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
-def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None) -> None:
+def write_acinoset_json(
+    rig: CameraRig, path: Path, timestamp: str | None = None, units: str | float = "m"
+) -> None:
     """Write a rig of fisheye cameras as an AcinoSet scene JSON file.
 
     Parameters
@@ -319,13 +432,18 @@ def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None
         Output file.
     timestamp : str, optional
         Value of the ``timestamp`` field; omitted if not given.
+    units : str or float, optional
+        Unit of the translations written: ``"m"`` (default, as AcinoSet), ``"cm"``, ``"mm"``
+        or metres per unit.
 
     Raises
     ------
     ValueError
-        If a camera is not fisheye or the cameras have different image sizes.
+        If a camera is not fisheye, the cameras have different image sizes, or ``units`` is
+        not a unit.
 
     """
+    scale = _length_scale(units, error=ValueError)
     not_fisheye = [c.name for c in rig.cameras if c.model != "fisheye"]
     if not_fisheye:
         raise ValueError(
@@ -343,7 +461,7 @@ def write_acinoset_json(rig: CameraRig, path: Path, timestamp: str | None = None
             "k": c.matrix.tolist(),
             "d": c.distortion.reshape(4, 1).tolist(),
             "r": c.rotation.tolist(),
-            "t": c.translation.reshape(3, 1).tolist(),
+            "t": (c.translation / scale).reshape(3, 1).tolist(),
         }
         for c in rig.cameras
     ]

@@ -122,8 +122,8 @@ def read_trial(
 
     pose_files = _pose_files(path / "pose_2d", cameras)
     calibration_file = _calibration_file(path / "calibration")
-    units = meta.get("calibration_units", "mm")
-    if not isinstance(units, str | int | float) or isinstance(units, bool):
+    units = meta.get("calibration_units")  # None: the format's own (m TOML/JSON, mm YAML)
+    if units is not None and (isinstance(units, bool) or not isinstance(units, str | int | float)):
         raise TrialError(
             f"{meta_path}: field 'calibration_units' must be 'm', 'cm', 'mm' or metres per "
             f"unit, got {units!r}"
@@ -459,7 +459,8 @@ def _pose_files(pose_dir: Path, cameras: list[str]) -> dict[str, Path]:
             f"{pose_dir}: " + "; ".join(problems) + f". Expected one file "
             f"({', '.join(POSE_SUFFIXES)}) per camera of metadata.json 'cameras' {cameras}, "
             "named after its camera (the name followed by a non-digit, e.g. 'cam1DLC_...h5'); "
-            f"files found: {[f.name for f in files]}"
+            f"files found: {[f.name for f in files]}; matched to cameras: "
+            f"{ {c: [f.name for f in fs] for c, fs in found.items()} }"
         )
     return {c: fs[0] for c, fs in found.items()}
 
