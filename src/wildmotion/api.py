@@ -40,6 +40,7 @@ from wildmotion.estimation.kfte import (
     fit_kfte,
     running_speed,
 )
+from wildmotion.estimation.nlp import SolveProgress, report_progress
 from wildmotion.io.estimate import read_estimate, write_estimate
 from wildmotion.io.files import check_output_file, check_output_folder, output_lock
 from wildmotion.io.skeleton import load_skeleton
@@ -155,6 +156,7 @@ def fit(
     options: Options | None = None,
     subject: str | None = None,
     verbose: bool = False,
+    progress: Callable[[SolveProgress], None] | None = None,
 ) -> xr.Dataset:
     """Estimate the 3D motion (and, for the kinetic methods, torques and GRF) of a trial.
 
@@ -172,6 +174,9 @@ def fit(
         Subject whose segment dimensions to use; default the trial's subject.
     verbose : bool
         Print the solver's per-iteration log.
+    progress : callable, optional
+        Called at every IPOPT iteration with a
+        :class:`~wildmotion.estimation.nlp.SolveProgress` (stage, iteration, objective).
 
     Returns
     -------
@@ -200,6 +205,20 @@ def fit(
     params = skeleton.parameters(subject or trial.subject)
     if isinstance(options, KfteOptions):
         check_peak_grf(skeleton, options.peak_grf_bw)  # before the FTE, not after it
+    with report_progress(progress):
+        return _fit(trial, skeleton, params, method, options, verbose)
+
+
+def _fit(
+    trial: Trial,
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    method: str,
+    options: Options,
+    verbose: bool,
+) -> xr.Dataset:
+    """The solves of :func:`fit`, its checks done: FTE, then the K-FTE where asked for."""
+    fte_options = options.fte if isinstance(options, KfteOptions) else options
     t0 = time.perf_counter()
     detections, likelihood = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
     result = fit_fte(
@@ -251,6 +270,7 @@ def fit_and_save(
     subject: str | None = None,
     verbose: bool = False,
     overwrite: bool = False,
+    progress: Callable[[SolveProgress], None] | None = None,
 ) -> xr.Dataset:
     """Read a trial (unless given loaded), fit it and write its estimate to ``path``.
 
@@ -268,7 +288,7 @@ def fit_and_save(
     check_output_file(path, overwrite)
     with output_lock(path):
         loaded = trial if isinstance(trial, Trial) else load_trial(trial, model)
-        estimate = fit(loaded, method, options, subject, verbose)
+        estimate = fit(loaded, method, options, subject, verbose, progress)
         estimate.attrs["inputs_hash"] = inputs_hash(loaded, method, options, subject)
         save_estimate(estimate, path)
     return estimate
@@ -369,6 +389,7 @@ def _fit_or_keep(
     subject: str | None,
     verbose: bool,
     force: bool,
+    progress: Callable[[SolveProgress], None] | None,
 ) -> None:
     """Fit one trial of :func:`fit_many` into ``outcome``, or keep its up-to-date estimate."""
     loaded = trial if isinstance(trial, Trial) else load_trial(trial, skeleton)
@@ -383,7 +404,9 @@ def _fit_or_keep(
         outcome.skipped = True
         outcome.summary = estimate_summary(existing)
         return
-    estimate = fit_and_save(loaded, path, method, options, skeleton, subject, verbose, force)
+    estimate = fit_and_save(
+        loaded, path, method, options, skeleton, subject, verbose, force, progress
+    )
     outcome.summary = estimate_summary(estimate)
 
 
@@ -401,6 +424,7 @@ def fit_many(
     verbose: bool = False,
     on_result: Callable[[TrialFit], None] | None = None,
     force: bool = False,
+    progress: Callable[[SolveProgress], None] | None = None,
 ) -> list[TrialFit]:
     """Fit several trials, one after another, writing ``out/<trial>/estimate.nc`` for each.
 
@@ -426,6 +450,8 @@ def fit_many(
         Called with each trial's :class:`TrialFit` as soon as it is done (progress).
     force : bool
         Refit every trial, replacing existing estimates.
+    progress : callable, optional
+        Called at every IPOPT iteration (see :func:`fit`).
 
     Returns
     -------
@@ -444,7 +470,9 @@ def fit_many(
     for trial, name in zip(trials, names, strict=True):
         outcome = TrialFit(name, Path(out) / name / "estimate.nc")
         try:
-            _fit_or_keep(outcome, trial, method, options, skeleton, subject, verbose, force)
+            _fit_or_keep(
+                outcome, trial, method, options, skeleton, subject, verbose, force, progress
+            )
         except (WildmotionError, ValueError) as err:
             outcome.error = str(err)
         outcomes.append(outcome)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import sys
@@ -10,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging
@@ -197,9 +197,10 @@ def fit(
     if len(trials) == 1:
         path = out / "estimate.nc"
         try:
-            with _spinner(f"fitting {trials[0].name} ({method})", verbose):
+            with _FitProgress([trials[0].name], method, verbose) as shown:
                 ds = wm.fit_and_save(
-                    trials[0], path, method, options, skeleton, subject, verbose, overwrite
+                    trials[0], path, method, options, skeleton, subject, verbose, overwrite,
+                    progress=shown.iteration,
                 )
         except (WildmotionError, ValueError) as err:
             fail(err)
@@ -215,11 +216,13 @@ def fit(
             console.print(f"wrote {bold(outcome.estimate_path)}")
         else:
             console.print(error_text(outcome.error))
+        shown.trial_done()
 
     try:
-        with _spinner(f"fitting {len(trials)} trials ({method})", verbose):
+        with _FitProgress([t.name for t in trials], method, verbose) as shown:
             outcomes = wm.fit_many(
-                trials, out, method, options, skeleton, subject, verbose, show, force
+                trials, out, method, options, skeleton, subject, verbose, show, force,
+                progress=shown.iteration,
             )
     except (WildmotionError, ValueError) as err:
         raise typer.BadParameter(str(err)) from None
@@ -232,9 +235,52 @@ def fit(
         raise typer.Exit(1)
 
 
-def _spinner(text: str, verbose: bool):
-    """A spinner with ``text`` on the console, or nothing where the solver log is shown."""
-    return contextlib.nullcontext() if verbose else console.status(text, spinner="dots")
+class _FitProgress:
+    """The live line of a fit: trial, stage, IPOPT iteration and objective, elapsed time.
+
+    Over several trials it is a progress bar with the trials done and the time expected for
+    the rest. With ``verbose`` (IPOPT's own log on the console) it shows nothing.
+    """
+
+    def __init__(self, names: list[str], method: str, verbose: bool) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            SpinnerColumn,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.names, self.method, self.verbose, self.done = names, method, verbose, 0
+        columns = [SpinnerColumn(), TextColumn("{task.description}")]
+        if len(names) > 1:
+            columns += [BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()]
+        self.bar = Progress(*columns, TimeElapsedColumn(), console=console, transient=True)
+        self.task = self.bar.add_task(self._text("starting"), total=len(names))
+
+    def _text(self, state: str) -> str:
+        trial = self.names[min(self.done, len(self.names) - 1)]
+        return escape(f"{trial} ({self.method}): {state}")
+
+    def __enter__(self) -> _FitProgress:
+        if not self.verbose:
+            self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+
+    def iteration(self, step) -> None:
+        """Show one IPOPT iteration (a ``SolveProgress``)."""
+        state = f"{step.stage}, iteration {step.iteration}, objective {step.objective:.4g}"
+        self.bar.update(self.task, description=self._text(state))
+
+    def trial_done(self) -> None:
+        """Count a trial of a batch as done."""
+        self.done += 1
+        self.bar.update(self.task, advance=1, description=self._text("starting"))
 
 
 @app.command()

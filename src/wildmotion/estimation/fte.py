@@ -33,6 +33,7 @@ from wildmotion.estimation.nlp import (
     combined_stats,
     frame_map,
     ipopt_options,
+    ipopt_solver,
 )
 from wildmotion.model.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
 from wildmotion.model.detections import used_detections
@@ -363,7 +364,7 @@ def _reprojection_solver(
         )
     hess = _trajectory_hessian(qmat, p, frame_hessian, list(reproj.params.values()), prior)
     nlp = {"x": ca.vec(qmat), "p": p, "f": f}
-    return ca.nlpsol("fte", "ipopt", nlp, dict(ipopt, hess_lag=hess))
+    return ipopt_solver("fte", nlp, dict(ipopt, hess_lag=hess))
 
 
 def add_trajectory_hessians(
@@ -436,7 +437,7 @@ def _ik_solver(
         qmat, p, triu_hessian_function(per_frame, 1), frame_params, (p_prior, p_pose, p_fps)
     )
     nlp = {"x": ca.vec(qmat), "p": p, "f": f}
-    return ca.nlpsol("ik", "ipopt", nlp, dict(ipopt, hess_lag=hess))
+    return ipopt_solver("ik", nlp, dict(ipopt, hess_lag=hess))
 
 
 def coordinate_bounds(skeleton: Skeleton, n_frames: int) -> tuple[np.ndarray, np.ndarray]:

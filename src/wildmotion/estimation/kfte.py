@@ -55,6 +55,7 @@ from wildmotion.estimation.nlp import (
     combined_stats,
     frame_map,
     ipopt_options,
+    ipopt_solver,
 )
 from wildmotion.estimation.priors import GrfBounds, GrfPrior, grf_prior
 from wildmotion.estimation.priors import check_peak_grf as check_peak_grf  # re-export (api)
@@ -448,7 +449,7 @@ def _kfte_solver(
 
     hess = ca.Function("nlp_hess_l", [x_vec, p_vec, lam_f, lam_g], [asm.assemble()])
     opts = dict(ipopt, hess_lag=hess)
-    return ca.nlpsol("kfte", "ipopt", {"x": x_vec, "p": p_vec, "f": cost, "g": g}, opts)
+    return ipopt_solver("kfte", {"x": x_vec, "p": p_vec, "f": cost, "g": g}, opts)
 
 
 def _solver(

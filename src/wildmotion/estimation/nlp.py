@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import os
 import signal
 import threading
@@ -222,6 +223,8 @@ class CachedSolver:
         self.solver = solver
         self.build_time_s = build_time_s
         self.uses = 0
+        #: The solver's iteration reporter (see :func:`ipopt_solver`), if it has one.
+        self.callback: _IterationCallback | None = getattr(solver, "iteration_callback", None)
 
     def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, **bounds):
         """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``.
@@ -232,6 +235,8 @@ class CachedSolver:
             If SIGINT or SIGTERM arrives during the solve (IPOPT is stopped at once).
         """
         t0 = time.perf_counter()
+        if self.callback is not None:
+            self.callback.iteration = 0
         with stop_on_signals():
             sol = self.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, **bounds)
         elapsed = time.perf_counter() - t0
@@ -248,6 +253,90 @@ class CachedSolver:
         )
         self.uses += 1
         return np.asarray(sol["x"]).ravel(), stats
+
+
+@dataclass(frozen=True)
+class SolveProgress:
+    """One IPOPT iteration, as :func:`report_progress` callbacks receive it.
+
+    Attributes
+    ----------
+    stage : str
+        What is being solved: ``"inverse kinematics"``, ``"FTE"``, ``"K-FTE"`` or the NLP's
+        own name.
+    iteration : int
+        IPOPT's iteration number within this solve (0: the starting point).
+    objective : float
+        The objective at this iteration.
+    """
+
+    stage: str
+    iteration: int
+    objective: float
+
+
+#: Display names of the project's NLPs (their ``nlpsol`` names).
+STAGE_NAMES = {"ik": "inverse kinematics", "fte": "FTE", "kfte": "K-FTE"}
+
+_PROGRESS: contextvars.ContextVar[Callable[[SolveProgress], None] | None] = (
+    contextvars.ContextVar("wildmotion_progress", default=None)
+)
+
+
+@contextmanager
+def report_progress(callback: Callable[[SolveProgress], None] | None) -> Iterator[None]:
+    """Within the block, every IPOPT iteration of every solve is passed to ``callback``."""
+    token = _PROGRESS.set(callback)
+    try:
+        yield
+    finally:
+        _PROGRESS.reset(token)
+
+
+class _IterationCallback(ca.Callback):
+    """IPOPT's per-iteration hook (nlpsol ``iteration_callback``): forwards to the reporter."""
+
+    def __init__(self, name: str, sizes: dict[str, int]) -> None:
+        ca.Callback.__init__(self)
+        self.stage = STAGE_NAMES.get(name, name)
+        self.sizes = sizes
+        self.iteration = 0
+        self.construct(f"{name}_iterations", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: list) -> list:
+        callback = _PROGRESS.get()
+        if callback is not None:
+            callback(SolveProgress(self.stage, self.iteration, float(arg[1])))
+        self.iteration += 1
+        return [0]
+
+
+def ipopt_solver(name: str, nlp: dict[str, Any], options: dict[str, Any]) -> ca.Function:
+    """``ca.nlpsol(name, "ipopt", nlp, options)`` that reports its iterations.
+
+    Every iteration is passed to the callback of :func:`report_progress`, where one is set.
+    """
+    nx, ng, n_p = (nlp[k].numel() if k in nlp else 0 for k in ("x", "g", "p"))
+    sizes = {"x": nx, "f": 1, "g": ng, "lam_x": nx, "lam_g": ng, "lam_p": n_p}
+    callback = _IterationCallback(name, sizes)
+    solver = ca.nlpsol(name, "ipopt", nlp, dict(options, iteration_callback=callback))
+    solver.iteration_callback = callback  # CasADi does not keep the Python object alive
+    return solver
 
 
 #: The signals that stop a solve (see :func:`stop_on_signals`).
@@ -276,7 +365,7 @@ def stop_on_signals() -> Iterator[None]:
     previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
     try:
         yield
-    except KeyboardInterrupt:
+    except BaseException:  # the interrupt, or CasADi's error about it (raised in a callback)
         if not received:
             raise
     finally:
