@@ -89,9 +89,39 @@ def read_trial(
         feet = _check_names(feet, "feet")
     if not path.is_dir():
         raise TrialError(f"{path}: trial folder not found")
-
     meta_path = path / "metadata.json"
     meta = _read_metadata(meta_path)
+    fields = _metadata_fields(meta, meta_path, feet)
+    cameras = fields.pop("cameras")
+    pose_files = _pose_files(path / "pose_2d", cameras)
+    calibration_file = _calibration_file(path / "calibration")
+    rig = _read_rig(calibration_file, meta, meta_path, cameras)
+    frames = np.arange(fields["start_frame"], fields["end_frame"] + 1, dtype=np.int64)
+    keypoint_names, keypoints, likelihood = _read_keypoints(
+        pose_files, frames, fields["frame_offsets"], keypoint_names, meta_path
+    )
+    force_plate_file, force_plates = _read_force_plates(path / FORCE_PLATE_FILE, feet)
+    return Trial(
+        name=path.resolve().name,
+        path=path,
+        frames=frames,
+        rig=rig,
+        keypoint_names=keypoint_names,
+        keypoints=keypoints,
+        likelihood=likelihood,
+        metadata=meta,
+        pose_files=pose_files,
+        calibration_file=calibration_file,
+        force_plate_file=force_plate_file,
+        force_plates=force_plates,
+        **fields,
+    )
+
+
+def _metadata_fields(
+    meta: dict[str, Any], meta_path: Path, feet: list[str] | None
+) -> dict[str, Any]:
+    """The :class:`Trial` fields that ``metadata.json`` gives, validated."""
     fps = _number(_required(meta, "fps", meta_path), meta_path, "fps")
     if fps <= 0:
         raise TrialError(f"{meta_path}: field 'fps': expected a positive frame rate, got {fps}")
@@ -110,32 +140,62 @@ def read_trial(
                 f"({start}..{end}, inclusive) spans {end - start + 1} frames"
             )
     cameras = _camera_names(_required(meta, "cameras", meta_path), meta_path)
-    offsets = _frame_offsets(meta.get("cam_sync"), cameras, meta_path)
     subject = _required(meta, "subject", meta_path)
     if not isinstance(subject, str) or not subject:
         raise TrialError(f"{meta_path}: field 'subject': expected a non-empty string")
     ground = meta.get("ground_plane_height_m")
-    ground = 0.0 if ground is None else _number(ground, meta_path, "ground_plane_height_m")
-    body_weight = _optional_positive(meta, "body_weight_N", meta_path)
-    body_mass = _optional_positive(meta, "body_mass_kg", meta_path)
-    contacts = _contacts(meta.get("contacts"), start, end, feet, meta_path)
+    return {
+        "fps": fps,
+        "start_frame": start,
+        "end_frame": end,
+        "cameras": cameras,
+        "frame_offsets": _frame_offsets(meta.get("cam_sync"), cameras, meta_path),
+        "subject": subject,
+        "ground_height": 0.0
+        if ground is None
+        else _number(ground, meta_path, "ground_plane_height_m"),
+        "body_weight_N": _optional_positive(meta, "body_weight_N", meta_path),
+        "body_mass_kg": _optional_positive(meta, "body_mass_kg", meta_path),
+        "contacts": _contacts(meta.get("contacts"), start, end, feet, meta_path),
+    }
 
-    pose_files = _pose_files(path / "pose_2d", cameras)
-    calibration_file = _calibration_file(path / "calibration")
-    units = meta.get("calibration_units")  # None: the format's own (m TOML/JSON, mm YAML)
+
+def _read_rig(
+    calibration_file: Path, meta: dict[str, Any], meta_path: Path, cameras: list[str]
+) -> CameraRig:
+    """The calibration of ``cameras``, in the metadata's ``calibration_units``.
+
+    Without one, each format is read in its own unit (metres for Anipose TOML and AcinoSet
+    JSON, mm for JARVIS YAML).
+    """
+    units = meta.get("calibration_units")
     if units is not None and (isinstance(units, bool) or not isinstance(units, str | int | float)):
         raise TrialError(
             f"{meta_path}: field 'calibration_units' must be 'm', 'cm', 'mm' or metres per "
             f"unit, got {units!r}"
         )
-    rig = read_calibration(calibration_file, camera_names=cameras, units=units)
+    return read_calibration(calibration_file, camera_names=cameras, units=units)
 
-    frames = np.arange(start, end + 1, dtype=np.int64)
+
+def _read_keypoints(
+    pose_files: dict[str, Path],
+    frames: np.ndarray,
+    offsets: dict[str, int],
+    keypoint_names: list[str] | None,
+    meta_path: Path,
+) -> tuple[list[str], xr.DataArray, xr.DataArray]:
+    """Every camera's detections of the trial frames: names, pixels and likelihoods.
+
+    The pose files' rows are each camera's own video frames (camera-1 frame minus its
+    ``frame_offset``); keypoints are matched by name (default: the first file's, in order).
+    """
+    cameras = list(pose_files)
     tables = {cam: read_pose_file(pose_files[cam]) for cam in cameras}
     if keypoint_names is None:
         keypoint_names = deeplabcut_bodyparts(tables[cameras[0]])
     xy = np.full((frames.size, len(cameras), len(keypoint_names), 2), np.nan)
     likelihood = np.zeros((frames.size, len(cameras), len(keypoint_names)))
+    first, last = int(frames[0]), int(frames[-1])
     for i, cam in enumerate(cameras):
         source = pose_files[cam]
         rows = frames - offsets[cam]
@@ -145,7 +205,7 @@ def read_trial(
             raise TrialError(
                 f"{source}: camera {cam} (frame_offset {offsets[cam]} in "
                 f"{meta_path.name} 'cam_sync') needs rows {rows[0]}..{rows[-1]} for camera-1 "
-                f"frames {start}..{end}, but the file has rows {_span(index)}; "
+                f"frames {first}..{last}, but the file has rows {_span(index)}; "
                 f"{absent.size} rows missing"
             )
         xy[:, i], likelihood[:, i] = keypoints_from_deeplabcut(
@@ -154,54 +214,34 @@ def read_trial(
         if not np.any((likelihood[:, i] > 0) & np.isfinite(xy[:, i]).all(axis=-1)):
             raise TrialError(
                 f"{source}: camera {cam} has no detection (likelihood > 0) of "
-                f"{keypoint_names} in rows {rows[0]}..{rows[-1]} (camera-1 frames {start}..{end})"
+                f"{keypoint_names} in rows {rows[0]}..{rows[-1]} (camera-1 frames {first}..{last})"
             )
-
-    force_plate_file = path / FORCE_PLATE_FILE
-    force_plates = None
-    if force_plate_file.is_file():
-        force_plates = load_force_plates(force_plate_file)
-        if feet is not None:
-            unknown = [f for f in force_plates.coords["foot"].values.tolist() if f not in feet]
-            if unknown:
-                raise TrialError(
-                    f"{force_plate_file}: unknown feet {unknown}; expected feet among {feet}"
-                )
-    else:
-        force_plate_file = None
-
     coords = {"frame": frames, "view": cameras, "keypoint": list(keypoint_names)}
-    return Trial(
-        name=path.resolve().name,
-        path=path,
-        fps=fps,
-        start_frame=start,
-        end_frame=end,
-        frames=frames,
-        subject=subject,
-        rig=rig,
-        keypoint_names=list(keypoint_names),
-        keypoints=xr.DataArray(
-            xy,
-            dims=("frame", "view", "keypoint", "uv"),
-            coords={**coords, "uv": ["u", "v"]},
-            name="keypoints",
-            attrs={"units": "px"},
-        ),
-        likelihood=xr.DataArray(
-            likelihood, dims=("frame", "view", "keypoint"), coords=coords, name="likelihood"
-        ),
-        frame_offsets=offsets,
-        ground_height=ground,
-        contacts=contacts,
-        body_weight_N=body_weight,
-        body_mass_kg=body_mass,
-        metadata=meta,
-        pose_files=pose_files,
-        calibration_file=calibration_file,
-        force_plate_file=force_plate_file,
-        force_plates=force_plates,
+    keypoints = xr.DataArray(
+        xy,
+        dims=("frame", "view", "keypoint", "uv"),
+        coords={**coords, "uv": ["u", "v"]},
+        name="keypoints",
+        attrs={"units": "px"},
     )
+    confidence = xr.DataArray(
+        likelihood, dims=("frame", "view", "keypoint"), coords=coords, name="likelihood"
+    )
+    return list(keypoint_names), keypoints, confidence
+
+
+def _read_force_plates(
+    path: Path, feet: list[str] | None
+) -> tuple[Path | None, xr.DataArray | None]:
+    """The force-plate file and its table where the trial has one, else ``(None, None)``."""
+    if not path.is_file():
+        return None, None
+    force_plates = load_force_plates(path)
+    if feet is not None:
+        unknown = [f for f in force_plates.coords["foot"].values.tolist() if f not in feet]
+        if unknown:
+            raise TrialError(f"{path}: unknown feet {unknown}; expected feet among {feet}")
+    return path, force_plates
 
 
 def _check_names(names: list[str], argument: str) -> list[str]:
