@@ -255,3 +255,19 @@ def test_a_model_file_that_is_not_text_is_named(tmp_path: Path):
     model.write_bytes(b"\xff\xfe[model]\x00\x81")
     with pytest.raises(wm.ModelError, match=r"model\.toml: not a text model file"):
         wm.load_model(model)
+
+
+def test_an_export_replaces_the_whole_set_only_with_overwrite(estimate_file: Path, tmp_path: Path):
+    out = tmp_path / "export"
+    out.mkdir()
+    (out / "grf.mot").write_text("an earlier kinetic export")
+    (out / "notes.txt").write_text("the user's own file")
+    result = runner.invoke(app, ["export", str(estimate_file), "--out", str(out)])
+    assert result.exit_code == 1
+    assert "holds an earlier export (grf.mot); pass --overwrite" in _one_line(result.output)
+    assert not (out / "markers.trc").exists()
+    result = runner.invoke(app, ["export", str(estimate_file), "--out", str(out), "--overwrite"])
+    assert result.exit_code == 0, result.output
+    assert (out / "markers.trc").is_file() and (out / "reprojection").is_dir()
+    assert not (out / "grf.mot").exists()  # the kinematic estimate's set has no kinetic files
+    assert (out / "notes.txt").read_text() == "the user's own file"

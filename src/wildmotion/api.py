@@ -888,12 +888,15 @@ def report(
     )
 
 
-def export(estimate: str | Path | xr.Dataset, out: str | Path) -> list[Path]:
+def export(
+    estimate: str | Path | xr.Dataset, out: str | Path, overwrite: bool = False
+) -> list[Path]:
     """Export an estimate for OpenSim, Pose2Sim, C3D readers, Anipose/movement and spreadsheets.
 
-    Writes the whole set into ``out`` atomically (a failed export leaves none of it); see
+    Writes the whole set into ``out`` atomically (a failed export leaves none of it); an
+    earlier export there is replaced as a whole set, only with ``overwrite``. See
     :func:`wildmotion.io.export.export_estimate` for the files. Returns their paths.
     """
     from wildmotion.io.export import export_estimate
 
-    return export_estimate(open_estimate(estimate), Path(out))
+    return export_estimate(open_estimate(estimate), Path(out), overwrite)

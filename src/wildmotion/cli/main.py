@@ -476,6 +476,9 @@ def report(
 def export(
     estimate: Annotated[Path, typer.Argument(help="An estimate.nc written by 'wildmotion fit'.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the exported files.")],
+    overwrite: Annotated[
+        bool, typer.Option(help="Replace an earlier export in OUT (the whole set).")
+    ] = False,
 ) -> None:
     """Export an estimate for OpenSim, Pose2Sim, Anipose/movement and spreadsheets.
 
@@ -487,7 +490,7 @@ def export(
     import wildmotion as wm
 
     try:
-        paths = wm.export(estimate, out)
+        paths = wm.export(estimate, out, overwrite)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:

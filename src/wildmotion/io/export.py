@@ -34,6 +34,7 @@ exist at the interior frames only (central differences), so ``joint_torques.sto`
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,6 +44,8 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
+from wildmotion.errors import OutputError
+from wildmotion.io.files import check_output_folder
 from wildmotion.io.keypoints import write_deeplabcut_csv
 from wildmotion.model.estimate import frame_rate, reprojection_per_keypoint, rig_from_estimate
 
@@ -231,11 +234,13 @@ def _grf_table(ds: xr.Dataset, rows: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame(columns, index=ds["time"].to_numpy()[rows])
 
 
-def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
+def export_estimate(ds: xr.Dataset, folder: Path, overwrite: bool = False) -> list[Path]:
     """Write an estimate's OpenSim and CSV files (see the module docstring) into ``folder``.
 
     All files are written to a temporary folder first and then moved into ``folder``, so an
-    error leaves no partial set behind; files of other names in ``folder`` are left alone.
+    error leaves no partial set behind. An earlier export in ``folder`` is replaced as a whole
+    set (its kinetic files too, where the new estimate has none) only with ``overwrite``;
+    files of other names in ``folder`` are left alone.
 
     Parameters
     ----------
@@ -243,6 +248,8 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
         An estimate (:func:`wildmotion.io.estimate.read_estimate`).
     folder : pathlib.Path
         Output folder, created if needed.
+    overwrite : bool
+        Replace an earlier export in ``folder``.
 
     Returns
     -------
@@ -254,6 +261,8 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     ValueError
         If the estimate has no frame rate, or a kinetic estimate has no ``foot_position`` (the
         points of application in ``grf.mot``; estimates written before wildmotion wrote it).
+    OutputError
+        If ``folder`` cannot be written, or holds an earlier export and not ``overwrite``.
     """
     kinetic = "grf" in ds
     if kinetic:
@@ -266,6 +275,13 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
     if fps is None:
         raise ValueError("the estimate has no frame rate (attribute 'fps' or a 'time' coordinate)")
     folder = Path(folder)
+    check_output_folder(folder)
+    earlier = _earlier_export(folder)
+    if earlier and not overwrite:
+        raise OutputError(
+            f"{folder}: holds an earlier export ({', '.join(p.name for p in earlier)}); pass "
+            "--overwrite (overwrite=True) to replace the whole set"
+        )
     folder.mkdir(parents=True, exist_ok=True)
     frames = ds["frame"].to_numpy()
     time = ds["time"].to_numpy()
@@ -293,8 +309,21 @@ def export_estimate(ds: xr.Dataset, folder: Path) -> list[Path]:
             loads = _grf_table(ds, rows)
             write_opensim_table(staging / "grf.mot", loads, in_degrees=False)
             names += KINETIC_EXPORT_FILES
+        for old in earlier:  # the new set is complete: the old one goes as a whole
+            if old.is_dir():
+                shutil.rmtree(old)
+            else:
+                old.unlink()
         (folder / "reprojection").mkdir(exist_ok=True)
         for name in names:
             os.replace(staging / name, folder / name)
             written.append(folder / name)
     return written
+
+
+def _earlier_export(folder: Path) -> list[Path]:
+    """The files and the reprojection folder of an export already in ``folder``."""
+    if not folder.is_dir():
+        return []
+    names = [*EXPORT_FILES, *KINETIC_EXPORT_FILES, "reprojection"]
+    return [folder / name for name in names if (folder / name).exists()]
