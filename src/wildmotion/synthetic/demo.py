@@ -248,5 +248,5 @@ def run_kinetic_demo(
         reports[method] = Path(out) / f"report_{method}"
         write_report(estimate, reports[method], formats=("png",), truth=truth)
         exports[method] = Path(out) / f"export_{method}"
-        export_estimate(estimate, exports[method])
+        export_estimate(estimate, exports[method], overwrite=True)  # the demo owns its folder
     return KineticDemoResult(folder, paths, reports, exports, errors, timings)
