@@ -4,7 +4,8 @@ Usage::
 
     python benchmarks/calibrate_from_animal.py [--data DIR] [--no-fte] [--json out.json]
 
-Runs ``calibrate from-animal`` the way the command does (bundle adjustment, default options) for
+Runs ``calibrate from-animal`` the way the command does
+(:func:`wildmotion.calibration.cameras_from_animal`: bundle adjustment, default options) for
 the far-side cameras cam3 and cam4 of every kinetic trial and for each camera of every AcinoSet
 trial in turn (the others fixed), and prints per recovery:
 
@@ -40,16 +41,15 @@ from rich.table import Table  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from wildmotion.calibration.from_animal import (  # noqa: E402
+from wildmotion.api import load_model, load_trial  # noqa: E402
+from wildmotion.calibration import (  # noqa: E402
     RecoveryOptions,
+    cameras_from_animal,
     pose_difference,
-    recover_cameras,
 )
 from wildmotion.errors import WildmotionError  # noqa: E402
 from wildmotion.estimation.fte import fit_fte  # noqa: E402
 from wildmotion.evaluation import mpe  # noqa: E402
-from wildmotion.io.skeleton import load_skeleton  # noqa: E402
-from wildmotion.io.trial import read_trial  # noqa: E402
 from wildmotion.model.cameras import Camera  # noqa: E402
 from wildmotion.model.trial import Trial  # noqa: E402
 
@@ -98,11 +98,11 @@ def main() -> None:
     entries = shared_trials(args.data, console)
     if entries is None:
         return
-    skeleton = load_skeleton("cheetah")
+    skeleton = load_model("cheetah")
     rows = []
     for entry in entries:
         folder = args.data / entry["dir"]
-        trial = read_trial(folder, skeleton.marker_names)
+        trial = load_trial(folder, model=skeleton)
         ref = np.load(folder / "reference" / "fte.npz")
         det, lik = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
         kinetic = entry["dir"].startswith("kinetic")
@@ -113,7 +113,8 @@ def main() -> None:
             row = {"trial": entry["dir"], "cameras": ",".join(names)}
             try:
                 options = RecoveryOptions(likelihood_threshold=THRESHOLD)
-                rig, report = recover_cameras(trial.rig, det, lik, names, options=options)
+                result = cameras_from_animal(trial, names, options=options)
+                rig, report = result.rig, result.bundle
             except WildmotionError as err:
                 row["error"] = str(err).splitlines()[0]
                 rig = None
