@@ -196,3 +196,18 @@ def test_shared_files_both_formats(shared_data: Path) -> None:
         assert np.isnan(xy[missing]).all()
         assert (lik[missing] == 0).all()
         assert set(np.unique(lik)) <= {0.0, 1.0}
+
+
+def test_a_first_frame_without_detections_is_kept(tmp_path: Path) -> None:
+    """``0,,,`` right under the header rows is frame 0 with no detection, not index names."""
+    from wildmotion.io.keypoints import read_deeplabcut
+
+    path = tmp_path / "cam1DLC.csv"
+    path.write_text(
+        "scorer,s,s,s\nbodyparts,nose,nose,nose\ncoords,x,y,likelihood\n"
+        "0,,,\n1,1.0,2.0,0.9\n2,3.0,4.0,0.8\n"
+    )
+    df = read_deeplabcut(path)
+    assert list(df.index) == [0, 1, 2]
+    assert df.iloc[0].isna().all()
+    assert df.iloc[2].tolist() == [3.0, 4.0, 0.8]

@@ -323,9 +323,32 @@ def _read_csv(path: Path) -> pd.DataFrame:
             f"found {head}"
         )
     try:
-        return pd.read_csv(path, header=[0, 1, 2], index_col=0)
+        return _csv_with_three_header_rows(path)
     except Exception as err:  # pandas raises ParserError, ValueError, UnicodeDecodeError...
         raise TrialError(f"{path}: cannot parse as a DeepLabCut CSV file: {err}") from err
+
+
+def _csv_with_three_header_rows(path: Path) -> pd.DataFrame:
+    """A DeepLabCut CSV as a frame with (scorer, bodyparts, coords) columns, every row kept.
+
+    ``pandas.read_csv(header=[0, 1, 2], index_col=0)`` reads a first data row without values
+    (a frame with no detection: ``0,,,``) as the row of index names and drops that frame, so
+    the three header rows are taken apart here instead.
+    """
+    raw = pd.read_csv(path, header=None, index_col=0, dtype=str, keep_default_na=False)
+    levels = [raw.iloc[i].tolist() for i in range(3)]
+    data = raw.iloc[3:].replace("", np.nan)
+    data.columns = pd.MultiIndex.from_arrays(levels, names=[str(n) for n in raw.index[:3]])
+    for column in data.columns:  # a column that is not numbers is left as text, and refused
+        try:  # by the caller with the file, the body part and the value
+            data[column] = data[column].astype(float)
+        except ValueError:
+            continue
+    try:
+        data.index = data.index.astype(np.int64)
+    except (TypeError, ValueError):  # labelled-data files index by image path
+        pass
+    return data.rename_axis(index=None)
 
 
 def _normalise_deeplabcut(df: pd.DataFrame, path: Path) -> pd.DataFrame:
