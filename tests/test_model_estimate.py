@@ -22,7 +22,9 @@ from wildmotion.model.estimate import (
     body_weight,
     foot_title,
     frame_rate,
+    joint_limits,
     joint_panels,
+    joint_positive,
     likelihood_threshold,
     pck_head_markers,
     reprojection_per_keypoint,
@@ -171,10 +173,14 @@ def test_skeleton_attrs_carry_the_model_through_a_file(tmp_path: Path) -> None:
     assert joint_panels(ds) == list(skeleton.joint_panels)
     assert [p.title for p in joint_panels(ds)] == [
         "Fore shoulder",
+        "Fore knee",
         "Fore ankle",
         "Hind hip",
+        "Hind knee",
         "Hind ankle",
     ]
+    assert joint_limits(ds) == {k: tuple(v) for k, v in attrs["joint_limits"].items()}
+    assert joint_positive(ds)["l_front_knee_pitch"] == "forward"
     assert pck_head_markers(ds) == ("nose", "r_eye", "l_eye")
 
 

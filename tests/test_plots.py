@@ -3,6 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from wildmotion.io.skeleton import load_skeleton
@@ -214,11 +215,13 @@ def test_plot_vertical_grf_bw_needs_body_weight(kinetic: xr.Dataset) -> None:
 
 def test_plot_joint_kinetics(kinetic: xr.Dataset) -> None:
     fig = plot_joint_kinetics(kinetic)
-    assert len(fig.axes) == 8
+    # six panels (fore shoulder, knee, ankle; hind hip, knee, ankle) in two rows of three,
+    # each an angle axes above a torque axes
+    assert len(fig.axes) == 12
     assert_labelled(fig)
     assert fig.axes[0].get_ylabel() == "Joint angle (deg)"
-    assert fig.axes[4].get_ylabel() == "Joint torque (N m)"
-    assert fig.axes[4].get_xlabel() == "Stance (%)"
+    assert fig.axes[3].get_ylabel() == "Joint torque (N m)"
+    assert fig.axes[3].get_xlabel() == "Stance (%)"
     left = fig.axes[0].lines[0]
     a, b = STANCES["HFL"]
     assert len(left.get_xdata()) == b - a + 1
@@ -227,10 +230,95 @@ def test_plot_joint_kinetics(kinetic: xr.Dataset) -> None:
     np.testing.assert_allclose(left.get_ydata(), expected)
 
 
+def test_plot_joint_kinetics_includes_the_knees(kinetic: xr.Dataset) -> None:
+    fig = plot_joint_kinetics(kinetic)
+    titles = [ax.get_title().split("\n")[0] for ax in fig.axes if ax.get_title()]
+    assert titles == [
+        "Fore shoulder (HFL, HFR)",
+        "Fore knee (HFL, HFR)",
+        "Fore ankle (HFL, HFR)",
+        "Hind hip (HBL, HBR)",
+        "Hind knee (HBL, HBR)",
+        "Hind ankle (HBL, HBR)",
+    ]
+    for ax, joint, foot in (
+        (fig.axes[1], "l_front_knee_pitch", "HFL"),
+        (fig.axes[7], "l_back_knee_pitch", "HBL"),
+    ):
+        a, b = STANCES[foot]
+        expected = np.degrees(kinetic["joint_angle"].sel(joint=joint)[a : b + 1])
+        np.testing.assert_allclose(ax.lines[0].get_ydata(), expected)
+    assert "flexion +" in fig.axes[1].get_title()  # fore knee limits [0, 180°]
+    assert "flexion −" in fig.axes[7].get_title()  # hind knee limits [-180°, 0]
+
+
+def _limit_lines(ax: Axes) -> list[float]:
+    return sorted(
+        float(line.get_ydata()[0]) for line in ax.lines if line.get_gid() == "joint-limit"
+    )
+
+
+def test_plot_joint_kinetics_marks_joint_limits(kinetic: xr.Dataset) -> None:
+    ds = kinetic.copy(deep=True)
+    a, b = STANCES["HFL"]
+    ds["joint_angle"].loc[{"joint": "l_front_ankle_pitch"}][a : a + 3] = np.pi / 4  # on its limit
+    fig = plot_joint_kinetics(ds)
+    ankle = fig.axes[2]  # fore ankle angles
+    assert "limits −135° to 45°" in ankle.get_title()
+    np.testing.assert_allclose(_limit_lines(ankle), [-135.0, 45.0])
+    assert ankle.get_ylim()[1] > 45.0  # the limit near the curves is in view
+    rings = [line for line in ankle.lines if line.get_gid() == "at-limit"]
+    assert len(rings) == 1  # the left ankle only
+    np.testing.assert_allclose(rings[0].get_xdata(), 100.0 * np.arange(3) / (b - a))
+    np.testing.assert_allclose(rings[0].get_ydata(), 45.0)
+    np.testing.assert_allclose(_limit_lines(fig.axes[1]), [0.0, 180.0])  # fore knee
+    shoulder = fig.axes[0]
+    np.testing.assert_allclose(_limit_lines(shoulder), [-135.0, 135.0])
+    assert shoulder.get_ylim()[1] < 135.0  # far from the curves: listed, left out of view
+    assert not any(line.get_gid() == "at-limit" for line in shoulder.lines)
+    legend = fig.legends[0]
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert "joint limit" in labels and "at a limit (within 0.5°) or past it" in labels
+    sign = legend.get_title().get_text().replace("\n", " ")
+    assert "positive angles swing the lower segment forward (towards the head)" in sign
+    for ax in fig.axes[3:6]:  # torques: no limit lines
+        assert not _limit_lines(ax)
+
+
+def test_plot_joint_kinetics_without_joint_limits(kinetic: xr.Dataset) -> None:
+    old = kinetic.copy()
+    old.attrs = {
+        k: v for k, v in kinetic.attrs.items() if k not in ("joint_limits", "joint_positive")
+    }
+    fig = plot_joint_kinetics(old)
+    assert len(fig.axes) == 12
+    assert not any(_limit_lines(ax) for ax in fig.axes)
+    assert not any("limits" in ax.get_title() for ax in fig.axes)
+    legend = fig.legends[0]
+    assert "joint limit" not in [t.get_text() for t in legend.get_texts()]
+    sign = legend.get_title().get_text().replace("\n", " ")
+    assert "positive torques act to increase the angle" in sign
+
+
+def test_skeleton_attrs_joint_limits_and_signs() -> None:
+    skeleton = load_skeleton("cheetah")
+    attrs = skeleton_attrs(skeleton)
+    limits = attrs["joint_limits"]
+    assert list(limits) == skeleton.joint_angle_names
+    np.testing.assert_allclose(limits["l_front_ankle_pitch"], [-0.75 * np.pi, np.pi / 4])
+    np.testing.assert_allclose(limits["r_back_knee_pitch"], [-np.pi, 0.0])
+    positive = attrs["joint_positive"]
+    # legs hang along -z and turn about y; the model faces -x: positive swings them forward
+    legs = [n for n in skeleton.joint_angle_names if "knee" in n or "ankle" in n or "hip" in n]
+    assert legs and all(positive[n] == "forward" for n in legs)
+    assert positive["spine_pitch"] == "up" and positive["tail_base_pitch"] == "down"
+    assert positive["spine_yaw"] == "left" and "spine_roll" not in positive
+
+
 def test_plot_joint_kinetics_with_true_torques(kinetic: xr.Dataset) -> None:
     truth = kinetic["torque"] * 1.5
     fig = plot_joint_kinetics(kinetic, truth)
-    torque_ax = fig.axes[4]  # fore shoulder: the estimate and the truth of each limb
+    torque_ax = fig.axes[3]  # fore shoulder: the estimate and the truth of each limb
     estimate, known = torque_ax.lines[0], torque_ax.lines[1]
     assert known.get_linestyle() == "--"
     np.testing.assert_allclose(known.get_ydata(), 1.5 * estimate.get_ydata())
@@ -248,7 +336,7 @@ def test_write_report_with_synthetic_truth(tmp_path: Path, kinetic: xr.Dataset) 
 
 def test_plot_joint_kinetics_kinematic(kinematic: xr.Dataset) -> None:
     fig = plot_joint_kinetics(kinematic)
-    assert len(fig.axes) == 4  # angles only
+    assert len(fig.axes) == 6  # angles only
     assert_labelled(fig)
     assert fig.axes[0].get_xlabel() == "Time (ms)"
 
@@ -256,9 +344,23 @@ def test_plot_joint_kinetics_kinematic(kinematic: xr.Dataset) -> None:
 def test_plot_joint_kinetics_other_animal(kinetic: xr.Dataset) -> None:
     ds = kinetic.sel(joint=[j for j in kinetic["joint"].values if "ankle" not in j])
     fig = plot_joint_kinetics(ds)
+    assert len(fig.axes) == 12
+    assert not fig.axes[2].lines  # fore ankle panel is empty but present
+    assert fig.axes[2].texts
+
+
+def test_plot_joint_kinetics_four_panels_in_one_row(kinetic: xr.Dataset) -> None:
+    ds = kinetic.copy()
+    ds.attrs = dict(kinetic.attrs)
+    ds.attrs["joint_panels"] = [
+        p for p in kinetic.attrs["joint_panels"] if "knee" not in p["title"]
+    ]
+    fig = plot_joint_kinetics(ds)
     assert len(fig.axes) == 8
-    assert not fig.axes[1].lines  # fore ankle column is empty but present
-    assert fig.axes[1].texts
+    assert fig.axes[4].get_ylabel() == "Joint torque (N m)"
+    ds.attrs["joint_panels"] = kinetic.attrs["joint_panels"][:5]  # rows of 3 and 2
+    fig = plot_joint_kinetics(ds)
+    assert len(fig.axes) == 10
 
 
 def test_plot_reprojection(kinetic: xr.Dataset) -> None:

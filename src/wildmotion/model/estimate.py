@@ -15,7 +15,7 @@ An estimate is an :class:`xarray.Dataset` (written to ``estimate.nc`` by
   (see :func:`rig_to_attr`), ``frame_offsets``, ``ground_height_m``, ``body_mass_kg`` and,
   for kinetic estimates, ``body_weight_N``; and what the figures and metrics need to know of
   the model (:func:`skeleton_attrs`): ``segments``, ``foot_titles``, ``joint_panels``,
-  ``pck_head_markers`` and ``gravity_m_s2``.
+  ``pck_head_markers``, ``gravity_m_s2``, ``joint_limits`` and ``joint_positive``.
 
 Consumers (metrics, figures, exports) read the estimate through the accessors here rather than
 through ``ds.attrs``, so that every fallback is written once.
@@ -32,7 +32,7 @@ import xarray as xr
 
 from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.model.detections import keypoint_reprojection
-from wildmotion.model.skeleton import JointPanel, Skeleton
+from wildmotion.model.skeleton import AXES, JointPanel, Skeleton
 
 
 @dataclass(frozen=True)
@@ -346,9 +346,14 @@ def skeleton_attrs(skeleton: Skeleton) -> dict[str, Any]:
     dict
         ``segments`` (stick-figure marker pairs), ``foot_titles`` (display title per foot),
         ``joint_panels`` (columns of the joint kinetics figure: ``title``, ``joints``, ``feet``),
-        ``pck_head_markers`` (PCK's head-size markers, nose first) and ``gravity_m_s2``; plain
-        lists, dicts and numbers.
+        ``pck_head_markers`` (PCK's head-size markers, nose first), ``gravity_m_s2``,
+        ``joint_limits`` (``{joint angle: [lower, upper]}``, rad) and ``joint_positive``
+        (``{joint angle: direction}``, see :func:`positive_directions`); plain lists, dicts
+        and numbers.
     """
+    angles = skeleton.joint_angle_names
+    first = len(skeleton.dof_names) - len(angles)
+    lower, upper = skeleton.lower[first:], skeleton.upper[first:]
     return {
         "segments": [[a, b] for a, b in skeleton.segments],
         "foot_titles": dict(skeleton.foot_titles),
@@ -358,7 +363,50 @@ def skeleton_attrs(skeleton: Skeleton) -> dict[str, Any]:
         ],
         "pck_head_markers": list(skeleton.pck_head_markers),
         "gravity_m_s2": float(skeleton.gravity),
+        "joint_limits": {
+            name: [float(lo), float(hi)] for name, lo, hi in zip(angles, lower, upper, strict=True)
+        },
+        "joint_positive": positive_directions(skeleton),
     }
+
+
+def positive_directions(skeleton: Skeleton) -> dict[str, str]:
+    """Where a positive joint angle moves the far end of the link below the joint.
+
+    In the model's zero pose every link frame is the world frame, so a small positive rotation
+    about the joint axis ``e`` moves the far end of the link (direction ``a``, its
+    ``alignment``) along ``e x a``. That direction is named relative to the body: ``forward``
+    is the root link's alignment (the cheetah's trunk points to its head), ``up`` is world z
+    and ``right`` is forward x up; the largest component names it (``forward``, ``backward``,
+    ``up``, ``down``, ``right`` or ``left``). Rotations about the link's own long axis (roll
+    of a link along x, yaw of a link along z) move no end and are left out.
+
+    Parameters
+    ----------
+    skeleton : wildmotion.model.skeleton.Skeleton
+        The body model.
+
+    Returns
+    -------
+    dict of str to str
+        Joint angle name to direction, e.g. ``{"l_front_knee_pitch": "forward"}`` for the
+        cheetah's legs (hanging along -z, rotating about y).
+    """
+    forward = np.asarray(skeleton.links[0].alignment, dtype=float)
+    up = np.array([0.0, 0.0, 1.0])
+    basis = {"forward": forward, "up": up, "right": np.cross(forward, up)}
+    opposite = {"forward": "backward", "up": "down", "right": "left"}
+    out: dict[str, str] = {}
+    for link in skeleton.links[1:]:
+        along = np.asarray(link.alignment, dtype=float)
+        for axis, name in zip(link.joint.axes, link.joint.dof_names, strict=True):
+            moves = np.cross(np.eye(3)[AXES[axis]], along)
+            if np.linalg.norm(moves) < 1e-9:
+                continue
+            scores = {word: float(moves @ b) for word, b in basis.items()}
+            word = max(scores, key=lambda w: abs(scores[w]))
+            out[name] = word if scores[word] > 0 else opposite[word]
+    return out
 
 
 def segments(ds: xr.Dataset) -> list[tuple[str, str]]:
@@ -428,3 +476,38 @@ def pck_head_markers(ds: xr.Dataset) -> tuple[str, ...]:
         The marker names.
     """
     return tuple(str(m) for m in ds.attrs.get("pck_head_markers") or ())
+
+
+def joint_limits(ds: xr.Dataset) -> dict[str, tuple[float, float]]:
+    """Limits of each joint angle (attr ``joint_limits``, rad); empty if it records none.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The estimate.
+
+    Returns
+    -------
+    dict of str to tuple of float
+        Joint angle name to ``(lower, upper)`` in rad (estimates written before the attribute
+        existed have none).
+    """
+    limits = ds.attrs.get("joint_limits") or {}
+    return {str(k): (float(v[0]), float(v[1])) for k, v in limits.items()}
+
+
+def joint_positive(ds: xr.Dataset) -> dict[str, str]:
+    """Where a positive angle moves each joint's distal link (attr ``joint_positive``).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The estimate.
+
+    Returns
+    -------
+    dict of str to str
+        Joint angle name to ``forward``, ``backward``, ``up``, ``down``, ``right`` or ``left``
+        (:func:`positive_directions`); empty if the estimate records none.
+    """
+    return {str(k): str(v) for k, v in (ds.attrs.get("joint_positive") or {}).items()}

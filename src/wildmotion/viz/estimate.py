@@ -13,6 +13,7 @@ degrees and joint torques in N m.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -29,7 +30,9 @@ from wildmotion.model.estimate import (
     body_weight,
     foot_title,
     frame_rate,
+    joint_limits,
     joint_panels,
+    joint_positive,
     likelihood_threshold,
     require_variables,
     rig_from_estimate,
@@ -381,22 +384,120 @@ def _stance_percent(ds: xr.Dataset, foot: str) -> tuple[np.ndarray, np.ndarray] 
     return idx, 100.0 * (idx - a) / max(b - a, 1)
 
 
+#: An angle within this many degrees of a joint limit is drawn as sitting on it.
+AT_LIMIT_DEG = 0.5
+
+#: Joint-panel columns per row of the joint kinetics figure.
+_MAX_PANEL_COLS = 4
+
+_LIMIT_COLOUR = "0.3"
+
+#: Where a positive angle moves the lower segment, by :func:`joint_positive` direction.
+_POSITIVE_WORDS = {
+    "forward": "forward (towards the head)",
+    "backward": "backward (towards the tail)",
+    "up": "up",
+    "down": "down",
+    "right": "to the animal's right",
+    "left": "to the animal's left",
+}
+
+
+def _panel_grid(n: int) -> tuple[int, int]:
+    """Rows and columns of joint panels: rows of up to :data:`_MAX_PANEL_COLS`, balanced."""
+    n_rows = math.ceil(n / _MAX_PANEL_COLS)
+    return n_rows, math.ceil(n / n_rows)
+
+
+def _degrees_text(value: float) -> str:
+    """A limit in whole degrees, with a true minus sign (``"−135°"``, ``"∞"``)."""
+    if not math.isfinite(value):
+        return "∞" if value > 0 else "−∞"
+    return f"{round(math.degrees(value)):d}°".replace("-", "−")
+
+
+def _limits_text(limits: Sequence[tuple[float, float]]) -> str:
+    """``"limits 0° to 180°, flexion +"`` for a panel's joints (distinct limits listed)."""
+    distinct = list(dict.fromkeys((_degrees_text(a), _degrees_text(b)) for a, b in limits))
+    text = "limits " + "; ".join(f"{a} to {b}" for a, b in distinct)
+    # a hinge that bends one way only from straight (a limit at 0): that way is flexion
+    if all(a == "0°" and b != "0°" and not b.startswith("−") for a, b in distinct):
+        text += ", flexion +"
+    elif all(b == "0°" and a.startswith("−") for a, b in distinct):
+        text += ", flexion −"
+    return text
+
+
+def _sign_note(ds: xr.Dataset, joints: Sequence[str]) -> str:
+    """The sign convention of the drawn joints, from the model's ``joint_positive``."""
+    positive = joint_positive(ds)
+    words = {_POSITIVE_WORDS.get(positive.get(j, ""), "") for j in joints}
+    if len(words) == 1 and "" not in words:
+        what = (
+            f"positive angles swing the lower segment {words.pop()}, and positive torques "
+            "act to swing it that way"
+        )
+    else:
+        what = "positive torques act to increase the angle"
+    return (
+        f"Sign: each angle is the lower segment relative to the upper one (0: the model's zero "
+        f"pose), right-handed about the joint's axis; {what}."
+    )
+
+
+def _on_limit(angle_deg: np.ndarray, limits_deg: tuple[float, float]) -> np.ndarray:
+    """True where an angle (deg) lies within :data:`AT_LIMIT_DEG` of a limit, or past it."""
+    with np.errstate(invalid="ignore"):
+        return (angle_deg <= limits_deg[0] + AT_LIMIT_DEG) | (
+            angle_deg >= limits_deg[1] - AT_LIMIT_DEG
+        )
+
+
+def _draw_limits(ax: Axes, limits_deg: Sequence[tuple[float, float]], drawn: np.ndarray) -> None:
+    """Dotted lines at a panel's joint limits; the y range keeps the limits near the curves.
+
+    A limit further than a quarter of the angles' span (at least 15°) from the curves is listed
+    under the panel's title but left off the visible range, so that the curves keep their
+    scale.
+    """
+    values = sorted({v for pair in limits_deg for v in pair if math.isfinite(v)})
+    finite = drawn[np.isfinite(drawn)]
+    if finite.size:
+        lo, hi = float(finite.min()), float(finite.max())
+        reach = max(15.0, 0.25 * (hi - lo))
+        shown = [v for v in values if lo - reach <= v <= hi + reach]
+        lo, hi = min([lo, *shown]), max([hi, *shown])
+        pad = max(2.0, 0.06 * (hi - lo))
+        ax.set_ylim(lo - pad, hi + pad)
+    for v in values:
+        ax.axhline(v, color=_LIMIT_COLOUR, lw=0.9, ls=":", zorder=1.5, gid="joint-limit")
+
+
 def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = None) -> Figure:
     """Joint angles and torques of the limbs over stance, left against right.
 
-    Columns: the model's joint panels (attribute ``joint_panels``, e.g. for the cheetah fore
-    shoulder, fore ankle, hind hip and hind ankle), each a left and a right joint with their
-    feet; rows: joint angle (deg) and, for a kinetic estimate, joint torque (N m). Each joint's
-    curve runs over the first contact window of its foot (from ``contact``) as 0-100 % of
-    stance. Without ``contact`` (a kinematic estimate) the angles are drawn over the whole
-    trial against time; without ``torque`` only the angle row is drawn.
+    Panels: the model's joint panels (attribute ``joint_panels``, e.g. for the cheetah fore
+    shoulder, knee and ankle, then hind hip, knee and ankle), in rows of up to four, each a
+    left and a right joint with their feet; within a panel, joint angle (deg) above and, for a
+    kinetic estimate, joint torque (N m) below. Each joint's curve runs over the first contact
+    window of its foot (from ``contact``) as 0-100 % of stance. Without ``contact`` (a
+    kinematic estimate) the angles are drawn over the whole trial against time; without
+    ``torque`` only the angles are drawn.
+
+    Where the estimate records the model's ``joint_limits``, each angle panel draws them as
+    dotted lines (those far from the curves are only listed under the panel's title) and rings
+    the frames whose angle lies within :data:`AT_LIMIT_DEG` of a limit, or past it; a one-sided
+    range from 0 (a knee's) names the flexion sign. The legend states the sign convention, from
+    the model's ``joint_positive`` where recorded (for the cheetah's legs, positive angles swing
+    the lower segment forward, towards the head, and positive torques act that way).
 
     Parameters
     ----------
     ds : xarray.Dataset
         An estimate with ``joint_angle(frame, joint)`` in rad and the attribute
         ``joint_panels`` (:func:`wildmotion.model.estimate.skeleton_attrs`); optionally
-        ``torque(frame, joint)`` in N m and ``contact(frame, foot)``.
+        ``torque(frame, joint)`` in N m, ``contact(frame, foot)`` and the attributes
+        ``joint_limits`` and ``joint_positive``.
     torque_reference : xarray.DataArray, optional
         Known torques ``(frame, joint)`` in N m (a synthetic trial's truth), drawn dashed
         over the estimate's on the frames both have.
@@ -404,7 +505,7 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
     Returns
     -------
     matplotlib.figure.Figure
-        A grid of 1 (angles) or 2 (angles, torques) rows by one column per panel.
+        Per panel, 1 (angles) or 2 (angles, torques) axes, the panels in rows of up to four.
 
     Raises
     ------
@@ -423,6 +524,7 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
     reference = None
     if torque_reference is not None and "torque" in ds.data_vars:
         reference = torque_reference.transpose("frame", "joint")
+    limits = joint_limits(ds)
 
     panels = joint_panels(ds)
     if not panels:
@@ -430,12 +532,19 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
             "the estimate names no joint panels (attribute 'joint_panels', from the model's "
             "display.joint_panels); cannot draw the joint kinetics"
         )
-    ncols = len(panels)
-    fig = Figure(figsize=(3.1 * ncols, 2.7 * len(rows) + 1.0), layout="constrained")
-    axes = fig.subplots(len(rows), ncols, sharex=True, squeeze=False)
-    for col, panel in enumerate(panels):
+    n_prows, ncols = _panel_grid(len(panels))
+    fig = Figure(figsize=(3.1 * ncols, 2.5 * len(rows) * n_prows + 1.4), layout="constrained")
+    grid = fig.subplots(len(rows) * n_prows, ncols, squeeze=False)
+    for extra in range(len(panels), n_prows * ncols):
+        for row in range(len(rows)):
+            fig.delaxes(grid[(extra // ncols) * len(rows) + row, extra % ncols])
+    any_at_limit = False
+    for index, panel in enumerate(panels):
+        axes = grid[(index // ncols) * len(rows) : (index // ncols + 1) * len(rows), index % ncols]
         (left, right), (left_foot, right_foot) = panel.joints, panel.feet
         notes: list[str] = []
+        drawn: list[np.ndarray] = []
+        panel_limits: list[tuple[float, float]] = []
         for joint, foot, colour in (
             (left, left_foot, _LEFT_COLOUR),
             (right, right_foot, _RIGHT_COLOUR),
@@ -443,6 +552,8 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
             if joint not in ds["joint"].values:
                 notes.append(f"no {joint}")
                 continue
+            if joint in limits:
+                panel_limits.append(limits[joint])
             if use_stance:
                 stance = _stance_percent(ds, foot) if foot in ds["contact"]["foot"].values else None
                 if stance is None:
@@ -453,39 +564,85 @@ def plot_joint_kinetics(ds: xr.Dataset, torque_reference: xr.DataArray | None = 
                 idx, x = np.arange(ds.sizes["frame"]), time_x
             for row, (var, _label, convert) in enumerate(rows):
                 y = convert(ds[var].sel(joint=joint).transpose("frame").to_numpy()[idx])
-                axes[row, col].plot(x, y, color=colour, lw=1.8, marker="." if len(x) < 25 else None)
+                axes[row].plot(x, y, color=colour, lw=1.8, marker="." if len(x) < 25 else None)
                 if var == "torque" and reference is not None and joint in reference["joint"].values:
                     known = reference.sel(joint=joint).reindex(frame=ds["frame"].values[idx])
-                    axes[row, col].plot(x, known.to_numpy(), color=colour, lw=1.3, ls="--")
+                    axes[row].plot(x, known.to_numpy(), color=colour, lw=1.3, ls="--")
+                if var == "joint_angle":
+                    drawn.append(y)
+                    if joint in limits:
+                        at = _on_limit(y, tuple(np.degrees(limits[joint])))
+                        if at.any():
+                            any_at_limit = True
+                            axes[row].plot(
+                                x[at],
+                                y[at],
+                                ls="none",
+                                marker="o",
+                                ms=6,
+                                mfc="none",
+                                mec="black",
+                                mew=1.1,
+                                zorder=3,
+                                gid="at-limit",
+                            )
+        heading = f"{panel.title} ({left_foot}, {right_foot})" if use_stance else panel.title
+        if panel_limits:
+            degrees = [(math.degrees(a), math.degrees(b)) for a, b in panel_limits]
+            _draw_limits(axes[0], degrees, np.concatenate(drawn) if drawn else np.array([]))
+            heading += "\n" + _limits_text(panel_limits)
         for row, (var, label, _convert) in enumerate(rows):
-            ax = axes[row, col]
+            ax = axes[row]
             ax.set_ylabel(label)
             ax.grid(True, color="0.92", lw=0.6)
             ax.set_axisbelow(True)
+            if use_stance:
+                ax.set_xlim(0.0, 100.0)
+            if row < len(rows) - 1:
+                ax.tick_params(labelbottom=False)
             if var == "torque":
                 ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
-            if notes:
-                ax.text(
-                    0.02,
-                    0.02,
-                    "; ".join(notes),
-                    transform=ax.transAxes,
-                    fontsize="x-small",
-                    color="0.4",
-                    va="bottom",
-                )
-        title = panel.title
-        axes[0, col].set_title(f"{title}\n({left_foot}, {right_foot})" if use_stance else title)
-        axes[-1, col].set_xlabel("Stance (%)" if use_stance else tx.label)
-        if use_stance:
-            axes[-1, col].set_xlim(0.0, 100.0)
+        if notes:
+            axes[0].text(
+                0.02,
+                0.02,
+                "; ".join(notes),
+                transform=axes[0].transAxes,
+                fontsize="x-small",
+                color="0.35",
+                va="bottom",
+            )
+        axes[0].set_title(heading, fontsize="medium")
+        axes[-1].set_xlabel("Stance (%)" if use_stance else tx.label)
     handles = [
         Line2D([], [], color=_LEFT_COLOUR, lw=2, label="left limb"),
         Line2D([], [], color=_RIGHT_COLOUR, lw=2, label="right limb"),
     ]
     if reference is not None:
         handles.append(Line2D([], [], color="0.2", lw=1.3, ls="--", label="true torque"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles))
+    if limits:
+        handles.append(Line2D([], [], color=_LIMIT_COLOUR, lw=0.9, ls=":", label="joint limit"))
+    if any_at_limit:
+        handles.append(
+            Line2D(
+                [],
+                [],
+                ls="none",
+                marker="o",
+                mfc="none",
+                mec="black",
+                label=f"at a limit (within {AT_LIMIT_DEG:g}°) or past it",
+            )
+        )
+    joints = [j for p in panels for j in p.joints]
+    width = int(fig.get_figwidth() * 14)  # characters of small text across the figure
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=len(handles),
+        title="\n".join(textwrap.wrap(_sign_note(ds, joints), width)),
+        title_fontsize="small",
+    )
     what = "Joint angles and torques" if len(rows) == 2 else "Joint angles"
     span = "over the first stance of each foot" if use_stance else "over the trial"
     fig.suptitle(f"{what} {span}: {_describe(ds)}")
