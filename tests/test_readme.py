@@ -85,5 +85,6 @@ def test_the_api_names_resolve() -> None:
     for name in wm.__all__:
         assert getattr(wm, name) is not None
     assert wm.fit.__module__ == "wildmotion.api"
+    assert wm.fit_many.__module__ == "wildmotion.batch"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = wm.nope

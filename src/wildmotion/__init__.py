@@ -29,15 +29,15 @@ _API = {
     "load_trial": "wildmotion.api",
     "fit": "wildmotion.api",
     "fit_and_save": "wildmotion.api",
-    "fit_many": "wildmotion.api",
+    "fit_many": "wildmotion.batch",
     "save_estimate": "wildmotion.api",
     "open_estimate": "wildmotion.api",
     "evaluate": "wildmotion.api",
     "report": "wildmotion.api",
     "export": "wildmotion.api",
     "fitted_trial_data": "wildmotion.api",
-    "estimate_summary": "wildmotion.api",
-    "TrialFit": "wildmotion.api",
+    "estimate_summary": "wildmotion.batch",
+    "TrialFit": "wildmotion.batch",
     "METHODS": "wildmotion.api",
     "FteOptions": "wildmotion.estimation.fte",
     "KfteOptions": "wildmotion.estimation.kfte",
@@ -89,13 +89,10 @@ if TYPE_CHECKING:
     from wildmotion import calibration
     from wildmotion.api import (
         METHODS,
-        TrialFit,
-        estimate_summary,
         evaluate,
         export,
         fit,
         fit_and_save,
-        fit_many,
         fitted_trial_data,
         load_model,
         load_trial,
@@ -103,6 +100,7 @@ if TYPE_CHECKING:
         report,
         save_estimate,
     )
+    from wildmotion.batch import TrialFit, estimate_summary, fit_many
     from wildmotion.errors import (
         CalibrationError,
         ModelError,

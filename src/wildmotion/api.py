@@ -19,59 +19,44 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import platform
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-import numpy as np
 import xarray as xr
 
-from wildmotion.errors import OutputError, TrialError, WildmotionError
+from wildmotion.errors import TrialError
 from wildmotion.estimation.contact import kinematic_foot_heights, schedule_stances
-from wildmotion.estimation.fte import FteOptions, FteResult, fit_fte
+from wildmotion.estimation.dataset import estimate_dataset, package_versions
+from wildmotion.estimation.fte import FteOptions, fit_fte
 from wildmotion.estimation.kfte import (
     KfteOptions,
-    KfteResult,
-    check_peak_grf,
     fit_kfte,
     running_speed,
 )
 from wildmotion.estimation.nlp import SolveProgress, report_progress
+from wildmotion.estimation.priors import GRF_PRIORS, check_peak_grf
+from wildmotion.estimation.rig_checks import check_rig
 from wildmotion.io.estimate import read_estimate, write_estimate
-from wildmotion.io.files import check_output_file, check_output_folder, output_lock
+from wildmotion.io.files import check_output_file, output_lock
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.io.trial import read_trial
 from wildmotion.model.detections import used_detections
-from wildmotion.model.estimate import rig_to_attr, skeleton_attrs
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.trial import Trial
-from wildmotion.skeleton.kinematics import foot_positions
 
 if TYPE_CHECKING:
     from wildmotion.evaluation import EvaluationReport
 
 log = logging.getLogger(__name__)
 
-#: Estimators: the kinematic FTE and the K-FTE with each GRF prior.
-METHODS = ("fte", "kfte-sinusoidal", "kfte-freeform")
+#: Estimators: the kinematic FTE and the K-FTE with each registered GRF prior.
+METHODS = ("fte", *(f"kfte-{name}" for name in GRF_PRIORS))
 
 #: The options object of a method (:class:`FteOptions` or :class:`KfteOptions`).
 Options = FteOptions | KfteOptions
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages that shape a result (provenance)."""
-    out = {"python": platform.python_version()}
-    for name in ("wildmotion", "casadi", "numpy", "scipy", "xarray", "opencv-python-headless"):
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            continue
-    return out
 
 
 def load_model(model: str | Path | Skeleton = "cheetah") -> Skeleton:
@@ -113,7 +98,7 @@ def load_trial(path: str | Path, model: str | Path | Skeleton = "cheetah") -> Tr
     return trial
 
 
-def _method_options(method: str, options: Options | None) -> Options:
+def method_options(method: str, options: Options | None) -> Options:
     """The options of ``method``: ``options`` checked against it, or the method's defaults."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -192,7 +177,7 @@ def fit(
     """
     if trial.model is None:
         raise ValueError("the trial has no body model: read it with wildmotion.load_trial")
-    options = _method_options(method, options)
+    options = method_options(method, options)
     fte_options = options.fte if isinstance(options, KfteOptions) else options
     check_detections(trial, fte_options.likelihood_threshold)
     unknown = sorted(set(fte_options.camera_weights or {}) - set(trial.camera_names))
@@ -201,6 +186,14 @@ def fit(
             f"camera weights name unknown cameras {unknown}; the trial's cameras are "
             f"{trial.camera_names}"
         )
+    warnings = check_rig(
+        trial,
+        fte_options.likelihood_threshold,
+        inlier_px=fte_options.inlier_px,
+        camera_weights=fte_options.camera_weights,
+    )
+    for message in warnings:
+        log.warning(message)
     skeleton = trial.model
     params = skeleton.parameters(subject or trial.subject)
     if isinstance(options, KfteOptions):
@@ -316,355 +309,13 @@ def inputs_hash(
         digest.update(Path(file).read_bytes())
     settings = {
         "method": method,
-        "options": _method_options(method, options).to_dict(),
+        "options": method_options(method, options).to_dict(),
         "subject": subject,
         "model": repr(trial.model),
         "version": package_versions().get("wildmotion", ""),
     }
     digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
     return digest.hexdigest()
-
-
-@dataclass
-class TrialFit:
-    """The outcome of one trial of :func:`fit_many`.
-
-    Attributes
-    ----------
-    name : str
-        Trial name (its folder's name).
-    estimate_path : pathlib.Path
-        Where its estimate is (or would have been) written.
-    error : str or None
-        Why it failed; None where it was fitted or skipped.
-    skipped : bool
-        Whether an existing estimate of the same inputs was kept (see :func:`fit_many`).
-    summary : dict
-        For a fitted trial: ``frames``, ``cameras``, ``solver_status``, ``iterations``,
-        ``build_time_s``, ``total_time_s`` and ``median_px`` (median reprojection residual of
-        the detections the fit used).
-    """
-
-    name: str
-    estimate_path: Path
-    error: str | None = None
-    skipped: bool = False
-    summary: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        """Whether the trial has its estimate (fitted now, or kept from an earlier run)."""
-        return self.error is None
-
-
-def estimate_summary(estimate: xr.Dataset) -> dict[str, Any]:
-    """The figures of an estimate a batch table shows (see :class:`TrialFit`)."""
-    from wildmotion.evaluation import reprojection_stats
-
-    stats = reprojection_stats(
-        estimate["reprojection_residual"].to_numpy(),
-        estimate["likelihood"].to_numpy(),
-        estimate.attrs["likelihood_threshold"],
-        list(estimate["view"].values),
-    ).loc["all"]
-    return {
-        "frames": int(estimate.sizes["frame"]),
-        "cameras": int(estimate.sizes["view"]),
-        "solver_status": estimate.attrs["solver_status"],
-        "iterations": int(estimate.attrs["iterations"]),
-        "build_time_s": float(estimate.attrs["build_time_s"]),
-        "solve_time_s": float(estimate.attrs["solve_time_s"]),
-        "total_time_s": float(estimate.attrs["total_time_s"]),
-        "median_px": float(stats["median"]),
-        "mean_px": float(stats["mean"]),
-    }
-
-
-def _fit_or_keep(
-    outcome: TrialFit,
-    trial: str | Path | Trial,
-    method: str,
-    options: Options,
-    skeleton: Skeleton,
-    subject: str | None,
-    verbose: bool,
-    force: bool,
-    progress: Callable[[SolveProgress], None] | None,
-) -> None:
-    """Fit one trial of :func:`fit_many` into ``outcome``, or keep its up-to-date estimate."""
-    loaded = trial if isinstance(trial, Trial) else load_trial(trial, skeleton)
-    path = outcome.estimate_path
-    if path.is_file() and not force:
-        existing = read_estimate(path)
-        if existing.attrs.get("inputs_hash") != inputs_hash(loaded, method, options, subject):
-            raise OutputError(
-                f"{path}: holds an estimate fitted from other inputs or settings; pass "
-                "--force (force=True) to refit it"
-            )
-        outcome.skipped = True
-        outcome.summary = estimate_summary(existing)
-        return
-    estimate = fit_and_save(
-        loaded, path, method, options, skeleton, subject, verbose, force, progress
-    )
-    outcome.summary = estimate_summary(estimate)
-
-
-def _trial_name(trial: str | Path | Trial) -> str:
-    return trial.name if isinstance(trial, Trial) else Path(trial).resolve().name
-
-
-def fit_many(
-    trials: Iterable[str | Path | Trial],
-    out: str | Path,
-    method: str = "fte",
-    options: Options | None = None,
-    model: str | Path | Skeleton = "cheetah",
-    subject: str | None = None,
-    verbose: bool = False,
-    on_result: Callable[[TrialFit], None] | None = None,
-    force: bool = False,
-    progress: Callable[[SolveProgress], None] | None = None,
-) -> list[TrialFit]:
-    """Fit several trials, one after another, writing ``out/<trial>/estimate.nc`` for each.
-
-    A trial that fails (bad input, no convergence) is reported in its :class:`TrialFit` and
-    the others are still fitted. Trials of the same structure (frame count, camera models)
-    share one solver, built once. The run can be resumed: a trial whose estimate exists and
-    records the :func:`inputs_hash` it would be fitted with now is skipped (unless
-    ``force``); one whose estimate was fitted from other inputs or settings is refitted only
-    with ``force``, and is otherwise reported as failed. Each estimate is written atomically,
-    so a run killed at any moment leaves only complete estimates.
-
-    Parameters
-    ----------
-    trials : iterable of str, pathlib.Path or Trial
-        Trial folders or trials read by :func:`load_trial`; their names must differ.
-    out : str or pathlib.Path
-        Output folder.
-    method, options, subject, verbose
-        As for :func:`fit`.
-    model : str, pathlib.Path or Skeleton
-        Body model of the trials given as folders.
-    on_result : callable, optional
-        Called with each trial's :class:`TrialFit` as soon as it is done (progress).
-    force : bool
-        Refit every trial, replacing existing estimates.
-    progress : callable, optional
-        Called at every IPOPT iteration (see :func:`fit`).
-
-    Returns
-    -------
-    list of TrialFit
-        One per trial, in the order given.
-    """
-    trials = list(trials)
-    names = [_trial_name(t) for t in trials]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise ValueError(f"trials share the names {twice}; fit them into separate folders")
-    options = _method_options(method, options)
-    skeleton = load_model(model)
-    outcomes = []
-    check_output_folder(Path(out))
-    for trial, name in zip(trials, names, strict=True):
-        outcome = TrialFit(name, Path(out) / name / "estimate.nc")
-        try:
-            _fit_or_keep(
-                outcome, trial, method, options, skeleton, subject, verbose, force, progress
-            )
-        except (WildmotionError, ValueError) as err:
-            outcome.error = str(err)
-        outcomes.append(outcome)
-        if on_result is not None:
-            on_result(outcome)
-    return outcomes
-
-
-def estimate_dataset(
-    trial: Trial,
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    result: FteResult,
-    method: str,
-    options: FteOptions | KfteOptions,
-    total_time_s: float,
-    kinetics: KfteResult | None = None,
-    contact_source: str | None = None,
-) -> xr.Dataset:
-    """Assemble the estimate dataset of a fitted trial.
-
-    Contains ``position(frame, keypoint, space)`` (m), ``q(frame, dof)``,
-    ``joint_angle(frame, joint)`` (rad), ``reprojection_residual(frame, view, keypoint, uv)``
-    (px, projection minus detection), the detections and likelihoods, the triangulated initial
-    points, ``foot_position(frame, foot, space)`` (m, the feet's contact points) and provenance
-    attributes. With ``kinetics``: ``torque(frame, joint)`` (N m),
-    ``grf(frame, foot, space)`` (N), ``dynamics_slack(frame, base_dof)``, ``contact(frame, foot)``,
-    ``grf_prior`` (sinusoidal prior) and the kinematic FTE's positions as ``fte_position``.
-    """
-    coords = _coordinates(trial, skeleton)
-    attrs = _provenance(trial, skeleton, params, result, method, options, total_time_s, kinetics)
-    q = result.q if kinetics is None else kinetics.q
-    positions = result.positions if kinetics is None else kinetics.positions
-    data = _kinematic_variables(trial, skeleton, params, q, positions, result.initial_points)
-    if kinetics is not None:
-        coords["base_dof"] = skeleton.dof_names[:6]
-        data.update(_kinetic_variables(kinetics, result))
-        attrs.update(_kinetic_attrs(kinetics, method, contact_source, trial.frames))
-    return xr.Dataset(data, coords=coords, attrs=attrs)
-
-
-def _coordinates(trial: Trial, skeleton: Skeleton) -> dict[str, Any]:
-    """The estimate's coordinates: camera-1 frames and their time, and the model's names."""
-    return {
-        "frame": trial.frames,
-        "time": ("frame", trial.frames / trial.fps),
-        "keypoint": skeleton.marker_names,
-        "space": ["x", "y", "z"],
-        "view": trial.rig.names,
-        "uv": ["u", "v"],
-        "dof": skeleton.dof_names,
-        "joint": skeleton.joint_angle_names,
-        "foot": skeleton.foot_names,
-    }
-
-
-def _provenance(
-    trial: Trial,
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    result: FteResult,
-    method: str,
-    options: FteOptions | KfteOptions,
-    total_time_s: float,
-    kinetics: KfteResult | None,
-) -> dict[str, Any]:
-    """Attributes every estimate has: the trial, the model, the options, the solve, versions."""
-    stats = result.stats if kinetics is None else kinetics.stats
-    build = result.timings["build_s"] + (0.0 if kinetics is None else kinetics.timings["build_s"])
-    solve = result.timings["solve_s"] + (0.0 if kinetics is None else kinetics.timings["solve_s"])
-    fte_options = options.fte if isinstance(options, KfteOptions) else options
-    return {
-        "trial": trial.name,
-        "trial_path": str(Path(trial.path).resolve()),
-        "subject": params.subject,
-        "model": skeleton.name,
-        "fps": float(trial.fps),
-        "method": method,
-        "options": options.to_dict(),
-        "likelihood_threshold": float(fte_options.likelihood_threshold),
-        "solver": "ipopt (CasADi, MUMPS)",
-        "solver_status": stats.status,
-        "success": stats.success,
-        "iterations": stats.iterations,
-        "ik_iterations": result.ik_stats.iterations,
-        "fte_iterations": result.stats.iterations,
-        "objective": stats.objective,
-        "build_time_s": build,
-        "solve_time_s": solve,
-        "initialisation_time_s": result.timings["triangulation_s"],
-        "total_time_s": float(total_time_s),
-        "ground_height_m": float(trial.ground_height),
-        "body_mass_kg": params.total_mass,
-        "versions": package_versions(),
-        "cameras": rig_to_attr(trial.rig),
-        "frame_offsets": {cam: int(v) for cam, v in trial.frame_offsets.items()},
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        **skeleton_attrs(skeleton),
-    }
-
-
-def _kinematic_variables(
-    trial: Trial,
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    q: np.ndarray,
-    positions: np.ndarray,
-    triangulated: np.ndarray,
-) -> dict[str, Any]:
-    """Positions, coordinates, joint angles, residuals, the inputs and the feet's points."""
-    detections = trial.keypoints.to_numpy()
-    residual = trial.rig.project(positions).transpose(1, 0, 2, 3) - detections  # (N, C, M, 2)
-    joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
-    return {
-        "position": (("frame", "keypoint", "space"), positions, {"units": "m"}),
-        "q": (("frame", "dof"), q, {"units": "m (base_x/y/z), rad (angles)"}),
-        "joint_angle": (("frame", "joint"), q[:, joint_idx], {"units": "rad"}),
-        "reprojection_residual": (
-            ("frame", "view", "keypoint", "uv"),
-            residual,
-            {"units": "px", "description": "projection minus detection"},
-        ),
-        "detection": (("frame", "view", "keypoint", "uv"), detections, {"units": "px"}),
-        "likelihood": (("frame", "view", "keypoint"), trial.likelihood.to_numpy()),
-        "triangulated_position": (
-            ("frame", "keypoint", "space"),
-            triangulated,
-            {"units": "m", "description": "robust triangulation used to initialise"},
-        ),
-        "foot_position": (
-            ("frame", "foot", "space"),
-            foot_positions(skeleton, q, params),
-            {"units": "m", "description": "contact point of each foot (where its GRF acts)"},
-        ),
-    }
-
-
-def _kinetic_variables(kinetics: KfteResult, kinematic: FteResult) -> dict[str, Any]:
-    """Torques, GRF, dynamics slack, the contact schedule, the prior and the initial FTE."""
-    nan_note = "NaN at the first and last frame (dynamics not evaluated there)"
-    data: dict[str, Any] = {
-        "torque": (("frame", "joint"), kinetics.torque, {"units": "N m", "description": nan_note}),
-        "grf": (("frame", "foot", "space"), kinetics.grf, {"units": "N", "description": nan_note}),
-        "dynamics_slack": (
-            ("frame", "base_dof"),
-            kinetics.slack,
-            {
-                "units": "N (base_x/y/z), N m (angles)",
-                "description": "residual of the unactuated base rows of the dynamics",
-            },
-        ),
-        "contact": (
-            ("frame", "foot"),
-            kinetics.contact.astype(np.int8),
-            {"description": "1 where the foot may carry load (contact schedule used)"},
-        ),
-        "fte_position": (
-            ("frame", "keypoint", "space"),
-            kinematic.positions,
-            {"units": "m", "description": "kinematic FTE used to initialise"},
-        ),
-    }
-    if kinetics.profile is not None:
-        data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
-    return data
-
-
-def _kinetic_attrs(
-    kinetics: KfteResult, method: str, contact_source: str | None, frames: np.ndarray
-) -> dict[str, Any]:
-    """Body weight, running speed and direction, weight support, prior and contacts used."""
-    attrs: dict[str, Any] = {}
-    if kinetics.profile is not None:
-        attrs["grf_prior_bound_frames"] = kinetics.prior_bound_frames
-    attrs.update(
-        body_weight_N=float(kinetics.body_weight),
-        running_speed_m_s=float(kinetics.speed),
-        running_direction=[float(v) for v in kinetics.heading],
-        grf_weight_support_bw=list(kinetics.weight_support),
-        grf_prior=method.removeprefix("kfte-"),
-        contact_source=contact_source,
-        contacts=[
-            {
-                "foot": s.foot,
-                "start": int(frames[s.start]),
-                "end": int(frames[s.end]),
-                "role": s.role,
-            }
-            for s in kinetics.stances
-        ],
-    )
-    return attrs
 
 
 def evaluate(
@@ -699,7 +350,11 @@ def evaluate(
     EvaluationReport
         The metrics (``report.to_dict()`` for JSON).
     """
-    from wildmotion.evaluation import evaluate_estimate
+    from wildmotion.evaluation import (
+        check_plates_match,
+        check_reference_matches,
+        evaluate_estimate,
+    )
     from wildmotion.io.estimate import read_reference_npz
     from wildmotion.io.forceplates import load_force_plates
     from wildmotion.io.trial import read_labels
@@ -713,7 +368,7 @@ def evaluate(
             else read_estimate(reference)
         )
     if ref is not None and not force:
-        _check_reference(ds, ref, _describe(reference))
+        check_reference_matches(ds, ref, _describe(reference))
     label_da = None
     if labels is not None:
         label_da = read_labels(
@@ -733,68 +388,10 @@ def evaluate(
         if isinstance(force_plates, str | Path):
             plates = load_force_plates(force_plates)
         if not force:
-            _check_force_plates(ds, plates, _describe(force_plates))
+            check_plates_match(ds, plates, _describe(force_plates))
     return evaluate_estimate(
         ds, ref, label_da, ds.attrs.get("likelihood_threshold", 0.5), force_plates=plates
     )
-
-
-#: Share of an estimate's frames a reference must cover to be compared with it.
-MIN_SHARED_FRAMES = 0.5
-#: Median distance (m) between an estimate's and a reference's keypoints beyond which the
-#: reference is taken for another trial's (a body length: no fit of the same animal is that far).
-MAX_REFERENCE_DISTANCE_M = 0.5
-
-
-def _check_reference(estimate: xr.Dataset, reference: xr.Dataset, source: str) -> None:
-    """Refuse a reference of another trial: its name, its frames or its positions."""
-    hint = "; pass --force (force=True) to compare anyway"
-    ours, theirs = estimate.attrs.get("trial"), reference.attrs.get("trial")
-    if ours and theirs and ours != theirs:
-        raise ValueError(f"{source}: is a reference of trial {theirs!r}, not {ours!r}{hint}")
-    frames = estimate["frame"].to_numpy()
-    shared = np.intersect1d(frames, reference["frame"].to_numpy())
-    if shared.size < MIN_SHARED_FRAMES * frames.size:
-        raise ValueError(
-            f"{source}: covers {shared.size} of the estimate's {frames.size} frames "
-            f"({frames[0]}..{frames[-1]}); it does not look like this trial's reference{hint}"
-        )
-    keypoints = [k for k in estimate["keypoint"].values if k in reference["keypoint"].values]
-    if not keypoints:
-        raise ValueError(f"{source}: has none of the estimate's keypoints{hint}")
-    sel = {"frame": shared, "keypoint": keypoints}
-    gap = np.linalg.norm(
-        estimate["position"].sel(sel).to_numpy() - reference["position"].sel(sel).to_numpy(),
-        axis=-1,
-    )
-    distance = float(np.nanmedian(gap)) if np.isfinite(gap).any() else np.inf
-    if distance > MAX_REFERENCE_DISTANCE_M:
-        raise ValueError(
-            f"{source}: its keypoints are a median {distance:.2f} m from the estimate's, more "
-            f"than {MAX_REFERENCE_DISTANCE_M} m; it does not look like this trial's reference"
-            f"{hint}"
-        )
-
-
-def _check_force_plates(estimate: xr.Dataset, plates: xr.DataArray, source: str) -> None:
-    """Refuse plates of another trial: feet the estimate lacks, or loads outside its frames."""
-    hint = "; pass --force (force=True) to compare anyway"
-    feet = [str(f) for f in plates["foot"].values]
-    unknown = sorted(set(feet) - {str(f) for f in estimate["foot"].values})
-    if unknown:
-        raise ValueError(
-            f"{source}: has feet {unknown} that the estimate's model does not have "
-            f"({[str(f) for f in estimate['foot'].values]}){hint}"
-        )
-    loaded = plates["frame"].to_numpy()[(np.abs(plates.fillna(0.0)).sum(("foot", "space")) > 0)]
-    frames = estimate["frame"].to_numpy()
-    inside = np.isin(loaded, frames)
-    if loaded.size and inside.mean() < MIN_SHARED_FRAMES:
-        raise ValueError(
-            f"{source}: {int(inside.sum())} of its {loaded.size} loaded frames lie in the "
-            f"estimate's frames {frames[0]}..{frames[-1]}; they do not look like this trial's "
-            f"plates{hint}"
-        )
 
 
 def _describe(estimate: str | Path | xr.Dataset) -> str:

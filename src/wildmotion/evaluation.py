@@ -805,3 +805,73 @@ def _grf_frame_rate(estimate: xr.Dataset, force_plates: xr.DataArray) -> float:
             "coordinate"
         )
     return fps
+
+
+#: Share of an estimate's frames a reference must cover to be compared with it.
+MIN_SHARED_FRAMES = 0.5
+#: Median distance (m) between an estimate's and a reference's keypoints beyond which the
+#: reference is taken for another trial's (a body length: no fit of the same animal is that far).
+MAX_REFERENCE_DISTANCE_M = 0.5
+
+
+def check_reference_matches(estimate: xr.Dataset, reference: xr.Dataset, source: str) -> None:
+    """Refuse a reference of another trial: its name, its frames or its positions.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source`` and what does not match, with how to compare anyway.
+    """
+    hint = "; pass --force (force=True) to compare anyway"
+    ours, theirs = estimate.attrs.get("trial"), reference.attrs.get("trial")
+    if ours and theirs and ours != theirs:
+        raise ValueError(f"{source}: is a reference of trial {theirs!r}, not {ours!r}{hint}")
+    frames = estimate["frame"].to_numpy()
+    shared = np.intersect1d(frames, reference["frame"].to_numpy())
+    if shared.size < MIN_SHARED_FRAMES * frames.size:
+        raise ValueError(
+            f"{source}: covers {shared.size} of the estimate's {frames.size} frames "
+            f"({frames[0]}..{frames[-1]}); it does not look like this trial's reference{hint}"
+        )
+    keypoints = [k for k in estimate["keypoint"].values if k in reference["keypoint"].values]
+    if not keypoints:
+        raise ValueError(f"{source}: has none of the estimate's keypoints{hint}")
+    sel = {"frame": shared, "keypoint": keypoints}
+    gap = np.linalg.norm(
+        estimate["position"].sel(sel).to_numpy() - reference["position"].sel(sel).to_numpy(),
+        axis=-1,
+    )
+    distance = float(np.nanmedian(gap)) if np.isfinite(gap).any() else np.inf
+    if distance > MAX_REFERENCE_DISTANCE_M:
+        raise ValueError(
+            f"{source}: its keypoints are a median {distance:.2f} m from the estimate's, more "
+            f"than {MAX_REFERENCE_DISTANCE_M} m; it does not look like this trial's reference"
+            f"{hint}"
+        )
+
+
+def check_plates_match(estimate: xr.Dataset, plates: xr.DataArray, source: str) -> None:
+    """Refuse plates of another trial: feet the estimate lacks, or loads outside its frames.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source`` and what does not match, with how to compare anyway.
+    """
+    hint = "; pass --force (force=True) to compare anyway"
+    feet = [str(f) for f in plates["foot"].values]
+    unknown = sorted(set(feet) - {str(f) for f in estimate["foot"].values})
+    if unknown:
+        raise ValueError(
+            f"{source}: has feet {unknown} that the estimate's model does not have "
+            f"({[str(f) for f in estimate['foot'].values]}){hint}"
+        )
+    loaded = plates["frame"].to_numpy()[(np.abs(plates.fillna(0.0)).sum(("foot", "space")) > 0)]
+    frames = estimate["frame"].to_numpy()
+    inside = np.isin(loaded, frames)
+    if loaded.size and inside.mean() < MIN_SHARED_FRAMES:
+        raise ValueError(
+            f"{source}: {int(inside.sum())} of its {loaded.size} loaded frames lie in the "
+            f"estimate's frames {frames[0]}..{frames[-1]}; they do not look like this trial's "
+            f"plates{hint}"
+        )

@@ -303,9 +303,12 @@ def report(
         typer.Option(help="estimate.nc whose keypoint centroid is drawn in the camera layout."),
     ] = None,
     units: Annotated[
-        str,
-        typer.Option(help="Unit of the translations of YAML calibrations: m, cm or mm (JARVIS)."),
-    ] = "mm",
+        str | None,
+        typer.Option(
+            help="Unit of the calibration's translations: m, cm or mm (default: the format's "
+            "own, metres for Anipose TOML and AcinoSet JSON, mm for JARVIS YAML)."
+        ),
+    ] = None,
 ) -> None:
     """Write the camera layout (top view) and per-camera reprojection-error figures and tables."""
     from wildmotion.io.calibration import read_calibration

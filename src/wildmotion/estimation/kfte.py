@@ -58,7 +58,6 @@ from wildmotion.estimation.nlp import (
     ipopt_solver,
 )
 from wildmotion.estimation.priors import GrfBounds, GrfPrior, grf_prior
-from wildmotion.estimation.priors import check_peak_grf as check_peak_grf  # re-export (api)
 from wildmotion.model.cameras import CameraRig
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.validation import (
