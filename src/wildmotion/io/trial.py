@@ -7,7 +7,8 @@ A trial folder holds::
             |.slp            .h5/.csv, or SLEAP .slp/.analysis.h5 (with sleap-io installed)
     calibration/*.json|.toml exactly one AcinoSet scene or Anipose calibration file, or
                               a JARVIS folder of OpenCV <camera>.yaml files (translations in
-                              metadata 'calibration_units', default mm)
+                              metadata 'calibration_units': m, cm or mm; default the format's
+                              own: m for Anipose and AcinoSet, mm for JARVIS YAML)
     force_plates/grf.csv     optional ground reaction forces per foot
 
 Frames are camera-1 video frame numbers; ``start_frame`` and ``end_frame`` are both
