@@ -18,6 +18,7 @@ Body parts are always selected by name, never by column position.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,8 @@ import numpy as np
 import pandas as pd
 
 from wildmotion.errors import TrialError
+
+log = logging.getLogger(__name__)
 
 #: Coordinates that every body part of a DeepLabCut file must have.
 DLC_COORDS = ("x", "y", "likelihood")
@@ -60,7 +63,8 @@ def read_deeplabcut(path: Path) -> pd.DataFrame:
     TrialError
         If the file is missing or cannot be parsed, if it is not a single-animal
         DeepLabCut table, if a body part lacks one of ``x``, ``y``, ``likelihood``, if a
-        value is not numeric, or if the index is not made of unique integers.
+        value is not numeric, if a likelihood is outside [0, 1] (NaN is allowed: missing), or
+        if the index is not made of unique integers.
 
     """
     path = Path(path)
@@ -119,8 +123,9 @@ def read_sleap(path: Path) -> pd.DataFrame:
     """Read a single-animal SLEAP file (``.slp`` or ``.analysis.h5``) with ``sleap-io``.
 
     In each labelled frame a user (hand-labelled) instance is taken where there is one, else
-    the predicted instance; its point scores are the likelihoods (1 for user points). Points
-    marked invisible are missing. Frames without an instance are rows of missing points, up
+    the predicted instance; its point scores are the likelihoods (1 for user points; a score
+    above 1, as confidence-map peaks may be, is taken as 1 and logged). Points marked invisible
+    are missing. Frames without an instance are rows of missing points, up
     to the end of the video where the file records the video's shape, else up to the last
     labelled frame.
 
@@ -140,8 +145,8 @@ def read_sleap(path: Path) -> pd.DataFrame:
     ------
     TrialError
         If ``sleap-io`` is not installed, the file cannot be read, it holds several videos
-        or skeletons, or a frame holds more than one instance of the same kind (several
-        animals).
+        or skeletons, a frame holds more than one instance of the same kind (several
+        animals), a frame index is negative, or a point's score is negative or infinite.
     """
     path = Path(path)
     if not path.is_file():
@@ -186,9 +191,12 @@ def read_sleap(path: Path) -> pd.DataFrame:
         else:
             values = inst.numpy(scores=True)
             xy, score = values[:, :2], values[:, 2]
+        if int(frame.frame_idx) < 0:
+            raise TrialError(f"{path}: frame index {frame.frame_idx}: expected a frame number >= 0")
         points[int(frame.frame_idx)] = np.column_stack([xy, score])
     if not points:
         raise TrialError(f"{path}: no labelled frame with an instance")
+    _check_scores(points, nodes, path)
     n_rows = max(max(points) + 1, _video_frames(labels.videos[0]))
     table = np.full((n_rows, len(nodes), 3), np.nan)
     for index, values in points.items():
@@ -198,6 +206,31 @@ def read_sleap(path: Path) -> pd.DataFrame:
     columns = pd.MultiIndex.from_product([nodes, list(DLC_COORDS)], names=["bodyparts", "coords"])
     frames = pd.Index(np.arange(table.shape[0], dtype=np.int64), name="frame")
     return pd.DataFrame(table.reshape(table.shape[0], -1), index=frames, columns=columns)
+
+
+def _check_scores(points: dict[int, np.ndarray], nodes: list[str], path: Path) -> None:
+    """SLEAP point scores (confidence-map peaks) must be >= 0; above 1 they are taken as 1.
+
+    Peaks may pass 1 a little: those scores are clipped to 1 (logged), as a likelihood is at
+    most 1. A negative or infinite score of a point that is there is refused.
+    """
+    above, high = 0, 1.0
+    for index, values in points.items():
+        present = np.isfinite(values[:, :2]).all(axis=-1)
+        score = values[:, 2]
+        bad = present & ~(np.isnan(score) | ((score >= 0) & np.isfinite(score)))
+        if bad.any():
+            node = nodes[int(np.flatnonzero(bad)[0])]
+            raise TrialError(
+                f"{path}: point score of {node!r} in frame {index}: expected a score >= 0 "
+                f"(SLEAP's confidence), got {score[bad][0]}"
+            )
+        over = present & (score > 1)
+        if over.any():
+            above, high = above + int(over.sum()), max(high, float(score[over].max()))
+        score[over] = 1.0
+    if above:
+        log.warning("%s: %d point scores above 1 (up to %.6g) taken as 1", path, above, high)
 
 
 def _video_frames(video: Any) -> int:
@@ -274,9 +307,10 @@ def keypoints_from_deeplabcut(
             f"{source}: frames {_describe_frames(frames)} requested, but the file has rows "
             f"{_describe_frames(index)}; missing: {_head(absent)}"
         )
-    rows = df.loc[frames]
+    rows = df.index.get_indexer(frames)  # (the index is unique and holds every frame)
+    values = df.to_numpy(dtype=float)
     x, y, likelihood = (
-        np.array(rows.xs(c, axis=1, level="coords")[keypoint_names], dtype=float)
+        values[np.ix_(rows, df.columns.get_indexer([(k, c) for k in keypoint_names]))]
         for c in DLC_COORDS
     )
     xy = np.stack([x, y], axis=-1)
@@ -286,7 +320,36 @@ def keypoints_from_deeplabcut(
     return xy, likelihood
 
 
+def _check_hdf5_names(path: Path) -> None:
+    """Refuse an HDF5 file whose object or attribute names are not UTF-8 (a corrupted file).
+
+    PyTables (under :class:`pandas.HDFStore`) crashes the interpreter on such names, so the
+    file is first walked with ``h5py``, which reports them as bytes.
+    """
+    import h5py
+
+    odd: list[str] = []
+
+    def visit(name: str | bytes, obj: Any) -> None:
+        if isinstance(name, bytes):
+            odd.append(f"object {name!r}")
+        odd.extend(f"attribute {k!r} of {name!r}" for k in obj.attrs if isinstance(k, bytes))
+
+    try:
+        with h5py.File(path, "r") as f:
+            visit("/", f)
+            f.visititems(visit)
+    except Exception as err:  # h5py raises OSError, RuntimeError, KeyError... on damaged files
+        raise TrialError(f"{path}: cannot read as a DeepLabCut HDF5 file: {err}") from err
+    if odd:
+        raise TrialError(
+            f"{path}: cannot read as a DeepLabCut HDF5 file: names that are not UTF-8 text "
+            f"(a damaged file): {', '.join(odd[:3])}"
+        )
+
+
 def _read_hdf(path: Path) -> pd.DataFrame:
+    _check_hdf5_names(path)
     try:
         with pd.HDFStore(path, mode="r") as store:
             keys = [k.lstrip("/") for k in store.keys()]
@@ -339,11 +402,14 @@ def _csv_with_three_header_rows(path: Path) -> pd.DataFrame:
     levels = [raw.iloc[i].tolist() for i in range(3)]
     data = raw.iloc[3:].replace("", np.nan)
     data.columns = pd.MultiIndex.from_arrays(levels, names=[str(n) for n in raw.index[:3]])
-    for column in data.columns:  # a column that is not numbers is left as text, and refused
-        try:  # by the caller with the file, the body part and the value
-            data[column] = data[column].astype(float)
-        except ValueError:
-            continue
+    try:
+        data = data.astype(float)  # (all at once where every column is numbers: faster)
+    except ValueError:
+        for column in data.columns:  # a column that is not numbers is left as text, and
+            try:  # refused by the caller with the file, the body part and the value
+                data[column] = data[column].astype(float)
+            except ValueError:
+                continue
     try:
         data.index = data.index.astype(np.int64)
     except (TypeError, ValueError):  # labelled-data files index by image path
@@ -393,20 +459,44 @@ def _normalise_deeplabcut(df: pd.DataFrame, path: Path) -> pd.DataFrame:
     except (TypeError, ValueError) as err:
         raise TrialError(f"{path}: non-numeric values in the coordinates: {err}") from err
     df.index = _integer_index(df.index, path)
+    _check_likelihoods(df, path)
     return df
+
+
+def _check_likelihoods(df: pd.DataFrame, path: Path) -> None:
+    """DeepLabCut likelihoods are probabilities: in [0, 1], or NaN where a point is missing."""
+    likelihood = df.xs("likelihood", axis=1, level="coords")
+    values = likelihood.to_numpy()
+    bad = ~(np.isnan(values) | ((values >= 0) & (values <= 1)))
+    if bad.any():
+        rows, cols = np.nonzero(bad)
+        examples = ", ".join(
+            f"{likelihood.columns[c]} in frame {df.index[r]}: {values[r, c]}"
+            for r, c in zip(rows[:3], cols[:3], strict=True)
+        )
+        raise TrialError(
+            f"{path}: field 'likelihood': expected values in [0, 1] (NaN where missing); "
+            f"{int(bad.sum())} are not ({examples})"
+        )
+
+
+#: Frame numbers must be below this (floats hold integers exactly up to 2**53).
+_MAX_FRAME = 2.0**53
 
 
 def _integer_index(index: pd.Index, path: Path) -> pd.Index:
     values = index.to_numpy()
-    if pd.api.types.is_integer_dtype(values.dtype):
+    if pd.api.types.is_integer_dtype(values.dtype) and bool(
+        np.all(values.astype(float) < _MAX_FRAME)
+    ):
         frames = values.astype(np.int64)
     elif pd.api.types.is_float_dtype(values.dtype) and bool(
-        np.all(np.isfinite(values)) and np.all(values == np.round(values))
+        np.all(np.abs(values) < _MAX_FRAME) and np.all(values == np.round(values))
     ):
         frames = values.astype(np.int64)
     else:
         raise TrialError(
-            f"{path}: the row index must hold integer frame numbers, found "
+            f"{path}: the row index must hold integer frame numbers (below 2**53), found "
             f"{_head(values)} (dtype {values.dtype})"
         )
     if len(np.unique(frames)) != len(frames):
