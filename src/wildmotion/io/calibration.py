@@ -230,7 +230,8 @@ def read_acinoset_json(
         dist = _array(_field(entry, "d", path, f"{where}.d"), path, f"{where}.d", (4,))
         rot = _rotation(_field(entry, "r", path, f"{where}.r"), path, f"{where}.r")
         trans = _array(_field(entry, "t", path, f"{where}.t"), path, f"{where}.t", (3,))
-        cameras.append(Camera(name, "fisheye", matrix, dist, rot, trans * scale, size))
+        trans = _metres(trans, scale, path, f"{where}.t")
+        cameras.append(Camera(name, "fisheye", matrix, dist, rot, trans, size))
     return CameraRig(cameras)
 
 
@@ -303,6 +304,11 @@ def read_anipose_toml(
             _field(entry, "rotation", path, f"{where}.rotation"), path, f"{where}.rotation", (3,)
         )
         rot, _ = cv2.Rodrigues(rvec.reshape(3, 1))
+        if not np.isfinite(rot).all():  # an angle too large for its norm to be computed
+            raise TrialError(
+                f"{path}: field '{where}.rotation': expected a Rodrigues vector (radians), got "
+                f"{rvec.tolist()}, of no finite rotation"
+            )
         trans = _array(
             _field(entry, "translation", path, f"{where}.translation"),
             path,
@@ -310,7 +316,8 @@ def read_anipose_toml(
             (3,),
         )
         model = "fisheye" if fisheye else "pinhole"
-        cameras.append(Camera(name, model, matrix, dist, rot, trans * scale, size))
+        trans = _metres(trans, scale, path, f"{where}.translation")
+        cameras.append(Camera(name, model, matrix, dist, rot, trans, size))
     names = [c.name for c in cameras]
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:
@@ -609,6 +616,18 @@ def _write_yaml_camera(cam: Camera, scale: float, path: Path) -> None:
         fs.release()
 
 
+def _metres(values: np.ndarray, scale: float, path: Path, where: str) -> np.ndarray:
+    """A translation in metres: ``values`` (in the file's unit) times ``scale``, finite."""
+    with np.errstate(over="ignore"):
+        metres = values * scale
+    if not np.all(np.isfinite(metres)):
+        raise TrialError(
+            f"{path}: field '{where}': {values.tolist()} at {scale:g} m per unit is not a finite "
+            "translation in metres"
+        )
+    return metres
+
+
 def _length_scale(units: str | float, error: type[Exception] = TrialError) -> float:
     """Metres per unit of ``units`` (a name of :data:`LENGTH_UNITS` or a positive number)."""
     if isinstance(units, str):
@@ -693,7 +712,13 @@ def _read_yaml_camera(
 ) -> Camera:
     fs = _open_storage(path)
     try:
-        keys = set(fs.root().keys())
+        try:
+            keys = set(fs.root().keys())
+        except UnicodeDecodeError as err:
+            raise TrialError(
+                f"{path}: a field name is not UTF-8 text (byte {err.object[err.start]:#04x}); "
+                "expected an OpenCV FileStorage YAML file"
+            ) from None
         if "intrinsicMatrix" not in keys and keys & {"camera_matrix", "K"}:
             raise TrialError(
                 f"{path}: missing field 'intrinsicMatrix'; this looks like a plain OpenCV "
@@ -715,7 +740,8 @@ def _read_yaml_camera(
                 f"got {dist.size} values"
             )
         rotation = _rotation(_yaml_matrix(fs, "R", path), path, "R").T
-        translation = _array(_yaml_matrix(fs, "T", path), path, "T", (3,)) * scale
+        translation = _array(_yaml_matrix(fs, "T", path), path, "T", (3,))
+        translation = _metres(translation, scale, path, "T")
         width, height = _yaml_int(fs, "image_width", path), _yaml_int(fs, "image_height", path)
     finally:
         fs.release()
