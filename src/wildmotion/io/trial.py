@@ -51,6 +51,9 @@ CALIBRATION_SUFFIXES = (".json", ".toml")
 #: Force-plate table of a trial, relative to the trial folder.
 FORCE_PLATE_FILE = Path("force_plates") / "grf.csv"
 
+#: Most frames a trial may span (its arrays are allocated before the pose files are matched).
+MAX_TRIAL_FRAMES = 1_000_000
+
 
 def read_trial(
     path: str | Path,
@@ -132,6 +135,11 @@ def _metadata_fields(
         raise TrialError(
             f"{meta_path}: field 'end_frame' ({end}) is before 'start_frame' ({start}); "
             "expected end_frame >= start_frame (both inclusive)"
+        )
+    if end - start + 1 > MAX_TRIAL_FRAMES:
+        raise TrialError(
+            f"{meta_path}: fields 'start_frame'..'end_frame' ({start}..{end}) span "
+            f"{end - start + 1} frames; expected at most {MAX_TRIAL_FRAMES}"
         )
     if meta.get("n_frames") is not None:
         n = _integer(meta["n_frames"], meta_path, "n_frames")
@@ -284,6 +292,11 @@ def _integer(value: Any, path: Path, where: str) -> int:
         isinstance(value, int) or (isinstance(value, float) and value.is_integer())
     ):
         raise TrialError(f"{path}: field '{where}': expected an integer, got {value!r}")
+    if abs(value) > 2**53:
+        raise TrialError(
+            f"{path}: field '{where}': {value!r} is too large; expected an integer of magnitude "
+            "at most 2**53"
+        )
     return int(value)
 
 
@@ -324,7 +337,7 @@ def _frame_offsets(value: Any, cameras: list[str], path: Path) -> dict[str, int]
                 f"got {entry!r}"
             )
         cam = entry["cam"]
-        if cam not in offsets:
+        if not isinstance(cam, str) or cam not in offsets:
             raise TrialError(
                 f"{path}: field '{where}.cam': unknown camera {cam!r}; cameras: {cameras}"
             )
