@@ -16,7 +16,7 @@ from wildmotion.cli.terminal import bold, console, error_text, fail, setup_loggi
 from wildmotion.errors import Interrupted, WildmotionError
 
 if TYPE_CHECKING:
-    from wildmotion.synthetic.demo import KineticDemoResult
+    from wildmotion.synthetic.demo import DemoProgress, KineticDemoResult
 
 app = typer.Typer(
     help="wildmotion: 3D kinematics, joint torques and ground reaction forces of animals from "
@@ -338,15 +338,20 @@ def evaluate(
 
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder.")] = Path(
-        "wildmotion-demo"
-    ),
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Output folder (default: a new temporary folder, kept; its path is printed).",
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Random seed of the synthetic trials.")] = 0,
     kinetics: Annotated[
         bool,
         typer.Option(
             help="Also simulate a gallop with true joint torques and GRF and check both K-FTE "
-            "methods against it (about 1 min more)."
+            "methods against it (about 3 min more on 2 cores)."
         ),
     ] = True,
     sim_fps: Annotated[
@@ -364,10 +369,12 @@ def demo(
     GRF, torque and position errors.
     """
     setup_logging(False)
-    from wildmotion.synthetic.demo import run_demo, run_kinetic_demo
+    from wildmotion.synthetic.demo import demo_folder, run_demo, run_kinetic_demo
 
-    with console.status("starting", spinner="dots") as status:
-        result = run_demo(out, seed=seed, step=lambda text: status.update(text))
+    out = demo_folder(out)
+    console.print(f"writing to {bold(out)}")
+    with _DemoProgress() as shown:
+        result = run_demo(out, seed=seed, progress=shown)
     report, t = result.report, result.timings
     table = Table(title="wildmotion demo: synthetic cheetah gallop, 4 cameras, 50 frames at 200 Hz")
     table.add_column("quantity")
@@ -395,11 +402,53 @@ def demo(
     )
     if not kinetics:
         return
-    with console.status("starting", spinner="dots") as status:
-        kin = run_kinetic_demo(
-            out, seed=seed, sim_fps=sim_fps, step=lambda text: status.update(text)
-        )
+    with _DemoProgress() as shown:
+        kin = run_kinetic_demo(out, seed=seed, sim_fps=sim_fps, progress=shown)
     _print_kinetic_demo(kin, sim_fps)
+
+
+class _DemoProgress:
+    """The demo's stages, one line each: number, what it does, elapsed and expected time.
+
+    The running stage's line also shows IPOPT's iteration; finished lines keep their time.
+    """
+
+    def __init__(self) -> None:
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.bar = Progress(
+            SpinnerColumn(finished_text="[green]done[/]"),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[note]}"),
+            console=console,
+        )
+        self.task: int | None = None
+        self.expected = ""
+
+    def __enter__(self) -> _DemoProgress:
+        self.bar.start()
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self._finish()
+        self.bar.stop()
+
+    def _finish(self) -> None:
+        if self.task is not None:
+            self.bar.update(self.task, completed=1, note=self.expected)
+
+    def __call__(self, at: DemoProgress) -> None:
+        """Show a ``DemoProgress``: a new line as a stage starts, else its IPOPT iteration."""
+        if at.solve is None:
+            self._finish()
+            self.expected = f"(expected about {at.expected_s:.0f} s)"
+            text = escape(f"[{at.number}/{at.total}] {at.stage}")
+            self.task = self.bar.add_task(text, total=1, note=self.expected)
+        elif self.task is not None:
+            note = f"{at.solve.stage} iteration {at.solve.iteration} {self.expected}"
+            self.bar.update(self.task, note=escape(note))
 
 
 def _print_kinetic_demo(kin: KineticDemoResult, sim_fps: float) -> None:

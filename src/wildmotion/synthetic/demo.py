@@ -1,13 +1,18 @@
 """The embedded example: synthetic trials with known truth, fitted and evaluated end to end.
 
 :func:`run_demo` checks the kinematics (FTE) on a synthetic gallop; :func:`run_kinetic_demo`
-checks the joint torques and GRF of both K-FTE methods on a physically consistent one.
+checks the joint torques and GRF of both K-FTE methods on a physically consistent one. Both
+report their stages (and every IPOPT iteration within them) to a ``progress`` callback as
+:class:`DemoProgress`, with the time each stage is expected to take; :func:`demo_folder`
+gives the output folder (a new temporary one unless named).
 """
 
 from __future__ import annotations
 
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +20,7 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.api import fit, load_trial
+from wildmotion.estimation.nlp import SolveProgress, report_progress
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate, grf_errors, mpe
 from wildmotion.io.estimate import read_reference_npz, write_estimate
 from wildmotion.io.export import export_estimate
@@ -27,6 +33,104 @@ from wildmotion.synthetic.folder import (
 from wildmotion.synthetic.gallop import make_synthetic_trial
 from wildmotion.synthetic.kinetics import KineticSyntheticTrial, make_kinetic_synthetic_trial
 from wildmotion.viz.estimate import write_report
+
+
+def demo_folder(out: Path | str | None = None) -> Path:
+    """The demo's output folder: ``out`` (created if needed), else a new temporary folder.
+
+    The temporary folder (``wildmotion-demo-*`` in the system's temporary directory) is kept
+    after the demo, so that its files can be looked at; the working directory is not written.
+
+    Parameters
+    ----------
+    out : pathlib.Path or str, optional
+        The folder to write to.
+
+    Returns
+    -------
+    pathlib.Path
+        The folder, existing.
+    """
+    if out is None:
+        return Path(tempfile.mkdtemp(prefix="wildmotion-demo-"))
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+#: Expected times of the demo's stages on an idle 2-core machine (s, or s per frame): the CPU
+#: times measured on one (the solves run mostly on one core, so wall time is about the same);
+#: the fits and the simulation scale with their frames (the 1 kHz simulation: 256 frames,
+#: about 115 s; at 200 Hz 60 frames, about 25 s).
+EXPECTED_S = {
+    "generate": 1.0,
+    "fte_per_frame": 0.1,
+    "evaluate": 1.0,
+    "simulation_per_frame": 0.45,
+    "kfte_per_frame": 0.45,
+    "figures": 5.0,
+}
+
+
+@dataclass(frozen=True)
+class DemoProgress:
+    """Where the demo is, as a ``progress`` callback receives it.
+
+    Attributes
+    ----------
+    stage : str
+        What the current stage does (e.g. ``"fitting kfte-freeform (FTE, then K-FTE)"``).
+    number, total : int
+        The stage's number (from 1) and the number of stages of this part of the demo.
+    expected_s : float
+        Time the stage is expected to take (s) on an idle 2-core machine, from its frame
+        count (:data:`EXPECTED_S`).
+    solve : SolveProgress, optional
+        The latest IPOPT iteration within the stage (None as the stage starts).
+    """
+
+    stage: str
+    number: int
+    total: int
+    expected_s: float
+    solve: SolveProgress | None = None
+
+
+class _Stages:
+    """The demo's stages: reports each as it starts, and the IPOPT iterations within it."""
+
+    def __init__(
+        self,
+        plan: list[tuple[str, float]],
+        progress: Callable[[DemoProgress], None] | None,
+        step: Callable[[str], None] | None,
+    ) -> None:
+        self.plan, self.progress, self.step, self.done = plan, progress, step, 0
+
+    @contextmanager
+    def next(self) -> Iterator[Callable[[SolveProgress], None] | None]:
+        """The next stage of the plan, reported as it starts.
+
+        Yields the stage's IPOPT reporter (None without ``progress``): solves within the block
+        report to it, and :func:`wildmotion.api.fit` (which sets its own reporter) takes it as
+        its ``progress``.
+        """
+        text, expected = self.plan[self.done]
+        self.done += 1
+        current = DemoProgress(text, self.done, len(self.plan), expected)
+        if self.step is not None:
+            self.step(text)
+        report = self.progress
+        if report is None:
+            yield None
+            return
+        report(current)
+
+        def iteration(solve: SolveProgress) -> None:
+            report(DemoProgress(current.stage, current.number, current.total, expected, solve))
+
+        with report_progress(iteration):
+            yield iteration
 
 
 @dataclass
@@ -46,6 +150,7 @@ def run_demo(
     n_frames: int = 50,
     n_cameras: int = 4,
     step: Callable[[str], None] | None = None,
+    progress: Callable[[DemoProgress], None] | None = None,
 ) -> DemoResult:
     """Generate a synthetic gallop, write it as a trial folder, fit it and compare to the truth.
 
@@ -53,41 +158,58 @@ def run_demo(
     ----------
     out : pathlib.Path
         Output folder: ``trial/`` (the synthetic trial, with ``truth/truth.npz``) and
-        ``estimate.nc``.
+        ``estimate.nc`` (see :func:`demo_folder` for a default).
     seed : int
         Random seed of the trajectory, rig and detection noise.
     n_frames, n_cameras : int
         Size of the synthetic trial.
     step : callable, optional
-        Called with a short description as each stage starts (for progress display).
+        Called with a short description as each stage starts.
+    progress : callable, optional
+        Called with a :class:`DemoProgress` as each of the 3 stages starts and at every
+        IPOPT iteration within it (for a progress display).
 
     Returns
     -------
     DemoResult
         Paths, the estimate, its evaluation against the truth, and stage timings (s).
     """
-    step = step or (lambda _: None)
+    stages = _Stages(
+        [
+            (
+                f"generating a synthetic gallop and a virtual {n_cameras}-camera rig",
+                EXPECTED_S["generate"],
+            ),
+            (
+                f"fitting the FTE to {n_frames} frames (triangulation, inverse kinematics, FTE)",
+                EXPECTED_S["fte_per_frame"] * n_frames,
+            ),
+            ("evaluating against the synthetic truth", EXPECTED_S["evaluate"]),
+        ],
+        progress,
+        step,
+    )
     timings: dict[str, float] = {}
     skeleton = load_skeleton("cheetah")
 
     t0 = time.perf_counter()
-    step("generating a synthetic gallop and a virtual 4-camera rig")
-    synthetic = make_synthetic_trial(n_frames=n_frames, n_cameras=n_cameras, seed=seed)
-    folder = write_synthetic_trial(synthetic, Path(out) / "trial")
+    with stages.next():
+        synthetic = make_synthetic_trial(n_frames=n_frames, n_cameras=n_cameras, seed=seed)
+        folder = write_synthetic_trial(synthetic, Path(out) / "trial")
     timings["generate_s"] = time.perf_counter() - t0
 
-    step("fitting (triangulation, inverse kinematics, FTE)")
-    t0 = time.perf_counter()
-    trial = load_trial(folder, skeleton)
-    estimate = fit(trial, "fte")
-    timings["fit_s"] = time.perf_counter() - t0
-    path = Path(out) / "estimate.nc"
-    write_estimate(estimate, path)
+    with stages.next() as solves:
+        t0 = time.perf_counter()
+        trial = load_trial(folder, skeleton)
+        estimate = fit(trial, "fte", progress=solves)
+        timings["fit_s"] = time.perf_counter() - t0
+        path = Path(out) / "estimate.nc"
+        write_estimate(estimate, path)
 
-    step("evaluating against the synthetic truth")
-    truth = read_reference_npz(folder / "truth" / "truth.npz")
-    truth.attrs["method"] = "synthetic truth"
-    report = evaluate_estimate(estimate, truth, threshold=0.5)
+    with stages.next():
+        truth = read_reference_npz(folder / "truth" / "truth.npz")
+        truth.attrs["method"] = "synthetic truth"
+        report = evaluate_estimate(estimate, truth, threshold=0.5)
     timings.update(
         build_s=estimate.attrs["build_time_s"],
         solve_s=estimate.attrs["solve_time_s"],
@@ -202,6 +324,7 @@ def run_kinetic_demo(
     seed: int = 0,
     sim_fps: float = 1000.0,
     step: Callable[[str], None] | None = None,
+    progress: Callable[[DemoProgress], None] | None = None,
 ) -> KineticDemoResult:
     """Simulate a gallop with true torques and GRF, fit it with both K-FTE methods, compare.
 
@@ -213,22 +336,44 @@ def run_kinetic_demo(
         Random seed of the gallop, rig and detection noise.
     sim_fps : float
         Rate (Hz) of the predictive simulation that makes the truth (a multiple of the
-        200 Hz cameras; 1000 Hz takes about 40 s, 200 Hz about 10 s).
+        200 Hz cameras; its time grows with its frames, see :data:`EXPECTED_S`).
     step : callable, optional
-        Called with a short description as each stage starts (for progress display).
+        Called with a short description as each stage starts.
+    progress : callable, optional
+        Called with a :class:`DemoProgress` as each of the 5 stages starts (the simulation,
+        then a fit and its figures per method) and at every IPOPT iteration within it.
 
     Returns
     -------
     KineticDemoResult
         Paths, errors against the truth and timings.
     """
-    step = step or (lambda _: None)
+    n_frames, camera_fps, margin = 50, 200.0, 5  # one stride seen at 200 Hz
+    n_sim = (n_frames - 1) * round(sim_fps / camera_fps) + 1 + 2 * margin
+    plan = [
+        (
+            f"simulating a physically consistent gallop at {sim_fps:g} Hz, {n_sim} frames "
+            "(true torques and GRF)",
+            EXPECTED_S["simulation_per_frame"] * n_sim,
+        )
+    ]
+    for method in KINETIC_METHODS:
+        plan += [
+            (
+                f"fitting {method} to {n_frames} frames (FTE, then K-FTE)",
+                EXPECTED_S["kfte_per_frame"] * n_frames,
+            ),
+            (f"drawing and exporting {method} against the truth", EXPECTED_S["figures"]),
+        ]
+    stages = _Stages(plan, progress, step)
     skeleton = load_skeleton("cheetah")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    step(f"simulating a physically consistent gallop at {sim_fps:g} Hz (true torques and GRF)")
-    synthetic = make_kinetic_synthetic_trial(seed=seed, sim_fps=sim_fps)
-    folder = write_kinetic_synthetic_trial(synthetic, Path(out) / "kinetic_trial")
+    with stages.next():
+        synthetic = make_kinetic_synthetic_trial(
+            seed=seed, camera_fps=camera_fps, sim_fps=sim_fps, n_frames=n_frames, margin=margin
+        )
+        folder = write_kinetic_synthetic_trial(synthetic, Path(out) / "kinetic_trial")
     timings["generate_s"] = time.perf_counter() - t0
     trial = load_trial(folder, skeleton)
     truth = read_kinetic_truth(folder)
@@ -237,16 +382,16 @@ def run_kinetic_demo(
     exports: dict[str, Path] = {}
     errors: dict[str, dict[str, float]] = {}
     for method in KINETIC_METHODS:
-        step(f"fitting {method} (FTE, then K-FTE)")
-        t0 = time.perf_counter()
-        estimate = fit(trial, method)
-        timings[f"fit_s_{method}"] = time.perf_counter() - t0
-        paths[method] = Path(out) / f"estimate_{method}.nc"
-        write_estimate(estimate, paths[method])
-        errors[method] = kinetic_errors(estimate, synthetic)
-        step(f"drawing the figures of {method} against the truth")
-        reports[method] = Path(out) / f"report_{method}"
-        write_report(estimate, reports[method], formats=("png",), truth=truth)
-        exports[method] = Path(out) / f"export_{method}"
-        export_estimate(estimate, exports[method], overwrite=True)  # the demo owns its folder
+        with stages.next() as solves:
+            t0 = time.perf_counter()
+            estimate = fit(trial, method, progress=solves)
+            timings[f"fit_s_{method}"] = time.perf_counter() - t0
+            paths[method] = Path(out) / f"estimate_{method}.nc"
+            write_estimate(estimate, paths[method])
+            errors[method] = kinetic_errors(estimate, synthetic)
+        with stages.next():
+            reports[method] = Path(out) / f"report_{method}"
+            write_report(estimate, reports[method], formats=("png",), truth=truth)
+            exports[method] = Path(out) / f"export_{method}"
+            export_estimate(estimate, exports[method], overwrite=True)  # the demo owns its folder
     return KineticDemoResult(folder, paths, reports, exports, errors, timings)
