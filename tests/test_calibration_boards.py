@@ -62,6 +62,32 @@ def test_bad_board_spec(spec):
     assert isinstance(info.value, WildmotionError) and isinstance(info.value, ValueError)
 
 
+@pytest.mark.parametrize(
+    ("spec", "hint"),
+    [
+        ("checkerboard:4x7:60", "for 60 mm give 0.06 (for 60 cm, 0.6)"),
+        ("checkerboard:9x6:2.5", "for 2.5 mm give 0.0025 (for 2.5 cm, 0.025)"),
+        ("charuco:7x5:40:30", "square size 40 m"),
+        ("charuco:7x5:0.04:30", "marker size 30 m"),
+        ("checkerboard:9x6:250", "for 250 mm give 0.25"),
+    ],
+)
+def test_a_board_length_in_mm_is_refused(spec, hint):
+    with pytest.raises(CalibrationError) as info:
+        parse_board(spec)
+    text = str(info.value)
+    assert "implausible: board lengths are in metres" in text and hint in text
+    if "250" in spec:
+        assert "cm" not in text  # 2.5 m is no plausible square either
+    with pytest.raises(CalibrationError, match="in metres"):
+        Checkerboard(4, 7, 60.0)
+
+
+def test_a_board_of_one_metre_squares_is_accepted():
+    assert parse_board("checkerboard:4x3:1").square == 1.0
+    assert parse_board("charuco:5x4:0.5:0.4").marker == 0.4
+
+
 def test_read_target(tmp_path):
     path = tmp_path / "target.toml"
     path.write_text(

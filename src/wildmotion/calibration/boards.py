@@ -7,7 +7,8 @@ Boards are described by short strings, as given on the command line::
 
 For a checkerboard ``COLS x ROWS`` counts the *inner* corners (as OpenCV's
 ``patternSize``); for a ChArUco board it counts the *squares* (as ``cv2.aruco.CharucoBoard``).
-Lengths are in metres. Each board has a frame of its own: ``x`` along the columns, ``y``
+Lengths are in metres (a square or marker over :data:`MAX_SQUARE_M`, e.g. ``60`` meant as
+60 mm, is refused). Each board has a frame of its own: ``x`` along the columns, ``y``
 along the rows (downwards in the board texture) and ``z = x × y`` into the board, so that a
 camera facing the printed side with the board upright sees it with ``R = I``.
 
@@ -39,6 +40,23 @@ __all__ = [
 
 #: Fewest ChArUco corners accepted in one view.
 MIN_CHARUCO_CORNERS = 6
+#: Largest square or marker side accepted (m): a larger number is a length in mm or cm.
+MAX_SQUARE_M = 1.0
+
+
+def _check_metres(kind: str, what: str, value: float) -> None:
+    """Refuse a board length that is no plausible number of metres, saying what it may be."""
+    if not (np.isfinite(value) and value > 0):
+        raise CalibrationError(f"{kind} {what} size must be > 0 m, got {value:g}")
+    if value <= MAX_SQUARE_M:
+        return
+    guess = f"for {value:g} mm give {value / 1000:g}"
+    if value / 100 <= MAX_SQUARE_M:
+        guess += f" (for {value:g} cm, {value / 100:g})"
+    raise CalibrationError(
+        f"{kind} {what} size {value:g} m is implausible: board lengths are in metres "
+        f"(at most {MAX_SQUARE_M:g} m); {guess}"
+    )
 
 
 @dataclass(frozen=True)
@@ -90,8 +108,7 @@ class Checkerboard:
             raise CalibrationError(
                 f"checkerboard needs at least 2x2 inner corners, got {self.cols}x{self.rows}"
             )
-        if not (np.isfinite(self.square) and self.square > 0):
-            raise CalibrationError(f"checkerboard square size must be > 0 m, got {self.square}")
+        _check_metres("checkerboard", "square", self.square)
 
     @property
     def n_points(self) -> int:
@@ -155,8 +172,8 @@ class CharucoBoard:
             raise CalibrationError(
                 f"ChArUco board needs at least 3x3 squares, got {self.cols}x{self.rows}"
             )
-        if not (np.isfinite(self.square) and self.square > 0):
-            raise CalibrationError(f"ChArUco square size must be > 0 m, got {self.square}")
+        _check_metres("ChArUco", "square", self.square)
+        _check_metres("ChArUco", "marker", self.marker)
         if not (0 < self.marker < self.square):
             raise CalibrationError(
                 f"ChArUco marker size must be > 0 and smaller than the square "
@@ -231,7 +248,8 @@ def parse_board(spec: str) -> Board:
     Raises
     ------
     CalibrationError
-        If the description is malformed.
+        If the description is malformed, or a length is no plausible number of metres
+        (over :data:`MAX_SQUARE_M`: ``checkerboard:4x7:60`` is refused, 60 mm is ``0.06``).
 
     """
     parts = [p.strip() for p in str(spec).split(":")]
