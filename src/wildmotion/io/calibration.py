@@ -684,7 +684,7 @@ def _yaml_matrix(fs: Any, key: str, path: Path) -> np.ndarray:
         values = [node.at(i) for i in range(node.size())]
         if all(v.isReal() or v.isInt() for v in values):
             return np.array([v.real() for v in values], dtype=float)
-    elif node.isMap():
+    elif node.isMap() and _is_opencv_matrix(node):
         try:
             mat = node.mat()
         except cv2.error:
@@ -694,6 +694,29 @@ def _yaml_matrix(fs: Any, key: str, path: Path) -> np.ndarray:
     raise TrialError(
         f"{path}: field '{key}': expected an !!opencv-matrix (rows, cols, dt, data) or a "
         "list of numbers"
+    )
+
+
+def _is_opencv_matrix(node: Any) -> bool:
+    """Whether a map node is an !!opencv-matrix whose data fill its rows x cols (x channels).
+
+    Checked before ``FileNode.mat()``, which writes all the data into a buffer of rows x cols
+    before comparing the counts: a matrix without ``cols``, or with fewer than its data, used
+    to corrupt the heap (and crash the interpreter later).
+    """
+    rows, cols, dt, data = (node.getNode(k) for k in ("rows", "cols", "dt", "data"))
+    if not (rows.isInt() and cols.isInt() and dt.isString() and data.isSeq()):
+        return False
+    kind, channels = dt.string()[-1:], dt.string()[:-1] or "1"
+    if kind not in "ucwsifdh" or not kind or not channels.isdigit() or int(channels) < 1:
+        return False
+    n = int(rows.real()) * int(cols.real()) * int(channels)
+    values = [data.at(i) for i in range(data.size())]
+    return (
+        rows.real() > 0
+        and cols.real() > 0
+        and len(values) == n
+        and all(v.isInt() or v.isReal() for v in values)
     )
 
 
