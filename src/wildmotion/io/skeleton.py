@@ -12,6 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from wildmotion.errors import ModelError
@@ -245,7 +246,7 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
     ----------
     data : dict
         The file's tables: ``links`` (required), ``markers``, ``feet``, ``subjects``, and
-        optionally ``model``, ``display``, ``evaluation``, ``kinetics``.
+        optionally ``model``, ``display``, ``evaluation``, ``kinetics``, ``synthetic``.
     source : str, optional
         The file (or preset) the data come from, named in error messages.
 
@@ -336,6 +337,12 @@ def skeleton_from_dict(data: dict[str, Any], source: str = "<dict>") -> Skeleton
             )
     _check_display(skeleton)
     _check_offsets(skeleton)
+    # the gait sections, checked against the rest of the model (imported here: io.gait uses
+    # this module's field readers)
+    from wildmotion.io.gait import joint_groups, synthetic_gallop
+
+    skeleton.joint_groups = joint_groups(evaluation.get("joint_groups"), skeleton)
+    skeleton.synthetic_gallop = synthetic_gallop(data.get("synthetic"), skeleton)
     return skeleton
 
 
@@ -352,10 +359,12 @@ def _check_offsets(skeleton: Skeleton) -> None:
     ] + [(f"marker {m.name}", index[m.link], m.offset) for m in skeleton.markers]
     for subject in skeleton.subjects:
         params = skeleton.parameters(subject)
-        if not math.isfinite(params.total_mass):
+        with np.errstate(over="ignore"):
+            total = params.total_mass
+        if not math.isfinite(total):
             raise ModelError(
-                f"{skeleton.source}: subject {subject!r}: the link masses sum to "
-                f"{params.total_mass} kg; expected a finite total mass"
+                f"{skeleton.source}: subject {subject!r}: the link masses sum to {total} kg; "
+                "expected a finite total mass"
             )
         for what, link, offset in items:
             names = {"length": float(params.length[link]), "radius": float(params.radius[link])}
