@@ -15,6 +15,7 @@ from typing import Any, Literal
 import numpy as np
 
 from wildmotion.errors import ModelError
+from wildmotion.model.gait import SyntheticGallop
 
 JointType = Literal["free", "ball", "universal", "revolute"]
 
@@ -223,6 +224,10 @@ class Skeleton:
     pck_head_markers: tuple[str, ...] = ()
     #: Running-speed regressions for the K-FTE (the model file's ``[kinetics]``), if any.
     kinetics: KineticsRegressions | None = None
+    #: Joint angles by group for the torque errors (``[evaluation.joint_groups]``).
+    joint_groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: What the synthetic gallop needs of the model (``[synthetic.gallop]``), if anything.
+    synthetic_gallop: SyntheticGallop | None = None
 
     def __post_init__(self) -> None:
         names = [lk.name for lk in self.links]
