@@ -3,23 +3,26 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from wildmotion.api import load_trial
+from wildmotion.errors import ModelError
 from wildmotion.io.estimate import read_reference_npz
 from wildmotion.io.keypoints import (
     keypoints_from_deeplabcut,
     read_deeplabcut,
     write_deeplabcut_csv,
 )
-from wildmotion.io.skeleton import load_skeleton
+from wildmotion.io.skeleton import load_skeleton, skeleton_from_dict
+from wildmotion.model.gait import Footfall
+from wildmotion.model.skeleton import Skeleton
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
 from wildmotion.synthetic.folder import write_synthetic_trial
 from wildmotion.synthetic.gallop import (
-    CONTACT_HEIGHT,
     SyntheticTrial,
     dlc_like_detections,
     gallop_trajectory,
@@ -59,7 +62,7 @@ def test_paws_reach_the_ground_but_not_below(skeleton, subject, speed):
     heights = foot_positions(skeleton, q, params)[..., 2]
     assert -0.02 <= heights.min() <= 0.03
     # every paw touches down once in a 50-frame stride, and lifts off again
-    assert np.all(heights.min(axis=0) < CONTACT_HEIGHT)
+    assert np.all(heights.min(axis=0) < skeleton.synthetic_gallop.contact_height)
     assert np.all(heights.max(axis=0) > 0.1)
 
 
@@ -106,7 +109,9 @@ def test_contact_windows_match_paw_heights(skeleton, trial):
         down = np.zeros(trial.n_frames, dtype=bool)
         for w in windows:
             down[w.start - trial.start_frame : w.end - trial.start_frame + 1] = True
-        np.testing.assert_array_equal(down, heights[:, i] < CONTACT_HEIGHT)
+        np.testing.assert_array_equal(
+            down, heights[:, i] < skeleton.synthetic_gallop.contact_height
+        )
         # a gallop: duty factor about 0.2-0.3
         assert 0.15 <= down.mean() <= 0.35
 
@@ -216,3 +221,150 @@ def test_written_trial_loads_and_round_trips(tmp_path: Path, skeleton, trial):
     assert list(truth["keypoint"].values) == skeleton.marker_names
     assert list(truth["dof"].values) == skeleton.dof_names
     np.testing.assert_array_equal(truth["frame"].values, trial.frames)
+
+
+# --- the gait comes from the model file ([synthetic.gallop]) -----------------------------------
+
+
+def _cheetah_tree() -> dict:
+    import tomllib
+    from importlib import resources
+
+    return tomllib.loads((resources.files("wildmotion.presets") / "cheetah.toml").read_text())
+
+
+def _model(tree: dict) -> Skeleton:
+    return skeleton_from_dict(tree, "animal.toml")
+
+
+def test_the_preset_gives_the_gallop(skeleton):
+    gait = skeleton.synthetic_gallop
+    assert gait.subject == "arabia" and gait.speed == 12.0 and gait.stride_frequency == 4.0
+    assert gait.footfalls["HFR"] == Footfall(0.0, 0.18)
+    assert gait.footfalls["HBR"] == Footfall(0.68, 0.20)
+    assert set(gait.footfalls) == set(skeleton.foot_names)
+    assert set(gait.limbs) == {"fore", "hind"}
+    assert gait.limbs["hind"].swing_height == 0.22
+    assert [v.name for v in gait.variation] == ["spine", "pitch", "bounce", "tail", "yaw", "roll"]
+    neck = next(p for p in gait.profiles if p.coordinate == "neck_pitch")
+    assert neck.follow == ("spine_pitch", "base_pitch") and neck.follow_gain == -0.8
+
+
+def test_a_yaml_twin_gallops_bit_for_bit(tmp_path: Path, skeleton):
+    import yaml
+
+    path = tmp_path / "cheetah.yaml"
+    path.write_text(yaml.safe_dump(_cheetah_tree()))  # keys sorted: order lives in lists
+    twin = load_skeleton(path)
+    assert twin.synthetic_gallop == skeleton.synthetic_gallop
+    assert twin.joint_groups == skeleton.joint_groups
+    params = skeleton.parameters("jules")
+    np.testing.assert_array_equal(
+        gallop_trajectory(twin, params, n_frames=20, seed=3),
+        gallop_trajectory(skeleton, params, n_frames=20, seed=3),
+    )
+
+
+def test_a_model_without_the_section_has_no_gallop(skeleton):
+    tree = _cheetah_tree()
+    del tree["synthetic"]
+    model = _model(tree)
+    assert model.synthetic_gallop is None
+    with pytest.raises(ModelError, match=r"animal.toml.*needs a \[synthetic.gallop\] section"):
+        gallop_trajectory(model, model.parameters("arabia"))
+
+
+def test_another_gait_is_a_model_file_change(skeleton):
+    """Longer stances and a faster default speed, from the file alone."""
+    tree = _cheetah_tree()
+    gallop = tree["synthetic"]["gallop"]
+    gallop["speed"] = 10.0
+    for foot in gallop["footfalls"]:
+        gallop["footfalls"][foot][1] = 0.3
+    model = _model(tree)
+    params = model.parameters("arabia")
+    q = gallop_trajectory(model, params, heading=0.0)
+    assert np.diff(q[:, 0]).mean() * 200.0 == pytest.approx(10.0)
+    heights = foot_positions(model, q, params)[..., 2]
+    stance = (heights < 1e-3).mean(axis=0)
+    base = foot_positions(skeleton, gallop_trajectory(skeleton, params, heading=0.0), params)
+    assert np.all(stance > (base[..., 2] < 1e-3).mean(axis=0) + 0.05)
+
+
+@pytest.mark.parametrize(
+    ("where", "value", "words"),
+    [
+        (("footfalls", "HFX"), [0.1, 0.2], ["synthetic.gallop.footfalls", "unknown feet ['HFX']"]),
+        (("footfalls", "HFR", 0), 1.0, ["footfalls.HFR[0] (touchdown phase)", "[0.0, 1.0)"]),
+        (("footfalls", "HFR", 0), -0.1, ["footfalls.HFR[0]", "[0.0, 1.0)"]),
+        (("footfalls", "HBL", 1), 1.0, ["footfalls.HBL[1] (duty factor)", "(0.0, 1.0)"]),
+        (("footfalls", "HBL"), [0.5], ["footfalls.HBL", "[touchdown phase, duty factor]"]),
+        (("footfalls", "HFL"), "abc", ["footfalls.HFL", "expected a list"]),
+        (("limbs", "tail"), {}, ["synthetic.gallop.limbs", "['tail'] have no feet"]),
+        (("limbs", "fore", "swing_height"), -0.2, ["limbs.fore.swing_height", "> 0"]),
+        (("limbs", "fore", "distal_swing", 0, 0), 1.0, ["distal_swing[0][0]", "(0.0, 1.0)"]),
+        (("limbs", "hind", "distal_stance", 1, 0), 0.0, ["distal_stance", "must increase"]),
+        (("swing", "ramp"), [0.6, 0.5], ["swing.ramp", "more than 1"]),
+        (("swing", "retraction"), math.nan, ["swing.retraction", "finite"]),
+        (("speed",), 0.0, ["synthetic.gallop.speed", "> 0"]),
+        (("subject",), "zorro", ["synthetic.gallop.subject", "'zorro'"]),
+        (("start_phase",), 1.5, ["synthetic.gallop.start_phase", "(-1, 1)"]),
+        (("stride",), 4.0, ["synthetic.gallop", "unknown fields ['stride']"]),
+        (("profiles", 0, "coordinate"), "nose_pitch", ["profiles[0]", "unknown coordinate"]),
+        (("profiles", 0, "coordinate"), "base_x", ["'base_x' follows the running path"]),
+        (("profiles", 4, "follow", 0), "tail_mid_pitch", ["profiles[4] (neck_pitch).follow"]),
+        (("profiles", 1, "scale"), "wobble", ["profiles[1] (base_pitch).scale", "'wobble'"]),
+        (("profiles", 1, "keys"), [[0.5, 0.1]], ["profiles[1] (base_pitch).keys", "at least 2"]),
+        (("profiles", 2, "keys", 0, 0), 1.0, ["profiles[2] (spine_pitch).keys[0][0]"]),
+        (("profiles", 3, "cosines", 0), [0.1, 1], ["cosines[0]", "[amplitude, cycles"]),
+        (("variation", 1, "name"), "spine", ["variation[1]", "'spine' is given twice"]),
+        (("variation", 0, "range"), [1.1, 0.9], ["variation[0].range", "low <= high"]),
+    ],
+)
+def test_gait_fields_are_checked(where: tuple, value, words: list[str]):
+    tree = _cheetah_tree()
+    parent = tree["synthetic"]["gallop"]
+    for key in where[:-1]:
+        parent = parent[key]
+    parent[where[-1]] = value
+    with pytest.raises(ModelError) as err:
+        _model(tree)
+    for word in ["animal.toml", *words]:
+        assert word in str(err.value)
+
+
+def test_missing_gait_fields_are_named():
+    tree = _cheetah_tree()
+    del tree["synthetic"]["gallop"]["footfalls"]["HBR"]
+    with pytest.raises(ModelError, match=r"footfalls: feet \['HBR'\] have no footfall"):
+        _model(tree)
+    tree = _cheetah_tree()
+    del tree["synthetic"]["gallop"]["limbs"]["hind"]
+    with pytest.raises(ModelError, match=r"limbs: missing limb 'hind' \(of foot 'HBL'\)"):
+        _model(tree)
+    tree = _cheetah_tree()
+    del tree["synthetic"]["gallop"]["swing"]["lift"]
+    with pytest.raises(ModelError, match=r"synthetic.gallop.swing: missing field 'lift'"):
+        _model(tree)
+    tree = _cheetah_tree()
+    del tree["feet"][0]["limb"]
+    with pytest.raises(ModelError, match="foot 'HFL' has no limb"):
+        _model(tree)
+
+
+def test_a_profile_of_a_leg_joint_is_refused():
+    tree = _cheetah_tree()
+    tree["synthetic"]["gallop"]["profiles"].append({"coordinate": "l_hip_pitch", "offset": 0.1})
+    model = _model(tree)  # legs are found when galloping
+    with pytest.raises(ModelError, match="'l_hip_pitch' is a leg joint"):
+        gallop_trajectory(model, model.parameters("arabia"))
+
+
+def test_joint_groups_are_checked():
+    tree = _cheetah_tree()
+    tree["evaluation"]["joint_groups"]["knee"].append("l_elbow_pitch")
+    with pytest.raises(ModelError, match=r"animal.toml: evaluation.joint_groups.knee.*l_elbow"):
+        _model(tree)
+    tree["evaluation"]["joint_groups"] = {"knee": []}
+    with pytest.raises(ModelError, match="non-empty list"):
+        _model(tree)

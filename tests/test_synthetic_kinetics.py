@@ -12,7 +12,7 @@ from wildmotion.api import load_trial
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.skeleton.dynamics import inverse_dynamics
 from wildmotion.skeleton.kinematics import foot_positions
-from wildmotion.synthetic.demo import JOINT_GROUPS, kinetic_errors
+from wildmotion.synthetic.demo import kinetic_errors
 from wildmotion.synthetic.folder import read_kinetic_truth, write_kinetic_synthetic_trial
 from wildmotion.synthetic.kinetics import (
     KineticSyntheticTrial,
@@ -230,8 +230,9 @@ def test_write_and_load_kinetic_trial(skeleton, coarse, tmp_path: Path):
 
 
 def test_joint_groups_are_model_joints(skeleton):
-    for names in JOINT_GROUPS.values():
-        assert set(names) <= set(skeleton.joint_angle_names)
+    assert list(skeleton.joint_groups) == ["shoulder_hip", "knee", "ankle"]
+    for names in skeleton.joint_groups.values():
+        assert len(names) == 4 and set(names) <= set(skeleton.joint_angle_names)
 
 
 @pytest.mark.slow
@@ -271,7 +272,7 @@ def test_kfte_recovers_the_kinetic_truth(skeleton, fine, method, tmp_path: Path)
     bounds = KINETIC_BOUNDS[method]
     assert errors["mpe_mm"] <= bounds["mpe"]
     assert errors["grf_z_rmse_pct_peak"] <= bounds["grf"]
-    for group in JOINT_GROUPS:
+    for group in skeleton.joint_groups:
         assert errors[f"torque_rmse_pct_{group}"] <= bounds["torque"]
     assert errors["vertical_impulse_ratio"] == pytest.approx(1.0, abs=0.15)
 
@@ -302,10 +303,7 @@ def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
     rig = CameraRig([replace(cam, rotation=cam.rotation @ turn.T) for cam in coarse.rig.cameras])
     write_anipose_toml(rig, turned / "calibration" / "calibration.toml")
 
-    a, b = (
-        fit(load_trial(folder, skeleton), method)
-        for folder in (straight, turned)
-    )
+    a, b = (fit(load_trial(folder, skeleton), method) for folder in (straight, turned))
     np.testing.assert_allclose(
         b.attrs["running_direction"], turn[:2, :2] @ a.attrs["running_direction"], atol=1e-3
     )

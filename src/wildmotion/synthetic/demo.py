@@ -20,6 +20,7 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.api import fit, load_trial
+from wildmotion.errors import ModelError
 from wildmotion.estimation.nlp import SolveProgress, report_progress
 from wildmotion.evaluation import EvaluationReport, evaluate_estimate, grf_errors, mpe
 from wildmotion.io.estimate import read_reference_npz, write_estimate
@@ -217,19 +218,6 @@ def run_demo(
     return DemoResult(folder, path, estimate, report, timings)
 
 
-#: Leg joints of the cheetah model by group, for the torque errors of :func:`kinetic_errors`.
-JOINT_GROUPS: dict[str, tuple[str, ...]] = {
-    "shoulder_hip": ("l_shoulder_pitch", "r_shoulder_pitch", "l_hip_pitch", "r_hip_pitch"),
-    "knee": ("l_front_knee_pitch", "r_front_knee_pitch", "l_back_knee_pitch", "r_back_knee_pitch"),
-    "ankle": (
-        "l_front_ankle_pitch",
-        "r_front_ankle_pitch",
-        "l_back_ankle_pitch",
-        "r_back_ankle_pitch",
-    ),
-}
-
-
 def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[str, float]:
     """Errors of a K-FTE estimate against the truth of a kinetic synthetic trial.
 
@@ -238,7 +226,8 @@ def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[s
     - ``grf_z_rmse_pct_peak``: RMSE of the vertical GRF over all feet and frames, in % of the
       true peak vertical GRF (the convention of :func:`wildmotion.evaluation.grf_errors`);
       ``grf_rmse_pct_peak`` the same over all three components;
-    - ``torque_rmse_pct_<group>`` for each group of :data:`JOINT_GROUPS`: RMSE over the
+    - ``torque_rmse_pct_<group>`` for each group of the model's joint angles (its file's
+      ``[evaluation.joint_groups]``; the cheetah's shoulder_hip, knee, ankle): RMSE over the
       group's joints and frames, in % of the group's largest true ``|torque|``, and
       ``torque_peak_<group>_Nm`` that peak;
     - ``vertical_impulse_ratio``: estimated over true vertical impulse;
@@ -256,6 +245,11 @@ def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[s
     -------
     dict of str to float
         The errors.
+
+    Raises
+    ------
+    ModelError
+        If the trial's model (preset) has no ``[evaluation.joint_groups]``.
     """
     index = np.asarray(estimate["frame"].values) - trial.start_frame
     grf = np.asarray(estimate["grf"].values, dtype=float)
@@ -274,7 +268,13 @@ def kinetic_errors(estimate: xr.Dataset, trial: KineticSyntheticTrial) -> dict[s
         "vertical_impulse_ratio": float(pooled["impulse_z_est_Ns"] / pooled["impulse_z_meas_Ns"]),
     }
     joints = [str(j) for j in estimate["joint"].values]
-    for group, names in JOINT_GROUPS.items():
+    groups = load_skeleton(trial.skeleton).joint_groups
+    if not groups:
+        raise ModelError(
+            f"model {trial.skeleton!r} has no joint groups for the torque errors; its model file "
+            "needs an [evaluation.joint_groups] table (group = [joint angle names])"
+        )
+    for group, names in groups.items():
         est = torque[:, [joints.index(n) for n in names]]
         true = true_torque[:, [trial.joint_names.index(n) for n in names]]
         group_peak = float(np.abs(true).max())

@@ -10,8 +10,12 @@ tests the estimators against a known answer;
 The trajectory is built from the gait rather than from joint-angle curves: the trunk, neck and
 tail follow smooth periodic profiles of the stride phase, each paw is fixed on the ground
 (``z = 0``) during its stance and travels on an arc between footholds during its swing, and
-the leg joint angles follow by planar inverse kinematics. Footfalls follow a rotary gallop
-(front right, front left, gathered flight, hind left, hind right, extended flight).
+the leg joint angles follow by planar inverse kinematics. The gait is the model's: its file's
+``[synthetic.gallop]`` section (:class:`~wildmotion.model.gait.SyntheticGallop`: footfalls,
+leg geometry, swing and profiles; for the cheetah a rotary gallop, front right, front left,
+gathered flight, hind left, hind right, extended flight). A model without it has no synthetic
+gallop. Only generic numbers stay here: the virtual cameras, a margin from the joint limits
+and the search bounds of the base height.
 
 Heading convention: ``heading`` is the direction of travel in the world xy plane (radians from
 +x towards +y). The body model faces -x at zero yaw, so the base yaw is ``heading + pi``:
@@ -29,70 +33,51 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from wildmotion.errors import ModelError
 from wildmotion.estimation.contact import stances_from_mask
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.cameras import Camera, CameraRig
+from wildmotion.model.gait import CoordinateProfile, GallopSwing, SyntheticGallop
 from wildmotion.model.geometry import look_at
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.trial import ContactWindow
 from wildmotion.skeleton.kinematics import foot_positions, link_frames, marker_positions
 
-#: Footfall pattern of the rotary gallop: touchdown phase (fraction of the stride, 0 = front
-#: right touchdown) and duty factor of each foot.
-FOOTFALLS: dict[str, tuple[float, float]] = {
-    "HFR": (0.00, 0.18),
-    "HFL": (0.14, 0.18),
-    "HBL": (0.55, 0.20),
-    "HBR": (0.68, 0.20),
-}
-
-#: Paw height (m) below which a paw of the true trajectory counts as in contact.
-CONTACT_HEIGHT = 0.02
-
-#: Margin (rad) kept from every joint limit.
+#: Margin (rad) kept from every joint limit. Generic: an angle, whatever the animal's size,
+#: that keeps the generated truth strictly inside the limits the estimators enforce.
 LIMIT_MARGIN = 0.02
 
-#: Image size ``(width, height)`` of the virtual cameras (px).
+#: Image size ``(width, height)`` of the virtual cameras (px). Generic: a common video format,
+#: a property of the virtual rig, not of the animal.
 IMAGE_SIZE = (1280, 720)
 
-# Trunk, neck and tail profiles: (stride phase, value in rad) keys of periodic splines.
-# Spine extension peaks in the extended flight (phase ~0.94), flexion in the gathered flight
-# (~0.38); the lumbar segment (base) pitches against the spine so that the front trunk stays
-# nearly level.
-_SPINE_PITCH = [(0.16, 0.05), (0.38, -0.24), (0.66, 0.06), (0.94, 0.36)]
-_BASE_PITCH = [(0.16, -0.05), (0.40, 0.20), (0.66, 0.02), (0.94, -0.30)]
-_TAIL_BASE_PITCH = [(0.20, 0.50), (0.45, 0.55), (0.70, 0.68), (0.95, 0.62)]
-_TAIL_MID_PITCH = [(0.15, -0.30), (0.40, -0.42), (0.70, -0.10), (0.95, -0.05)]
+#: Default paw height (m) of :func:`contact_windows`, for its callers that give none: the cheetah
+#: preset's ``[synthetic.gallop] contact_height``, kept so that they keep working. Not generic
+#: (it scales with the animal): :func:`make_synthetic_trial` uses the model's own, and so should
+#: any caller with a model at hand.
+CONTACT_HEIGHT = 0.02
 
-# Distal segment (metacarpus / metatarsus): angle (rad) from the line joining the leg root to
-# the paw, in the leg plane (positive: paw end turned forward), keyed on the foot's own cycle
-# as (fraction of the stance, value) and (fraction of the swing, value).
-_DISTAL = {
-    "front": {
-        "stance": [(0.0, 0.05), (0.5, -0.05), (1.0, -0.35)],
-        "swing": [(0.30, -1.00), (0.60, -0.70), (0.85, -0.10)],
-    },
-    "hind": {
-        "stance": [(0.0, 0.25), (0.5, 0.10), (1.0, -0.20)],
-        "swing": [(0.25, 0.25), (0.55, 0.45), (0.85, 0.35)],
-    },
-}
+#: Bounds (m) of the bisection for the base height above the ground. Generic: they only bracket
+#: the answer (from a small cat's to a horse's), which 40 halvings then find to well under a
+#: micrometre.
+_BASE_HEIGHT_BOUNDS = (0.05, 2.0)
 
-#: Peak paw clearance during swing (m) and along-path foothold offset from the leg root at
-#: mid-stance (m, positive ahead), for front and hind legs.
-_SWING_HEIGHT = {"front": 0.20, "hind": 0.22}
-_FOOTHOLD_OFFSET = {"front": 0.03, "hind": 0.03}
 
-#: Fraction of the running speed that a swinging paw has lost relative to the ground at
-#: touchdown (1: it meets the ground at rest; it always leaves it at rest).
-_SWING_RETRACTION = 0.65
-#: Fractions of the swing over which the paw speeds up after lift-off and slows down
-#: before touchdown.
-_SWING_RAMP = (0.10, 0.15)
-#: Fractions of the swing over which the paw rises to its clearance and descends to the
-#: ground; and its descent speed at touchdown (in units of clearance per descent time).
-_SWING_LIFT = (0.20, 0.40)
-_TOUCHDOWN_DESCENT = 1.5
+def gait_of(skeleton: Skeleton) -> SyntheticGallop:
+    """The model's synthetic gallop (its file's ``[synthetic.gallop]`` section).
+
+    Raises
+    ------
+    ModelError
+        If the model file has no ``[synthetic.gallop]`` section.
+    """
+    if skeleton.synthetic_gallop is None:
+        raise ModelError(
+            f"{skeleton.source}: model {skeleton.name!r} has no synthetic gallop; its model file "
+            "needs a [synthetic.gallop] section (footfalls, limbs, swing, profiles: see the "
+            "cheetah preset, presets/cheetah.toml)"
+        )
+    return skeleton.synthetic_gallop
 
 
 @dataclass(frozen=True)
@@ -100,7 +85,7 @@ class _Leg:
     """A planar three-segment leg ending at a foot."""
 
     foot: str
-    kind: str
+    limb: str
     dofs: tuple[int, int, int]
     lengths: tuple[float, float, float]
     knee_sign: float
@@ -136,8 +121,9 @@ class SyntheticTrial:
     keypoint_names : list of str
         Marker names, in the order of the keypoint axis.
     contacts : dict of str to list of ContactWindow
-        Per foot, the runs of frames where the true paw height is below
-        :data:`CONTACT_HEIGHT` (camera-1 frames, inclusive).
+        Per foot, the runs of frames where the true paw height is below the model's
+        contact height (:attr:`~wildmotion.model.gait.SyntheticGallop.contact_height`;
+        camera-1 frames, inclusive).
     q_names : list of str
         Names of the generalised coordinates.
     body_mass_kg : float
@@ -207,15 +193,24 @@ def _cycle_spline(stance: list, swing: list, duty: float) -> CubicSpline:
 
 
 def _leg_chains(skeleton: Skeleton, params: SegmentParameters) -> list[_Leg]:
-    """Find the planar leg of each foot: three revolute pitch joints ending at the foot."""
+    """Find the planar leg of each foot: three revolute pitch joints ending at the foot.
+
+    Raises
+    ------
+    ModelError
+        If the model has no synthetic gallop, or a profile of it moves a leg joint.
+    ValueError
+        If a foot's leg is not three pitch joints ending at the bottom of the foot link.
+    """
+    gait = gait_of(skeleton)
     index = {name: i for i, name in enumerate(skeleton.link_names)}
     starts = np.cumsum([0] + [lk.joint.n_dof for lk in skeleton.links])
     legs = []
     for foot in skeleton.feet:
-        if foot.name not in FOOTFALLS:
-            raise ValueError(
-                f"foot {foot.name!r} has no footfall timing; synthetic gallops know the feet "
-                f"{list(FOOTFALLS)}"
+        if foot.name not in gait.footfalls or foot.limb not in gait.limbs:
+            raise ModelError(  # the model file's checks refuse this: a model changed since?
+                f"{skeleton.source}: foot {foot.name!r} has no footfall or limb geometry in "
+                "[synthetic.gallop]"
             )
         chain = []
         link = skeleton.links[index[foot.link]]
@@ -232,7 +227,7 @@ def _leg_chains(skeleton: Skeleton, params: SegmentParameters) -> list[_Leg]:
         legs.append(
             _Leg(
                 foot=foot.name,
-                kind="front" if foot.name[1] == "F" else "hind",
+                limb=str(foot.limb),
                 dofs=tuple(int(starts[i]) for i in ids),  # type: ignore[arg-type]
                 lengths=tuple(float(params.length[i]) for i in ids),  # type: ignore[arg-type]
                 knee_sign=1.0 if knee_upper > 0 else -1.0,
@@ -244,6 +239,14 @@ def _leg_chains(skeleton: Skeleton, params: SegmentParameters) -> list[_Leg]:
                 parent_link=index[link.name],
             )
         )
+    names = skeleton.dof_names
+    moved = {names[i] for leg in legs for i in leg.dofs}
+    for profile in gait.profiles:
+        if profile.coordinate in moved:
+            raise ModelError(
+                f"{skeleton.source}: synthetic.gallop.profiles: {profile.coordinate!r} is a leg "
+                "joint, which follows the paws (by inverse kinematics); it takes no profile"
+            )
     return legs
 
 
@@ -274,61 +277,77 @@ def _leg_root_function(
     return evaluate
 
 
+def _profile_values(
+    profile: CoordinateProfile,
+    phase: np.ndarray,
+    scale: dict[str, float],
+    values: dict[str, np.ndarray],
+) -> np.ndarray:
+    """Value ``(n,)`` of one profile at stride phases ``phase`` (see :class:`CoordinateProfile`).
+
+    ``values`` holds the earlier profiles' values (for ``follow``). The terms are added in the
+    profile's order, each as the generator always computed it (``(s * amplitude) * cos``), so
+    that the result does not change by a bit with the source of the numbers.
+    """
+    terms: list[Any] = []
+    if profile.offset is not None:
+        terms.append(profile.offset)
+    if profile.follow:
+        total = values[profile.follow[0]]
+        for name in profile.follow[1:]:
+            total = total + values[name]
+        terms.append(profile.follow_gain * total)
+    s = None if profile.scale is None else scale[profile.scale]
+    if profile.keys:
+        spline = _periodic_spline(list(profile.keys))(phase % 1.0)
+        terms.append(spline if s is None else s * spline)
+    for amplitude, cycles, peak in profile.cosines:
+        factor = amplitude if s is None else s * amplitude
+        terms.append(factor * np.cos(2 * np.pi * cycles * (phase - peak)))
+    value = terms[0]
+    for term in terms[1:]:
+        value = value + term
+    return np.broadcast_to(value, phase.shape)
+
+
 def _body_coordinates(
     skeleton: Skeleton,
     phase: np.ndarray,
     along: np.ndarray,
     heading: float,
-    rng_scale: dict[str, float],
+    scale: dict[str, float],
 ) -> np.ndarray:
-    """Coordinates of trunk, neck and tail (legs at zero, base height without offset)."""
+    """Coordinates of trunk, neck and tail (legs at zero, base height without offset).
+
+    The base moves ``along`` the path in the ``heading`` direction and yaws to face it; the
+    model's profiles give the other coordinates they name; the rest stay at zero.
+    """
+    gait = gait_of(skeleton)
     names = skeleton.dof_names
+    root = skeleton.links[0].joint
     q = np.zeros((phase.size, skeleton.n_dof))
-    w = phase % 1.0
     forward = np.array([np.cos(heading), np.sin(heading), 0.0])
-
-    def cos(cycles: float, at: float) -> np.ndarray:
-        return np.cos(2 * np.pi * cycles * (phase - at))
-
-    a = rng_scale
-    spine = a["spine"] * _periodic_spline(_SPINE_PITCH)(w)
-    pitch = a["pitch"] * _periodic_spline(_BASE_PITCH)(w)
-    values = {
-        "base_x": along * forward[0],
-        "base_y": along * forward[1],
-        # two bounces a stride: lowest in the middle of the front and of the hind stances
-        "base_z": a["bounce"] * 0.012 * cos(2, 0.45),
-        # no yaw or roll of the trunk: the legs swing in vertical planes along the path, so
-        # that the paws stay fixed on the ground during stance
-        "base_yaw": np.full(phase.size, np.angle(np.exp(1j * (heading + np.pi)))),
-        "base_pitch": pitch,
-        "spine_pitch": spine,
-        # the head is kept nearly level: the neck counters the front trunk's pitch
-        "neck_yaw": -a["yaw"] * 0.04 * cos(1, 0.55),
-        "neck_pitch": -0.22 - 0.8 * (spine + pitch) + 0.05 * cos(2, 0.2),
-        "neck_roll": a["roll"] * 0.02 * cos(1, 0.3),
-        "tail_base_pitch": a["tail"] * _periodic_spline(_TAIL_BASE_PITCH)(w),
-        "tail_base_yaw": a["tail"] * 0.06 * cos(1, 0.7),
-        "tail_mid_pitch": a["tail"] * _periodic_spline(_TAIL_MID_PITCH)(w),
-        "tail_mid_yaw": a["tail"] * 0.10 * cos(1, 0.85),
-    }
-    for name in ("base_x", "base_y", "base_z", "base_yaw", "base_pitch", "base_roll"):
-        if name not in names:
-            raise ValueError(f"the model has no coordinate {name!r} (a free base is needed)")
-    for name, value in values.items():
-        if name in names:
-            q[:, names.index(name)] = value
+    q[:, 0] = along * forward[0]
+    q[:, 1] = along * forward[1]
+    # the body model faces -x at zero yaw. No yaw or roll of the trunk: the legs swing in
+    # vertical planes along the path, so that the paws stay fixed on the ground during stance
+    yaw = np.full(phase.size, np.angle(np.exp(1j * (heading + np.pi))))
+    q[:, names.index(f"{root.name}_yaw")] = yaw
+    values: dict[str, np.ndarray] = {}
+    for profile in gait.profiles:
+        values[profile.coordinate] = _profile_values(profile, phase, scale, values)
+        q[:, names.index(profile.coordinate)] = values[profile.coordinate]
     return q
 
 
-def _swing_progress(s: np.ndarray, end_speed: float) -> np.ndarray:
+def _swing_progress(s: np.ndarray, end_speed: float, swing: GallopSwing) -> np.ndarray:
     """Fraction ``(n,)`` of the foothold-to-foothold distance covered at swing fraction ``s``.
 
-    The paw leaves the ground at rest, reaches a constant speed within :data:`_SWING_RAMP`
-    [0] of the swing, and slows down over the last :data:`_SWING_RAMP` [1] to ``end_speed``
-    (in units of the mean swing speed) at touchdown.
+    The paw leaves the ground at rest, reaches a constant speed within ``swing.ramp[0]`` of
+    the swing, and slows down over the last ``swing.ramp[1]`` to ``end_speed`` (in units of
+    the mean swing speed) at touchdown.
     """
-    up, down = _SWING_RAMP
+    up, down = swing.ramp
     cruise = (1.0 - end_speed * down / 3.0) / (1.0 - (up + down) / 3.0)
     x_up = np.clip(s / up, 0.0, 1.0)
     x_down = np.clip((s - (1.0 - down)) / down, 0.0, 1.0)
@@ -337,18 +356,21 @@ def _swing_progress(s: np.ndarray, end_speed: float) -> np.ndarray:
     return np.where(s <= 1.0 - down, cruise * early, cruise * (1.0 - down - up / 3.0) + late)
 
 
-def _swing_height(s: np.ndarray, peak: float) -> np.ndarray:
+def _swing_height(s: np.ndarray, peak: float, swing: GallopSwing) -> np.ndarray:
     """Paw height ``(n,)`` at swing fraction ``s``: a quick smooth lift, then a descent."""
-    rise, fall = _SWING_LIFT
+    rise, fall = swing.lift
     x_up = np.clip(s / rise, 0.0, 1.0)
     x_down = np.clip((s - (1.0 - fall)) / fall, 0.0, 1.0)
     lift = 3 * x_up**2 - 2 * x_up**3
     # cubic Hermite from the peak (flat) to the ground, met at a finite descent speed
-    descent = (2 * x_down**3 - 3 * x_down**2 + 1) - _TOUCHDOWN_DESCENT * (x_down**3 - x_down**2)
+    descent = (2 * x_down**3 - 3 * x_down**2 + 1) - swing.touchdown_descent * (
+        x_down**3 - x_down**2
+    )
     return peak * np.where(s < 1.0 - fall, lift, descent)
 
 
 def _paw_targets(
+    gait: SyntheticGallop,
     leg: _Leg,
     phase: np.ndarray,
     stride_frequency: float,
@@ -361,23 +383,23 @@ def _paw_targets(
     Returns ``(along, height, distal)``, each ``(n,)``; ``root_along_at(times)`` gives the
     along-path position of the leg root at given times (s).
     """
-    touchdown, duty = FOOTFALLS[leg.foot]
+    touchdown, duty = gait.footfalls[leg.foot].touchdown, gait.footfalls[leg.foot].duty
+    limb = gait.limbs[leg.limb]
     cycle = phase - touchdown
     k = np.floor(cycle)
     w = cycle - k
     stance = w < duty
     # footholds of stance k and k + 1 (by their mid-stance time)
     mid_k = (k + touchdown + 0.5 * duty - phase0) / stride_frequency
-    hold_k = root_along_at(mid_k) + _FOOTHOLD_OFFSET[leg.kind]
-    hold_next = root_along_at(mid_k + 1.0 / stride_frequency) + _FOOTHOLD_OFFSET[leg.kind]
+    hold_k = root_along_at(mid_k) + limb.foothold_offset
+    hold_next = root_along_at(mid_k + 1.0 / stride_frequency) + limb.foothold_offset
     distance = hold_next - hold_k
     swing_time = (1.0 - duty) / stride_frequency
     s = np.clip((w - duty) / (1.0 - duty), 0.0, 1.0)
-    end_speed = (1.0 - _SWING_RETRACTION) * speed * swing_time / distance
-    along = np.where(stance, hold_k, hold_k + distance * _swing_progress(s, end_speed))
-    height = np.where(stance, 0.0, _swing_height(s, _SWING_HEIGHT[leg.kind]))
-    keys = _DISTAL[leg.kind]
-    distal = _cycle_spline(keys["stance"], keys["swing"], duty)(w)
+    end_speed = (1.0 - gait.swing.retraction) * speed * swing_time / distance
+    along = np.where(stance, hold_k, hold_k + distance * _swing_progress(s, end_speed, gait.swing))
+    height = np.where(stance, 0.0, _swing_height(s, limb.swing_height, gait.swing))
+    distal = _cycle_spline(list(limb.distal_stance), list(limb.distal_swing), duty)(w)
     return along, height, distal
 
 
@@ -425,29 +447,31 @@ def gallop_trajectory(
     params: SegmentParameters,
     n_frames: int = 50,
     fps: float = 200.0,
-    speed: float = 12.0,
+    speed: float | None = None,
     heading: float = np.pi / 2,
-    stride_frequency: float = 4.0,
+    stride_frequency: float | None = None,
     origin: tuple[float, float] = (0.0, 0.0),
     max_reach: float = 0.97,
     seed: int = 0,
 ) -> np.ndarray:
-    """Generalised coordinates of a steady rotary gallop.
+    """Generalised coordinates of a steady gallop of the model (its ``[synthetic.gallop]``).
 
     The base moves at constant ``speed`` along a straight line in the ``heading`` direction
     (radians from +x towards +y; the base yaw is ``heading + pi`` because the model faces -x
     at zero yaw), passing ``origin`` at the middle frame, with a small vertical bounce, pitch
     oscillation, spine flexion / extension and neck and tail motion; the trunk neither yaws
     nor rolls, so the planar legs swing in vertical planes along the path. Paws rest on the ground
-    plane ``z = 0`` during stance and swing on arcs between footholds; the footfalls follow
-    :data:`FOOTFALLS`. The first frame is late in the extended flight, just before the front
-    right touchdown, so at the defaults (one stride in 50 frames) every foot has one stance
+    plane ``z = 0`` during stance and swing on arcs between footholds. The footfalls, leg
+    geometry, swing and profiles are the model's
+    (:class:`~wildmotion.model.gait.SyntheticGallop`), as is the stride phase of the first
+    frame: for the cheetah late in the extended flight, just before the front right
+    touchdown, so that at the defaults (one stride in 50 frames) every foot has one stance
     inside the trajectory.
 
     Parameters
     ----------
     skeleton : Skeleton
-        The body model (the cheetah preset, or a model with its joint and foot names).
+        The body model; its model file needs a ``[synthetic.gallop]`` section.
     params : SegmentParameters
         Segment dimensions of the subject.
     n_frames : int, optional
@@ -455,31 +479,40 @@ def gallop_trajectory(
     fps : float, optional
         Frame rate (Hz).
     speed : float, optional
-        Running speed (m/s).
+        Running speed (m/s); default the model's.
     heading : float, optional
         Direction of travel (rad): 0 runs along +x, pi along -x.
     stride_frequency : float, optional
-        Strides per second (Hz); the stride length is ``speed / stride_frequency``.
+        Strides per second (Hz), default the model's; the stride length is
+        ``speed / stride_frequency``.
     origin : tuple of float, optional
         World (x, y) of the base at the middle frame (m).
     max_reach : float, optional
         Largest stance distance from a leg root to its wrist / hock, as a fraction of the
         two proximal segments; sets the base height.
     seed : int, optional
-        Seed of the small random variation of the trunk, neck and tail amplitudes.
+        Seed of the small random variation of the profiles' amplitudes (the model's
+        ``variation``).
 
     Returns
     -------
     numpy.ndarray
         ``(n_frames, n_dof)`` coordinates, within the joint limits (with a margin of
         :data:`LIMIT_MARGIN`), with the lowest paw over the stride at ``z = 0``.
+
+    Raises
+    ------
+    ModelError
+        If the model file has no ``[synthetic.gallop]`` section.
     """
+    gait = gait_of(skeleton)
+    speed = gait.speed if speed is None else speed
+    stride_frequency = gait.stride_frequency if stride_frequency is None else stride_frequency
     if n_frames < 1 or fps <= 0 or stride_frequency <= 0:
         raise ValueError("n_frames, fps and stride_frequency must be positive")
     rng = np.random.default_rng(seed)
-    scale = {k: float(rng.uniform(0.9, 1.1)) for k in ("spine", "pitch", "bounce", "tail")}
-    scale.update({k: float(rng.uniform(-1.0, 1.0)) for k in ("yaw", "roll")})  # head, tail
-    phase0 = -0.04
+    scale = {v.name: float(rng.uniform(v.low, v.high)) for v in gait.variation}
+    phase0 = gait.start_phase
     legs = _leg_chains(skeleton, params)
     forward = np.array([np.cos(heading), np.sin(heading), 0.0])
     left = np.array([-np.sin(heading), np.cos(heading), 0.0])
@@ -512,7 +545,7 @@ def gallop_trajectory(
     design = []
     for i, leg in enumerate(legs):
         along, height, psi = _paw_targets(
-            leg, phase, stride_frequency, phase0, speed, lambda t, i=i: root_along(t, i)
+            gait, leg, phase, stride_frequency, phase0, speed, lambda t, i=i: root_along(t, i)
         )
         lateral = roots[:, i] @ left
         design.append((along, lateral, height, psi))
@@ -538,14 +571,14 @@ def gallop_trajectory(
                 worst = max(worst, float(ratio.max()))
         return worst
 
-    lo, hi = 0.05, 2.0
+    lo, hi = _BASE_HEIGHT_BOUNDS
     for _ in range(40):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if worst_reach(mid) <= max_reach else (lo, mid)
     h0 = lo
-    q[:, skeleton.dof_names.index("base_z")] += h0 + base_xy[2]
-    q[:, skeleton.dof_names.index("base_x")] += base_xy[0]
-    q[:, skeleton.dof_names.index("base_y")] += base_xy[1]
+    q[:, 2] += h0 + base_xy[2]  # the free base's translation: its first three coordinates
+    q[:, 0] += base_xy[0]
+    q[:, 1] += base_xy[1]
     for leg, (target, distal) in zip(legs, local_targets(h0), strict=True):
         q[:, list(leg.dofs)] = _planar_ik(
             target, distal, leg.lengths, leg.knee_sign, leg.ankle_limits
@@ -554,7 +587,7 @@ def gallop_trajectory(
     upper = np.where(np.isfinite(skeleton.upper), skeleton.upper - LIMIT_MARGIN, np.inf)
     q = np.clip(q, lower, upper)
     paws = foot_positions(skeleton, q, params)
-    q[:, skeleton.dof_names.index("base_z")] -= paws[n_frames:, :, 2].min()
+    q[:, 2] -= paws[n_frames:, :, 2].min()
     return q[:n_frames]
 
 
@@ -720,7 +753,9 @@ def contact_windows(
     start_frame : int, optional
         Frame number of the first row.
     threshold : float, optional
-        Contact height (m).
+        Contact height (m): give the model's
+        (:attr:`~wildmotion.model.gait.SyntheticGallop.contact_height`); the default
+        :data:`CONTACT_HEIGHT` is the cheetah preset's.
     source : str, optional
         ``source`` label of the windows.
 
@@ -804,12 +839,15 @@ def make_synthetic_trial(
     fps: float = 200.0,
     n_cameras: int = 4,
     seed: int = 0,
-    subject: str = "arabia",
+    subject: str | None = None,
     direction: int = +1,
-    speed: float = 12.0,
+    speed: float | None = None,
     start_frame: int = 0,
 ) -> SyntheticTrial:
     """Make a synthetic cheetah gallop seen by a virtual rig, with DeepLabCut-like detections.
+
+    The gallop is the cheetah preset's (:func:`gallop_trajectory`); its contact windows are
+    the frames where a true paw is below the model's contact height.
 
     Parameters
     ----------
@@ -822,11 +860,12 @@ def make_synthetic_trial(
     seed : int, optional
         Random seed (trajectory variation, rig and detections).
     subject : str, optional
-        Subject of the cheetah model whose dimensions are used.
+        Subject of the cheetah model whose dimensions are used (default the model's synthetic
+        gallop subject, ``[synthetic.gallop] subject``).
     direction : {+1, -1}, optional
         Run along +x or -x.
     speed : float, optional
-        Running speed (m/s).
+        Running speed (m/s); default the model's.
     start_frame : int, optional
         Camera-1 frame number of the first frame.
 
@@ -838,10 +877,11 @@ def make_synthetic_trial(
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction}")
     skeleton = load_skeleton("cheetah")
-    params = skeleton.parameters(subject)
+    gait = gait_of(skeleton)
+    params = skeleton.parameters(gait.subject if subject is None else subject)
     heading = 0.0 if direction > 0 else np.pi
     q = gallop_trajectory(skeleton, params, n_frames, fps, speed, heading, seed=seed)
     heights = foot_positions(skeleton, q, params)[..., 2]
-    contacts = contact_windows(heights, skeleton.foot_names, start_frame)
+    contacts = contact_windows(heights, skeleton.foot_names, start_frame, gait.contact_height)
     name = f"synthetic_{params.subject}_seed{seed}"
     return rendered_trial(skeleton, params, q, fps, start_frame, n_cameras, seed, contacts, name)

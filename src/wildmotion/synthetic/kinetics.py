@@ -59,6 +59,7 @@ from wildmotion.skeleton.kinematics import link_frames, marker_positions
 from wildmotion.synthetic.gallop import (
     LIMIT_MARGIN,
     SyntheticTrial,
+    gait_of,
     gallop_trajectory,
     rendered_trial,
     virtual_rig,
@@ -68,6 +69,7 @@ from wildmotion.synthetic.gallop import (
 #: Paw height (m) under which a paw of the kinematic gallop is in stance (its stance paws lie
 #: exactly on the ground, its swinging paws rise at once).
 STANCE_HEIGHT = 1e-6
+
 
 @dataclass(frozen=True)
 class BalanceOptions:
@@ -559,9 +561,9 @@ def balanced_gallop(
     skeleton: Skeleton,
     params: SegmentParameters,
     fps: float = 1000.0,
-    speed: float = 12.0,
+    speed: float | None = None,
     heading: float = 0.0,
-    stride_frequency: float = 4.0,
+    stride_frequency: float | None = None,
     max_reach: float = 0.93,
     seed: int = 0,
     options: BalanceOptions | None = None,
@@ -582,14 +584,16 @@ def balanced_gallop(
     Parameters
     ----------
     skeleton : Skeleton
-        The body model (the cheetah preset).
+        The body model (the cheetah preset); its model file needs a ``[synthetic.gallop]``
+        section.
     params : SegmentParameters
         Segment dimensions of the subject.
     fps : float, optional
         Sampling rate (Hz); ``fps / stride_frequency`` must be a whole number of frames.
     speed, heading, stride_frequency, max_reach, seed
-        As for :func:`~wildmotion.synthetic.gallop.gallop_trajectory` (``max_reach`` a little lower
-        than its default, so that the legs are less straight at touchdown).
+        As for :func:`~wildmotion.synthetic.gallop.gallop_trajectory` (speed and stride
+        frequency default to the model's; ``max_reach`` a little lower than its default, so
+        that the legs are less straight at touchdown).
     options : BalanceOptions, optional
         Weights of the design.
 
@@ -599,6 +603,9 @@ def balanced_gallop(
         The periodic stride, its stance mask, designed GRF and base residuals.
     """
     options = options or BalanceOptions()
+    gait = gait_of(skeleton)
+    speed = gait.speed if speed is None else speed
+    stride_frequency = gait.stride_frequency if stride_frequency is None else stride_frequency
     frames = fps / stride_frequency
     m = int(round(frames))
     if abs(frames - m) > 1e-9 or m < 8:
@@ -771,9 +778,9 @@ def simulate_gallop(
     params: SegmentParameters,
     n_frames: int,
     fps: float = 1000.0,
-    speed: float = 12.0,
+    speed: float | None = None,
     heading: float = 0.0,
-    stride_frequency: float = 4.0,
+    stride_frequency: float | None = None,
     seed: int = 0,
     n_cameras: int = 4,
     options: KfteOptions | None = None,
@@ -808,7 +815,7 @@ def simulate_gallop(
     fps : float, optional
         Simulation rate (Hz).
     speed, heading, stride_frequency, seed
-        As for :func:`balanced_gallop`.
+        As for :func:`balanced_gallop` (speed and stride frequency default to the model's).
     n_cameras : int, optional
         Cameras of the virtual rig whose projections are tracked.
     options : KfteOptions, optional
@@ -898,9 +905,9 @@ def make_kinetic_synthetic_trial(
     camera_fps: float = 200.0,
     sim_fps: float = 1000.0,
     n_cameras: int = 4,
-    subject: str = "arabia",
+    subject: str | None = None,
     n_frames: int = 50,
-    speed: float = 12.0,
+    speed: float | None = None,
     direction: int = +1,
     start_frame: int = 0,
     margin: int = 5,
@@ -922,15 +929,17 @@ def make_kinetic_synthetic_trial(
     camera_fps : float, optional
         Camera frame rate (Hz); ``sim_fps / camera_fps`` must be a whole number.
     sim_fps : float, optional
-        Simulation rate (Hz); a stride (``sim_fps / 4`` frames) must be a whole number too.
+        Simulation rate (Hz); a stride (``sim_fps`` over the model's stride frequency, 4 Hz
+        for the cheetah: 250 frames at 1 kHz) must be a whole number of frames too.
     n_cameras : int, optional
         Number of cameras.
     subject : str, optional
-        Subject of the cheetah model.
+        Subject of the cheetah model (default the model's synthetic gallop subject,
+        ``[synthetic.gallop] subject``).
     n_frames : int, optional
-        Camera frames (50 at 200 Hz is one stride).
+        Camera frames (50 at 200 Hz is one cheetah stride).
     speed : float, optional
-        Running speed (m/s).
+        Running speed (m/s); default the model's.
     direction : {+1, -1}, optional
         Run along +x or -x.
     start_frame : int, optional
@@ -955,7 +964,8 @@ def make_kinetic_synthetic_trial(
         raise ValueError("margin must be >= 1 and n_frames >= 5")
     t0 = time.perf_counter()
     skeleton = load_skeleton("cheetah")
-    params = skeleton.parameters(subject)
+    gait = gait_of(skeleton)
+    params = skeleton.parameters(gait.subject if subject is None else subject)
     heading = 0.0 if direction > 0 else np.pi
     n_sim = (n_frames - 1) * step + 1 + 2 * margin
     sim = simulate_gallop(
@@ -971,7 +981,7 @@ def make_kinetic_synthetic_trial(
     )
     index = margin + step * np.arange(n_frames)
     weight = params.total_mass * skeleton.gravity
-    stride = int(round(sim_fps / 4.0))
+    stride = int(round(sim_fps / gait.stride_frequency))
     inner = sim.grf[1 : 1 + stride, :, 2]
     stats = dict(sim.stats)
     stats["vertical_impulse_ratio"] = float(inner.sum() / stride / weight)
