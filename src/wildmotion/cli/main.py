@@ -168,16 +168,39 @@ def fit(
             "--verbose", "-v", help="Show progress and the solver log, one line per iteration."
         ),
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="Several trials: fit this many at once, each in its own process with one "
+            "thread (with --scheduler local: the local Dask cluster's workers).",
+            show_default=True,
+        ),
+    ] = 1,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            help="Several trials: run them on the Dask cluster of this scheduler "
+            "(tcp://HOST:8786; workers started with 'dask worker ADDRESS --nthreads 1'), or "
+            "'local' to start a local cluster of --workers processes. Needs "
+            'pip install "wildmotion[dask]".'
+        ),
+    ] = None,
 ) -> None:
     """Fit one or more trials and write OUT/estimate.nc (OUT/<trial>/estimate.nc for several).
 
     K-FTE methods use the contact windows of metadata.json ('contacts').
     Without them, the windows are detected on the kinematic FTE (foot within 5 cm of ground).
     Trials of the same structure (frame count, camera models) share one solver, built once;
-    a trial that fails is reported and the others are still fitted.
+    a trial that fails is reported and the others are still fitted. Several trials also
+    write OUT/summary.csv (one row per trial: status, error, iterations, times, median
+    residual, GRF RMSE against force plates), updated after each trial; a stopped run is
+    resumed by running it again.
     """
     setup_logging(verbose)
     import wildmotion as wm
+
+    if workers < 1:
+        fail(ValueError(f"--workers must be 1 or more, got {workers}"))
 
     try:
         options = wm.FteOptions(
@@ -218,15 +241,20 @@ def fit(
             console.print(error_text(outcome.error))
         shown.trial_done()
 
+    parallel = workers > 1 or scheduler is not None
+    where = None
+    if parallel:
+        where = f"{workers} workers" if scheduler in (None, "local") else f"Dask at {scheduler}"
     try:
-        with _FitProgress([t.name for t in trials], method, verbose) as shown:
+        with _FitProgress([t.name for t in trials], method, verbose, where) as shown:
             outcomes = wm.fit_many(
                 trials, out, method, options, skeleton, subject, verbose, show, force,
-                progress=shown.iteration,
+                progress=shown.iteration, workers=workers, scheduler=scheduler,
             )
     except (WildmotionError, ValueError) as err:
-        raise typer.BadParameter(str(err)) from None
+        fail(err)
     console.print(_batch_table(outcomes, method))
+    console.print(f"wrote {bold(out / 'summary.csv')}")
     failed = [o.name for o in outcomes if not o.ok]
     if failed:
         console.print(
@@ -239,10 +267,13 @@ class _FitProgress:
     """The live line of a fit: trial, stage, IPOPT iteration and objective, elapsed time.
 
     Over several trials it is a progress bar with the trials done and the time expected for
-    the rest. With ``verbose`` (IPOPT's own log on the console) it shows nothing.
+    the rest; trials fitted in parallel (``where``: the workers) show no iterations. With
+    ``verbose`` (IPOPT's own log on the console) it shows nothing.
     """
 
-    def __init__(self, names: list[str], method: str, verbose: bool) -> None:
+    def __init__(
+        self, names: list[str], method: str, verbose: bool, where: str | None = None
+    ) -> None:
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -254,6 +285,7 @@ class _FitProgress:
         )
 
         self.names, self.method, self.verbose, self.done = names, method, verbose, 0
+        self.where = where
         columns = [SpinnerColumn(), TextColumn("{task.description}")]
         if len(names) > 1:
             columns += [BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()]
@@ -261,6 +293,8 @@ class _FitProgress:
         self.task = self.bar.add_task(self._text("starting"), total=len(names))
 
     def _text(self, state: str) -> str:
+        if self.where is not None:
+            return escape(f"{self.method} on {self.where}")
         trial = self.names[min(self.done, len(self.names) - 1)]
         return escape(f"{trial} ({self.method}): {state}")
 
@@ -544,6 +578,61 @@ def export(
         fail(err)
     for path in paths:
         console.print(f"wrote {bold(path)}")
+
+
+@app.command()
+def synth(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Trial folder to write.")],
+    frames: Annotated[int, typer.Option(help="Camera frames (any number from 5).")] = 50,
+    cameras: Annotated[int, typer.Option(help="Virtual cameras around the path.")] = 4,
+    seed: Annotated[int, typer.Option(help="Random seed (motion, rig, detections).")] = 0,
+    fps: Annotated[float, typer.Option(help="Frame rate (Hz).")] = 200.0,
+    distance: Annotated[
+        float | None,
+        typer.Option(
+            help="Cameras' horizontal distance from the middle of the path, m (default: the "
+            "nearest from 8 m at which every camera sees the whole run)."
+        ),
+    ] = None,
+    kinetic: Annotated[
+        bool,
+        typer.Option(
+            help="Also simulate the true GRF and joint torques (a ~1 kHz K-FTE simulation: "
+            "minutes; at most 200 frames)."
+        ),
+    ] = False,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing non-empty folder.")] = False,
+) -> None:
+    """Write a synthetic trial folder with its truth: a cheetah gallop of any length.
+
+    A gallop of the cheetah model seen by virtual cameras, with DeepLabCut-like detections
+    (3 px noise, 5 % confident outliers, 10 % missing), for benchmarks and for checking a rig
+    design.
+
+    OUT gets metadata.json, pose_2d/ and calibration/ as 'wildmotion fit' reads them, and
+    truth/truth.npz: the true 3D markers and coordinates, a reference for
+    'wildmotion evaluate ESTIMATE --reference OUT/truth/truth.npz'.
+
+    With --kinetic, also truth/kinetics.npz: the true GRF and joint torques.
+    """
+    setup_logging(False)
+    from wildmotion.synthetic.folder import synthesise_trial
+
+    try:
+        with console.status("simulating the gallop" if kinetic else "rendering", spinner="dots"):
+            made = synthesise_trial(
+                out, frames, cameras, seed, fps, kinetic, distance, overwrite=overwrite
+            )
+    except (WildmotionError, ValueError) as err:
+        fail(err)
+    seconds = frames / fps
+    console.print(
+        f"wrote {bold(made.folder)}: {frames} frames at {fps:g} fps ({seconds:.2f} s), "
+        f"{cameras} cameras {made.distance_m:.1f} m from the path's middle, "
+        f"{100 * made.in_view:.0f}% of the markers in view"
+    )
+    truth = "truth/truth.npz" + (" and truth/kinetics.npz (GRF, torques)" if kinetic else "")
+    console.print(f"truth: {truth}" + ("" if kinetic else "; kinematic only (no --kinetic)"))
 
 
 #: BLAS/OpenMP thread variables: one thread per solve is fastest for these sparse problems

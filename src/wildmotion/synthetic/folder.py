@@ -14,6 +14,7 @@ A trial folder written by :func:`write_synthetic_trial` has the layout that
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,6 +22,7 @@ import numpy as np
 import xarray as xr
 
 from wildmotion.io.trial import write_trial_folder
+from wildmotion.model.cameras import CameraRig
 from wildmotion.synthetic.gallop import SyntheticTrial
 
 if TYPE_CHECKING:
@@ -222,3 +224,218 @@ def read_kinetic_truth(folder: Path | str) -> xr.Dataset:
                 "sim_fps": float(npz["sim_fps"]),
             },
         )
+
+
+#: Camera distance (m) of :func:`synthesise_trial` at which the search for a rig that sees
+#: the whole path starts (that of :func:`wildmotion.synthetic.gallop.make_synthetic_trial`).
+NEAREST_CAMERAS_M = 8.0
+
+#: Farthest camera distance (m) :func:`synthesise_trial` tries.
+FARTHEST_CAMERAS_M = 1000.0
+
+#: Most camera frames for which :func:`synthesise_trial` simulates the kinetic truth: the
+#: simulation is one K-FTE over every ~1 kHz frame, minutes for 50 camera frames, and its
+#: time grows faster than the frame count.
+MAX_KINETIC_FRAMES = 200
+
+
+@dataclass
+class SynthesisedTrial:
+    """A synthetic trial folder written by :func:`synthesise_trial`.
+
+    Attributes
+    ----------
+    folder : pathlib.Path
+        The trial folder (``metadata.json``, ``pose_2d/``, ``calibration/``, ``truth/``).
+    trial : SyntheticTrial
+        The trial and its truth (a ``KineticSyntheticTrial`` where ``kinetic``).
+    distance_m : float
+        Horizontal distance of the cameras from the middle of the path (m).
+    in_view : float
+        Share of the (frame, camera, marker) true projections inside the image, in front of
+        the camera.
+    kinetic : bool
+        Whether the folder has the kinetic truth (``truth/kinetics.npz``).
+    """
+
+    folder: Path
+    trial: SyntheticTrial
+    distance_m: float
+    in_view: float
+    kinetic: bool
+
+
+def _in_view(rig: CameraRig, positions: np.ndarray) -> np.ndarray:
+    """``(frame, camera, marker)``: whether each true projection is in the image and in front."""
+    pixels = np.moveaxis(rig.project(positions), 0, 1)
+    seen = [
+        cam.in_image(pixels[:, j]) & (cam.depth(positions) > 0)
+        for j, cam in enumerate(rig.cameras)
+    ]
+    return np.stack(seen, axis=1)
+
+
+def _simulation_rate(fps: float) -> float:
+    """A simulation rate from 1 to 2 kHz (or ``fps``), a whole multiple of it and of 4 Hz.
+
+    The kinetic generator needs whole numbers of simulation frames per camera frame and per
+    stride (the cheetah's 4 Hz).
+    """
+    first = max(1, int(np.ceil(1000.0 / fps - 1e-9)))
+    for k in range(first, max(first, int(2000.0 / fps)) + 1):
+        rate = fps * k
+        if abs(rate / 4.0 - round(rate / 4.0)) < 1e-9:
+            return rate
+    raise ValueError(
+        f"no kinetic truth at {fps:g} fps: the simulation needs a rate that is a whole "
+        "multiple of the frame rate and of the 4 Hz stride (e.g. 100, 120, 200 or 250 fps)"
+    )
+
+
+def synthesise_trial(
+    folder: Path | str,
+    n_frames: int = 50,
+    n_cameras: int = 4,
+    seed: int = 0,
+    fps: float = 200.0,
+    kinetic: bool = False,
+    distance: float | None = None,
+    subject: str | None = None,
+    overwrite: bool = False,
+) -> SynthesisedTrial:
+    """Write a synthetic gallop of any length as a trial folder, with its truth.
+
+    The cheetah model gallops along +x
+    (:func:`~wildmotion.synthetic.gallop.make_synthetic_trial`), seen by ``n_cameras``
+    virtual cameras around the middle of the path
+    (:func:`~wildmotion.synthetic.gallop.virtual_rig`) with DeepLabCut-like detections (3 px
+    noise, 5 % confident outliers, 10 % missing; out of the image: missing). By default the
+    cameras stand at the smallest distance from 8 m up (in steps of 25 %) at which every
+    camera sees every marker in every frame, so a long trial is seen whole by far cameras;
+    ``distance`` sets it (a rig design to check: frames out of view are then missing). With
+    ``kinetic``, the motion is a simulated gallop with true GRF and joint torques
+    (:func:`~wildmotion.synthetic.kinetics.make_kinetic_synthetic_trial`, at most
+    :data:`MAX_KINETIC_FRAMES` frames); the folder is then written by
+    :func:`write_kinetic_synthetic_trial`, else by :func:`write_synthetic_trial`. The folder
+    is written beside its place and moved there when complete: a failure leaves nothing.
+
+    Parameters
+    ----------
+    folder : pathlib.Path or str
+        Trial folder to write; it must not exist or be empty, unless ``overwrite`` (then it
+        is replaced as a whole).
+    n_frames : int
+        Camera frames (>= 5).
+    n_cameras : int
+        Cameras (>= 1).
+    seed : int
+        Random seed (trajectory variation, rig, detections).
+    fps : float
+        Frame rate (Hz).
+    kinetic : bool
+        Simulate the kinetic truth (minutes: one K-FTE over the frames at about 1 kHz).
+    distance : float, optional
+        Horizontal distance of the cameras from the middle of the path (m).
+    subject : str, optional
+        Subject of the cheetah model (default the generators').
+    overwrite : bool
+        Replace an existing non-empty folder.
+
+    Returns
+    -------
+    SynthesisedTrial
+        The folder, the trial with its truth, the camera distance and the share in view.
+
+    Raises
+    ------
+    ValueError
+        For an impossible size, rate or distance, or ``kinetic`` beyond
+        :data:`MAX_KINETIC_FRAMES` frames.
+    OutputError
+        If ``folder`` is a file, or a non-empty folder without ``overwrite``.
+    """
+    import shutil
+    import uuid
+    from dataclasses import replace
+
+    from wildmotion.errors import OutputError
+    from wildmotion.io.files import check_output_folder
+    from wildmotion.synthetic.gallop import (
+        dlc_like_detections,
+        make_synthetic_trial,
+        virtual_rig,
+    )
+
+    if isinstance(n_frames, bool) or int(n_frames) != n_frames or n_frames < 5:
+        raise ValueError(f"n_frames must be a whole number >= 5, got {n_frames!r}")
+    if isinstance(n_cameras, bool) or int(n_cameras) != n_cameras or n_cameras < 1:
+        raise ValueError(f"n_cameras must be a whole number >= 1, got {n_cameras!r}")
+    if not np.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    if distance is not None and (not np.isfinite(distance) or distance <= 0):
+        raise ValueError(f"distance must be a positive number of metres, got {distance!r}")
+    if kinetic and n_frames > MAX_KINETIC_FRAMES:
+        raise ValueError(
+            f"the kinetic truth is simulated for at most {MAX_KINETIC_FRAMES} frames (one "
+            f"K-FTE over every ~1 kHz frame: {n_frames} camera frames would take hours); "
+            "leave out the kinetics for a kinematic-only trial of this length"
+        )
+    sim_fps = _simulation_rate(fps) if kinetic else 0.0
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{folder}: is a file; expected a folder for the trial")
+    if folder.is_dir() and any(folder.iterdir()) and not overwrite:
+        raise OutputError(
+            f"{folder}: exists and is not empty; pass --overwrite (overwrite=True) to replace it"
+        )
+    check_output_folder(folder)
+    n_frames, n_cameras = int(n_frames), int(n_cameras)
+    chosen = {} if subject is None else {"subject": subject}
+    trial: SyntheticTrial
+    if kinetic:
+        from wildmotion.synthetic.kinetics import make_kinetic_synthetic_trial
+
+        trial = make_kinetic_synthetic_trial(
+            seed=seed,
+            camera_fps=fps,
+            sim_fps=sim_fps,
+            n_cameras=n_cameras,
+            n_frames=n_frames,
+            **chosen,
+        )
+    else:
+        trial = make_synthetic_trial(n_frames, fps, n_cameras, seed, **chosen)
+    # the generators' rig stands NEAREST_CAMERAS_M away; farther where asked or needed
+    positions = trial.positions_true
+    centre = positions.reshape(-1, 3).mean(axis=0)
+    metres, rig = NEAREST_CAMERAS_M, trial.rig
+    if distance is not None and distance != NEAREST_CAMERAS_M:
+        metres = float(distance)
+        rig = virtual_rig(centre, n_cameras=n_cameras, distance=metres, seed=seed)
+    while distance is None and not _in_view(rig, positions).all():
+        if metres * 1.25 > FARTHEST_CAMERAS_M:
+            break  # the farthest rig tried: frames out of view are missing
+        metres *= 1.25
+        rig = virtual_rig(centre, n_cameras=n_cameras, distance=metres, seed=seed)
+    if rig is not trial.rig:
+        detections, likelihood = dlc_like_detections(rig, positions, seed=seed + 1)
+        trial = replace(trial, rig=rig, detections=detections, likelihood=likelihood)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.with_name(f".{folder.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        if kinetic:
+            write_kinetic_synthetic_trial(trial, tmp)  # type: ignore[arg-type]
+        else:
+            write_synthetic_trial(trial, tmp)
+        old = None
+        if folder.exists():
+            old = folder.with_name(f".{folder.name}.{uuid.uuid4().hex}.old")
+            folder.rename(old)
+        tmp.rename(folder)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    in_view = float(_in_view(rig, positions).mean())
+    return SynthesisedTrial(folder, trial, metres, in_view, kinetic)
