@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ import pytest
 import xarray as xr
 from typer.testing import CliRunner
 
+from wildmotion.errors import OutputError
 from wildmotion.io import export as export_module
 from wildmotion.io.export import OPENSIM_AXES, export_estimate
 from wildmotion.model.estimate import rig_to_attr
@@ -22,8 +24,46 @@ from wildmotion.synthetic.gallop import virtual_rig
 runner = CliRunner()
 
 
+#: The environment with movement and nwbinspector (made by .ci/run), apart from the package's.
+SIDE_ENV = Path(__file__).resolve().parents[1] / ".sideenv"
+
+
+def side_python() -> Path:
+    """The Python of the side environment with movement and nwbinspector; skips without it.
+
+    ``WILDMOTION_SIDE_PYTHON`` names it, else ``<repo>/.sideenv/bin/python`` (``.ci/run``
+    makes it).
+    """
+    named = os.environ.get("WILDMOTION_SIDE_PYTHON")
+    python = Path(named) if named else SIDE_ENV / "bin" / "python"
+    if not python.exists():
+        pytest.skip(
+            f"no side environment with movement and nwbinspector at {python} (.ci/run makes "
+            "it: python3.11 -m venv .sideenv && .sideenv/bin/pip install movement==0.15.0 "
+            "nwbinspector==0.7.2; or set WILDMOTION_SIDE_PYTHON)"
+        )
+    return python
+
+
+def run_side(script: str, *args: str, timeout: float = 300) -> dict:
+    """Run ``script`` in the side environment; the JSON object its last output line prints."""
+    run = subprocess.run(
+        [str(side_python()), "-c", script, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")},
+    )
+    assert run.returncode == 0, run.stderr[-4000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 def _estimate(kinetic: bool = True) -> xr.Dataset:
-    """A hand-made estimate: 5 frames from frame 100 at 200 fps, 2 markers, 2 joints, 2 feet."""
+    """A hand-made estimate: 5 frames from frame 100 at 200 fps, 2 markers, 2 joints, 2 feet.
+
+    The markers are near the origin, which both cameras see; the detections are their
+    projections minus the residuals.
+    """
     rng = np.random.default_rng(0)
     frames = np.arange(100, 105)
     residual = np.zeros((5, 2, 2, 2))  # frame, view, keypoint, uv
@@ -32,11 +72,15 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
     likelihood = np.ones((5, 2, 2))
     likelihood[:, 1, 1] = 0.2  # keypoint 1 seen by view 0 only (view 1 below threshold)
     likelihood[:, 0, 1] = 0.8
+    rig = virtual_rig(np.zeros(3), n_cameras=2)
+    position = 0.2 * rng.normal(size=(5, 2, 3))
+    projected = np.stack([c.project(position) for c in rig.cameras], axis=1)
     ds = xr.Dataset(
         {
-            "position": (("frame", "keypoint", "space"), rng.normal(size=(5, 2, 3))),
+            "position": (("frame", "keypoint", "space"), position),
             "joint_angle": (("frame", "joint"), rng.normal(size=(5, 2))),
             "reprojection_residual": (("frame", "view", "keypoint", "uv"), residual),
+            "detection": (("frame", "view", "keypoint", "uv"), projected - residual),
             "likelihood": (("frame", "view", "keypoint"), likelihood),
         },
         coords={
@@ -45,11 +89,20 @@ def _estimate(kinetic: bool = True) -> xr.Dataset:
             "keypoint": ["nose", "paw"],
             "space": ["x", "y", "z"],
             "joint": ["hip", "knee"],
+            "view": ["cam1", "cam2"],
+            "uv": ["u", "v"],
         },
         attrs={
+            "trial": "handmade",
+            "subject": "jules",
+            "model": "cheetah",
+            "method": "fte",
             "fps": 200.0,
             "likelihood_threshold": 0.5,
-            "cameras": rig_to_attr(virtual_rig(np.zeros(3), n_cameras=2)),
+            "cameras": rig_to_attr(rig),
+            "frame_offsets": {"cam1": 0, "cam2": 2},
+            "segments": [["nose", "paw"]],
+            "body_mass_kg": 37.5,
         },
     )
     if kinetic:
@@ -333,3 +386,48 @@ def test_export_command_reports_a_missing_estimate(tmp_path: Path):
     assert result.exit_code == 1
     assert "estimate file not found" in " ".join(result.output.split())
     assert not (tmp_path / "o").exists()
+
+
+def test_formats_resolve_by_name_default_and_all():
+    from wildmotion.io.export import DEFAULT_FORMATS, FORMATS, resolve_formats
+
+    assert resolve_formats(None) == list(DEFAULT_FORMATS)
+    assert resolve_formats("default") == list(DEFAULT_FORMATS)
+    assert resolve_formats("all") == list(FORMATS)
+    assert resolve_formats(["movement", "C3D", "movement"]) == ["c3d", "movement"]
+    assert set(FORMATS) == {*DEFAULT_FORMATS, "nwb", "movement"}
+    with pytest.raises(ValueError, match=r"unknown export format 'trc'; known formats: opensim"):
+        resolve_formats(["trc"])
+
+
+def test_one_format_writes_only_its_files(tmp_path: Path):
+    written = export_estimate(_estimate(), tmp_path, formats=["opensim"])
+    assert sorted(p.name for p in written) == [
+        "grf.mot",
+        "joint_angles.mot",
+        "joint_torques.sto",
+        "markers.trc",
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in written)
+    # the movement format needs no contact points: only the OpenSim loads do
+    export_estimate(_estimate().drop_vars("foot_position"), tmp_path / "m", formats="movement")
+    with pytest.raises(ValueError, match="no 'foot_position'"):
+        export_estimate(_estimate().drop_vars("foot_position"), tmp_path / "o", formats="opensim")
+
+
+def test_an_export_of_other_formats_replaces_the_whole_set(tmp_path: Path):
+    """An export in other formats is still an earlier export: refused, or replaced whole."""
+    (tmp_path / "notes.txt").write_text("mine")
+    export_estimate(_estimate(), tmp_path)
+    with pytest.raises(OutputError, match="holds an earlier export"):
+        export_estimate(_estimate(), tmp_path, formats=["movement"])
+    assert (tmp_path / "markers.trc").is_file()
+    export_estimate(_estimate(), tmp_path, overwrite=True, formats=["movement"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["movement_poses.nc", "notes.txt"]
+    written = export_estimate(_estimate(), tmp_path, overwrite=True, formats=["c3d", "movement"])
+    assert sorted(p.name for p in written) == ["markers.c3d", "movement_poses.nc"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "markers.c3d",
+        "movement_poses.nc",
+        "notes.txt",
+    ]

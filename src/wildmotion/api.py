@@ -486,14 +486,19 @@ def report(
 
 
 def export(
-    estimate: str | Path | xr.Dataset, out: str | Path, overwrite: bool = False
+    estimate: str | Path | xr.Dataset,
+    out: str | Path,
+    overwrite: bool = False,
+    formats: str | Sequence[str] | None = None,
 ) -> list[Path]:
-    """Export an estimate for OpenSim, Pose2Sim, C3D readers, Anipose/movement and spreadsheets.
+    """Export an estimate for OpenSim, Pose2Sim, C3D readers, Anipose, movement, NWB, spreadsheets.
 
     Writes the whole set into ``out`` atomically (a failed export leaves none of it); an
-    earlier export there is replaced as a whole set, only with ``overwrite``. See
+    earlier export there is replaced as a whole set, only with ``overwrite``. ``formats``: the
+    formats to write (``opensim``, ``c3d``, ``anipose``, ``csv``, ``reprojection``, ``nwb``,
+    ``movement``, ``"default"`` or ``"all"``; default the first five). See
     :func:`wildmotion.io.export.export_estimate` for the files. Returns their paths.
     """
     from wildmotion.io.export import export_estimate
 
-    return export_estimate(open_estimate(estimate), Path(out), overwrite)
+    return export_estimate(open_estimate(estimate), Path(out), overwrite, formats)

@@ -562,18 +562,30 @@ def export(
     overwrite: Annotated[
         bool, typer.Option(help="Replace an earlier export in OUT (the whole set).")
     ] = False,
+    formats: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--format",
+            "-f",
+            help="Format(s) to write (repeatable): opensim, c3d, anipose, csv, reprojection, "
+            "nwb (needs pip install \"wildmotion[nwb]\"), movement; 'default' (the first "
+            "five) or 'all'. Default: default.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
-    """Export an estimate for OpenSim, Pose2Sim, Anipose/movement and spreadsheets.
+    """Export an estimate for OpenSim, Pose2Sim, Anipose, movement, NWB and spreadsheets.
 
     Markers: markers.trc (OpenSim, y up), markers.c3d (mm, z up), points3d.csv (Anipose, z up).
     Joint angles: joint_angles.mot (deg). One row per frame of everything: estimate.csv.
     K-FTE estimates: joint_torques.sto (N m), grf.mot (OpenSim external loads, y up).
     The markers projected into each camera: reprojection/<camera>.csv (DeepLabCut CSV).
+    --format nwb: estimate.nwb (NWB, ndx-pose); --format movement: movement_poses.nc.
     """
     import wildmotion as wm
 
     try:
-        paths = wm.export(estimate, out, overwrite)
+        paths = wm.export(estimate, out, overwrite, formats=formats)
     except (WildmotionError, ValueError, FileNotFoundError) as err:
         fail(err)
     for path in paths:

@@ -1,6 +1,8 @@
-"""Export an estimate to files that other tools open: OpenSim, C3D, Anipose and DeepLabCut CSV.
+"""Export an estimate to files that other tools open: OpenSim, C3D, CSV, NWB and movement.
 
-:func:`export_estimate` writes, into one folder:
+:func:`export_estimate` writes, into one folder, the formats asked for (:data:`FORMATS`; by
+default those of :data:`DEFAULT_FORMATS`: ``opensim``, ``c3d``, ``anipose``, ``csv`` and
+``reprojection``):
 
 - ``markers.trc``: marker positions (m) as OpenSim's TRC (``PathFileType 4``, X/Y/Z), which
   OpenSim and Pose2Sim read; ``Frame#`` is the camera-1 video frame;
@@ -22,7 +24,16 @@
 - ``reprojection/<camera>.csv``: every marker projected into each camera, as a DeepLabCut CSV
   numbered by that camera's own video frames (the trial's sync offsets applied), so that
   labelling and video tools can draw them over the video; likelihood 1 inside the image, 0
-  outside it, and x, y NaN behind the camera.
+  outside it, and x, y NaN behind the camera;
+- ``estimate.nwb`` (format ``nwb``, the ``nwb`` extra): an NWB file with ndx-pose (skeleton,
+  3D positions, each camera's detections and reprojections, the calibrated cameras), the joint
+  angles, torques and GRF as time series, and the subject (:mod:`wildmotion.io.nwb`);
+- ``movement_poses.nc`` (format ``movement``): the 3D positions as a movement poses dataset
+  (:mod:`wildmotion.io.movement`).
+
+The format names are ``opensim`` (``.trc``, ``.mot``, ``.sto``), ``c3d``, ``anipose``
+(``points3d.csv``), ``csv`` (``estimate.csv``), ``reprojection``, ``nwb`` and ``movement``;
+``"default"`` and ``"all"`` name the sets.
 
 The OpenSim files (``.trc``, ``.mot``, ``.sto``) are in OpenSim's axes, y up
 (:data:`OPENSIM_AXES`: x stays, y is the estimate's z, z is its -y); the C3D and CSV files keep
@@ -36,7 +47,8 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import ezc3d
@@ -234,13 +246,211 @@ def _grf_table(ds: xr.Dataset, rows: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame(columns, index=ds["time"].to_numpy()[rows])
 
 
-def export_estimate(ds: xr.Dataset, folder: Path, overwrite: bool = False) -> list[Path]:
-    """Write an estimate's OpenSim and CSV files (see the module docstring) into ``folder``.
+def _check_kinetic(ds: xr.Dataset) -> None:
+    """A kinetic estimate must have the feet's contact points (where grf.mot applies the GRF)."""
+    if "grf" in ds and "foot_position" not in ds:
+        raise ValueError(
+            "the estimate has GRF but no 'foot_position' (the feet's contact points, where "
+            "grf.mot applies the forces): fit it again with this version of wildmotion"
+        )
+
+
+def _write_opensim(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """markers.trc, joint_angles.mot and, for kinetic estimates, joint_torques.sto, grf.mot."""
+    frames = ds["frame"].to_numpy()
+    time = ds["time"].to_numpy()
+    position = _values(ds, "position", "frame", "keypoint", "space")
+    markers = [str(k) for k in ds["keypoint"].to_numpy()]
+    write_trc(staging / "markers.trc", markers, _opensim(position), frames, time, fps)
+    angles = pd.DataFrame(
+        np.degrees(_values(ds, "joint_angle", "frame", "joint")),
+        index=time,
+        columns=[str(j) for j in ds["joint"].to_numpy()],
+    )
+    write_opensim_table(staging / "joint_angles.mot", angles, in_degrees=True)
+    names = ["markers.trc", "joint_angles.mot"]
+    if "grf" in ds:
+        torque = _values(ds, "torque", "frame", "joint")
+        rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
+        torques = pd.DataFrame(torque[rows], index=time[rows], columns=angles.columns)
+        write_opensim_table(staging / "joint_torques.sto", torques, in_degrees=False)
+        write_opensim_table(staging / "grf.mot", _grf_table(ds, rows), in_degrees=False)
+        names += KINETIC_EXPORT_FILES
+    return names
+
+
+def _write_c3d_file(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """markers.c3d."""
+    position = _values(ds, "position", "frame", "keypoint", "space")
+    markers = [str(k) for k in ds["keypoint"].to_numpy()]
+    write_c3d(staging / "markers.c3d", markers, position, int(ds["frame"].to_numpy()[0]), fps)
+    return ["markers.c3d"]
+
+
+def _write_anipose(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """points3d.csv."""
+    _anipose_table(ds).to_csv(staging / "points3d.csv", index=False, float_format="%.6f")
+    return ["points3d.csv"]
+
+
+def _write_csv(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """estimate.csv."""
+    _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
+    return ["estimate.csv"]
+
+
+def _write_reprojection(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """reprojection/<camera>.csv."""
+    return _write_reprojections(ds, staging / "reprojection")
+
+
+def _check_nwb(ds: xr.Dataset) -> None:
+    """The NWB writer's packages must be installed (the ``nwb`` extra)."""
+    from wildmotion.io.nwb import require_nwb
+
+    require_nwb()
+
+
+def _write_nwb(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """estimate.nwb."""
+    from wildmotion.io.nwb import NWB_FILE, write_nwb
+
+    write_nwb(ds, staging / NWB_FILE)
+    return [NWB_FILE]
+
+
+def _write_movement(ds: xr.Dataset, staging: Path, fps: float) -> list[str]:
+    """movement_poses.nc."""
+    from wildmotion.io.movement import MOVEMENT_FILE, write_movement
+
+    write_movement(ds, staging / MOVEMENT_FILE)
+    return [MOVEMENT_FILE]
+
+
+@dataclass(frozen=True)
+class ExportFormat:
+    """A format :func:`export_estimate` can write.
+
+    Attributes
+    ----------
+    name : str
+        Its name (``formats=[name]``, ``wildmotion export --format NAME``).
+    summary : str
+        What it writes, one line.
+    names : tuple of str
+        Every file or folder (relative to the export folder) it may write: an earlier export
+        is recognised by them.
+    write : callable
+        ``write(ds, staging, fps)`` writes its files into the folder ``staging`` and returns
+        their names relative to it.
+    check : callable or None
+        ``check(ds)`` raises before any file is written if the format cannot be written (an
+        estimate that lacks what it needs, a package that is not installed).
+    """
+
+    name: str
+    summary: str
+    names: tuple[str, ...]
+    write: Callable[[xr.Dataset, Path, float], list[str]]
+    check: Callable[[xr.Dataset], None] | None = None
+
+
+#: The formats :func:`export_estimate` can write, by name.
+FORMATS: dict[str, ExportFormat] = {
+    f.name: f
+    for f in (
+        ExportFormat(
+            "opensim",
+            "markers.trc, joint_angles.mot (deg) and for K-FTE joint_torques.sto, grf.mot",
+            ("markers.trc", "joint_angles.mot", *KINETIC_EXPORT_FILES),
+            _write_opensim,
+            _check_kinetic,
+        ),
+        ExportFormat("c3d", "markers.c3d (mm, z up)", ("markers.c3d",), _write_c3d_file),
+        ExportFormat(
+            "anipose", "points3d.csv (Anipose's 3D table)", ("points3d.csv",), _write_anipose
+        ),
+        ExportFormat("csv", "estimate.csv (one row per frame)", ("estimate.csv",), _write_csv),
+        ExportFormat(
+            "reprojection",
+            "reprojection/<camera>.csv (DeepLabCut CSV per camera)",
+            ("reprojection",),
+            _write_reprojection,
+        ),
+        ExportFormat(
+            "nwb",
+            "estimate.nwb (NWB with ndx-pose: pose, cameras, angles, torques, GRF)",
+            ("estimate.nwb",),
+            _write_nwb,
+            _check_nwb,
+        ),
+        ExportFormat(
+            "movement",
+            "movement_poses.nc (a movement poses dataset, netCDF)",
+            ("movement_poses.nc",),
+            _write_movement,
+        ),
+    )
+}
+
+#: The formats written when none are named (``formats=None``; also ``"default"``).
+DEFAULT_FORMATS = ("opensim", "c3d", "anipose", "csv", "reprojection")
+
+
+def resolve_formats(formats: str | Sequence[str] | None) -> list[str]:
+    """The format names that ``formats`` stands for, in registry order.
+
+    Parameters
+    ----------
+    formats : str or sequence of str or None
+        Names of :data:`FORMATS`, ``"default"`` (:data:`DEFAULT_FORMATS`) or ``"all"``; None
+        is the default set.
+
+    Returns
+    -------
+    list of str
+        Each format once.
+
+    Raises
+    ------
+    ValueError
+        Naming an unknown format and the known ones.
+    """
+    if formats is None:
+        formats = ["default"]
+    elif isinstance(formats, str):
+        formats = [formats]
+    wanted: set[str] = set()
+    for name in formats:
+        key = str(name).strip().lower()
+        if key == "all":
+            wanted |= set(FORMATS)
+        elif key == "default":
+            wanted |= set(DEFAULT_FORMATS)
+        elif key in FORMATS:
+            wanted.add(key)
+        else:
+            known = ", ".join([*FORMATS, "default", "all"])
+            raise ValueError(f"unknown export format {name!r}; known formats: {known}")
+    if not wanted:
+        raise ValueError("no export format named")
+    return [name for name in FORMATS if name in wanted]
+
+
+def export_estimate(
+    ds: xr.Dataset,
+    folder: Path,
+    overwrite: bool = False,
+    formats: str | Sequence[str] | None = None,
+) -> list[Path]:
+    """Write an estimate's files in the formats asked for (see the module docstring).
 
     All files are written to a temporary folder first and then moved into ``folder``, so an
-    error leaves no partial set behind. An earlier export in ``folder`` is replaced as a whole
-    set (its kinetic files too, where the new estimate has none) only with ``overwrite``;
-    files of other names in ``folder`` are left alone.
+    error leaves no partial set behind. An earlier export in ``folder`` (the files and folder
+    of any format, :data:`FORMATS`) is replaced as a whole set only with ``overwrite``: its
+    files that the new set does not have (an older ``grf.mot`` beside a kinematic export, an
+    ``estimate.nwb`` beside an export of the default set) are removed, so that the folder
+    never mixes two exports. Files of other names in ``folder`` are left alone.
 
     Parameters
     ----------
@@ -250,6 +460,10 @@ def export_estimate(ds: xr.Dataset, folder: Path, overwrite: bool = False) -> li
         Output folder, created if needed.
     overwrite : bool
         Replace an earlier export in ``folder``.
+    formats : str or sequence of str, optional
+        The formats to write (:func:`resolve_formats`): names of :data:`FORMATS`
+        (``opensim``, ``c3d``, ``anipose``, ``csv``, ``reprojection``, ``nwb``,
+        ``movement``), ``"default"`` or ``"all"``. Default: :data:`DEFAULT_FORMATS`.
 
     Returns
     -------
@@ -259,18 +473,18 @@ def export_estimate(ds: xr.Dataset, folder: Path, overwrite: bool = False) -> li
     Raises
     ------
     ValueError
-        If the estimate has no frame rate, or a kinetic estimate has no ``foot_position`` (the
-        points of application in ``grf.mot``; estimates written before wildmotion wrote it).
+        If a format is unknown, the estimate has no frame rate, or a kinetic estimate has no
+        ``foot_position`` (the points of application in ``grf.mot``; estimates written before
+        wildmotion wrote it).
     OutputError
         If ``folder`` cannot be written, or holds an earlier export and not ``overwrite``.
+    wildmotion.io.nwb.NwbUnavailableError
+        If ``nwb`` is asked for and pynwb or ndx-pose is not installed (the ``nwb`` extra).
     """
-    kinetic = "grf" in ds
-    if kinetic:
-        if "foot_position" not in ds:
-            raise ValueError(
-                "the estimate has GRF but no 'foot_position' (the feet's contact points, where "
-                "grf.mot applies the forces): fit it again with this version of wildmotion"
-            )
+    chosen = [FORMATS[name] for name in resolve_formats(formats)]
+    for fmt in chosen:
+        if fmt.check is not None:
+            fmt.check(ds)
     fps = frame_rate(ds)
     if fps is None:
         raise ValueError("the estimate has no frame rate (attribute 'fps' or a 'time' coordinate)")
@@ -283,39 +497,17 @@ def export_estimate(ds: xr.Dataset, folder: Path, overwrite: bool = False) -> li
             "--overwrite (overwrite=True) to replace the whole set"
         )
     folder.mkdir(parents=True, exist_ok=True)
-    frames = ds["frame"].to_numpy()
-    time = ds["time"].to_numpy()
     written = []
     with tempfile.TemporaryDirectory(dir=folder, prefix=".export-") as tmp:
         staging = Path(tmp)
-        position = _values(ds, "position", "frame", "keypoint", "space")
-        markers = [str(k) for k in ds["keypoint"].to_numpy()]
-        write_trc(staging / "markers.trc", markers, _opensim(position), frames, time, fps)
-        write_c3d(staging / "markers.c3d", markers, position, int(frames[0]), fps)
-        angles = pd.DataFrame(
-            np.degrees(_values(ds, "joint_angle", "frame", "joint")),
-            index=time,
-            columns=[str(j) for j in ds["joint"].to_numpy()],
-        )
-        write_opensim_table(staging / "joint_angles.mot", angles, in_degrees=True)
-        _anipose_table(ds).to_csv(staging / "points3d.csv", index=False, float_format="%.6f")
-        _estimate_table(ds).to_csv(staging / "estimate.csv", index=False, float_format="%.6f")
-        names = list(EXPORT_FILES) + _write_reprojections(ds, staging / "reprojection")
-        if kinetic:
-            torque = _values(ds, "torque", "frame", "joint")
-            rows = np.flatnonzero(np.isfinite(torque).all(axis=1))
-            torques = pd.DataFrame(torque[rows], index=time[rows], columns=angles.columns)
-            write_opensim_table(staging / "joint_torques.sto", torques, in_degrees=False)
-            loads = _grf_table(ds, rows)
-            write_opensim_table(staging / "grf.mot", loads, in_degrees=False)
-            names += KINETIC_EXPORT_FILES
+        names = [name for fmt in chosen for name in fmt.write(ds, staging, fps)]
         for old in earlier:  # the new set is complete: the old one goes as a whole
             if old.is_dir():
                 shutil.rmtree(old)
             else:
                 old.unlink()
-        (folder / "reprojection").mkdir(exist_ok=True)
         for name in names:
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
             os.replace(staging / name, folder / name)
             written.append(folder / name)
     return written
@@ -325,5 +517,5 @@ def _earlier_export(folder: Path) -> list[Path]:
     """The files and the reprojection folder of an export already in ``folder``."""
     if not folder.is_dir():
         return []
-    names = [*EXPORT_FILES, *KINETIC_EXPORT_FILES, "reprojection"]
+    names = [name for fmt in FORMATS.values() for name in fmt.names]
     return [folder / name for name in names if (folder / name).exists()]
