@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import logging
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -11,7 +14,13 @@ from wildmotion.calibration import (
     detect_source,
     parse_board,
 )
-from wildmotion.calibration.intrinsics import iter_frames
+from wildmotion.calibration.intrinsics import (
+    DISTORTION_NAMES,
+    MAX_CORNER_STD_PX,
+    distortion_extent,
+    iter_frames,
+    resolve_distortion_terms,
+)
 from wildmotion.calibration.render import (
     BoardPose,
     project_board,
@@ -19,7 +28,8 @@ from wildmotion.calibration.render import (
     render_board,
 )
 from wildmotion.io.targets import read_target, read_target_labels
-from wildmotion.model.cameras import Camera
+from wildmotion.model.cameras import Camera, undistort
+from wildmotion.model.targets import Detection, Detections
 
 BOARD = parse_board("checkerboard:9x6:0.04")
 CAMERAS = {
@@ -207,6 +217,186 @@ def test_charuco_detection_and_calibration():
     # 24 ChArUco corners a view, found less precisely than checkerboard corners: the
     # principal point is known to about 1.5 px (1 sigma) from 12 views.
     assert_recovered(est, truth, report, centre_px=3.0)
+
+
+# --------------------------------------------------------------------------- lens options
+
+
+def projected_views(board, camera, poses, rng, noise=0.1):
+    """Detections of the board at these poses: its corners projected, with pixel noise."""
+    views = []
+    for i, pose in enumerate(poses):
+        uv = project_board(board, camera, pose) + rng.normal(0, noise, (board.n_points, 2))
+        views.append(Detection(f"v{i:02d}", uv, np.arange(board.n_points), board.object_points()))
+    return Detections(camera.image_size, views, {}, str(board))
+
+
+def central_poses(board, camera, n, rng, max_radius_px=230.0):
+    """Board poses whose corners all lie within ``max_radius_px`` of the image centre."""
+    poses = []
+    while len(poses) < n:
+        pose = random_board_poses(board, camera, 1, rng, fill=(0.3, 0.5))[0]
+        uv = project_board(board, camera, pose)
+        if np.linalg.norm(uv - camera.matrix[:2, 2], axis=1).max() <= max_radius_px:
+            poses.append(pose)
+    return poses
+
+
+@pytest.fixture(scope="module")
+def spread_views():
+    """16 views of the pinhole camera, spread over the image (as render_views)."""
+    truth = CAMERAS["pinhole"]
+    rng = np.random.default_rng(1)
+    return truth, projected_views(BOARD, truth, random_board_poses(BOARD, truth, 16, rng), rng)
+
+
+@pytest.mark.parametrize(
+    ("model", "terms", "fitted"),
+    [
+        ("pinhole", 0, []),
+        ("pinhole", 1, ["k1"]),
+        ("pinhole", 2, ["k1", "k2"]),
+        ("pinhole", 4, ["k1", "k2", "p1", "p2"]),
+        ("pinhole", 5, ["k1", "k2", "p1", "p2", "k3"]),
+        ("fisheye", 0, []),
+        ("fisheye", 2, ["k1", "k2"]),
+        ("fisheye", 3, ["k1", "k2", "k3"]),
+        ("fisheye", 4, ["k1", "k2", "k3", "k4"]),
+    ],
+)
+def test_distortion_terms(model, terms, fitted):
+    truth = CAMERAS[model]
+    rng = np.random.default_rng(11)
+    dets = projected_views(BOARD, truth, random_board_poses(BOARD, truth, 12, rng), rng)
+    est, report = calibrate_intrinsics(dets, model, distortion_terms=terms)
+    names = DISTORTION_NAMES[model]
+    assert report.fitted == ["fx", "fy", "cx", "cy", *fitted]
+    for name, value in zip(names, est.distortion, strict=True):
+        assert (value != 0) == (name in fitted), (name, value)
+    line = next(line for line in report.lines() if line.startswith("fitted:"))
+    assert all(f"{n} = 0" in line for n in names if n not in fitted)
+
+
+def test_fixed_principal_point_is_the_image_centre(spread_views):
+    truth, dets = spread_views
+    est, report = calibrate_intrinsics(dets, "pinhole", fix_principal_point=True)
+    np.testing.assert_allclose(est.matrix[:2, 2], [319.5, 239.5])
+    assert report.std["cx"] == report.std["cy"] == 0.0
+    assert report.std["fx"] > 0 and "cx" not in report.fitted
+    assert "cx, cy at the image centre" in " ".join(report.lines())
+    fisheye = CAMERAS["fisheye"]
+    rng = np.random.default_rng(12)
+    dets = projected_views(BOARD, fisheye, random_board_poses(BOARD, fisheye, 12, rng), rng)
+    est, _ = calibrate_intrinsics(dets, "fisheye", fix_principal_point=True, fix_k3=True)
+    np.testing.assert_allclose(est.matrix[:2, 2], [319.5, 239.5])
+    assert est.distortion[2] == est.distortion[3] == 0.0
+
+
+def test_k3_is_fixed_by_default_for_the_pinhole_model(spread_views):
+    truth, dets = spread_views
+    est, report = calibrate_intrinsics(dets, "pinhole")
+    assert est.distortion[4] == 0.0 and "k3" not in report.fitted
+    assert_recovered(est, truth, report)
+    free, report = calibrate_intrinsics(dets, "pinhole", fix_k3=False)
+    assert free.distortion[4] != 0.0 and report.fitted[-1] == "k3"
+    assert_recovered(free, truth, report)
+    # Views spread over the image: no warning either way.
+    assert not report.warnings and report.extent is not None and not report.extent.extrapolates
+
+
+@pytest.mark.parametrize(
+    ("model", "terms", "fix_k3", "expected"),
+    [
+        ("pinhole", None, None, 4),
+        ("pinhole", None, True, 4),
+        ("pinhole", None, False, 5),
+        ("pinhole", 2, None, 2),
+        ("pinhole", 2, True, 2),
+        ("fisheye", None, None, 4),
+        ("fisheye", None, True, 2),
+        ("fisheye", 3, False, 3),
+    ],
+)
+def test_resolve_distortion_terms(model, terms, fix_k3, expected):
+    assert resolve_distortion_terms(model, terms, fix_k3) == expected
+
+
+@pytest.mark.parametrize(
+    ("model", "terms", "fix_k3", "message"),
+    [
+        ("pinhole", 3, None, "fits 0, 1, 2, 4, 5 distortion terms, not 3 (p1 and p2"),
+        ("pinhole", 6, None, "not 6"),
+        ("fisheye", 5, None, "fits 0, 1, 2, 3, 4 distortion terms, not 5"),
+        ("pinhole", 5, True, "fixing k3 contradicts fitting 5 pinhole distortion terms"),
+        ("pinhole", 2, False, "fitting k3 contradicts fitting only 2 pinhole distortion terms"),
+        ("fisheye", 4, True, "fixing k3 contradicts"),
+    ],
+)
+def test_contradictory_distortion_options(model, terms, fix_k3, message):
+    with pytest.raises(CalibrationError, match=re.escape(message)):
+        resolve_distortion_terms(model, terms, fix_k3)
+    with pytest.raises(CalibrationError, match=re.escape(message)):
+        calibrate_intrinsics(Detections((640, 480)), model, distortion_terms=terms, fix_k3=fix_k3)
+
+
+def test_extrapolated_k3_is_a_warning(caplog):
+    """Views near the image centre only: k3 fitted runs off at the corners, k3 = 0 does not."""
+    truth = CAMERAS["pinhole"]
+    rng = np.random.default_rng(0)
+    dets = projected_views(BOARD, truth, central_poses(BOARD, truth, 10, rng), rng)
+    with caplog.at_level(logging.WARNING, logger="wildmotion.calibration.intrinsics"):
+        free, report = calibrate_intrinsics(dets, "pinhole", "cam7", fix_k3=False)
+    extent = report.extent
+    assert extent.beyond_views and extent.coverage < 0.7
+    assert extent.extrapolates and extent.corner_std_px > 2 * MAX_CORNER_STD_PX
+    assert abs(free.distortion[4]) > 0.2
+    (warning,) = report.warnings
+    assert warning.startswith("cam7: the pinhole distortion model (k1, k2, p1, p2, k3)")
+    assert "extrapolated beyond the board views" in warning
+    assert f"{extent.observed_deg:.1f} deg" in warning and f"{extent.corner_deg:.1f} deg" in warning
+    assert f"uncertain by {extent.corner_std_px:.1f} px" in warning
+    for advice in ("--fix-k3", "--distortion-terms 2", "near the image corners"):
+        assert advice in warning
+    assert [r.getMessage() for r in caplog.records] == [warning]
+    # k3 kept at 0 (the default): the same views determine the corners to a few pixels.
+    fixed, report = calibrate_intrinsics(dets, "pinhole", "cam7")
+    assert report.extent.beyond_views and not report.extent.extrapolates
+    assert report.extent.corner_std_px < MAX_CORNER_STD_PX and not report.warnings
+    assert report.extent.line() in report.lines()
+    # It is also closer to the truth at the corners.
+    corners = np.array([[0.0, 0.0], [639.0, 0.0], [0.0, 479.0], [639.0, 479.0]])
+    rays, _ = undistort(truth, corners)
+
+    def corner_error(camera):
+        return np.linalg.norm(camera.to_pixels(rays[:, 0], rays[:, 1]) - corners, axis=1).max()
+
+    assert corner_error(fixed) < 0.5 * corner_error(free)
+
+
+def test_distortion_extent_of_a_folding_model():
+    # k3 = -30: the distorted radius turns back before the image corners.
+    camera = Camera(
+        "c",
+        "pinhole",
+        CAMERAS["pinhole"].matrix,
+        [0, 0, 0, 0, -30.0],
+        np.eye(3),
+        np.zeros(3),
+        (640, 480),
+    )
+    near_axis = np.array([[0.0, 0.0, 1.0], [0.05, 0.05, 1.0]])
+    extent = distortion_extent(camera, near_axis)
+    assert extent.folds and extent.extrapolates
+    assert extent.observed_deg == pytest.approx(np.degrees(np.arctan(np.hypot(0.05, 0.05))))
+    assert extent.corner_shift_px > 100 and extent.observed_shift_px < 1
+    # The same model with points out to the corners is not extrapolated, however it folds.
+    far = np.array([[0.6, 0.5, 1.0]])
+    assert not distortion_extent(camera, far).extrapolates
+    # No distortion: nothing moves.
+    plain = Camera("c", "pinhole", camera.matrix, np.zeros(5), np.eye(3), np.zeros(3), (640, 480))
+    extent = distortion_extent(plain, near_axis)
+    assert extent.corner_shift_px == pytest.approx(0, abs=1e-9) and not extent.folds
+    assert not extent.extrapolates
 
 
 # --------------------------------------------------------------------------- hand labels
