@@ -80,7 +80,7 @@ class DemoProgress:
     Attributes
     ----------
     stage : str
-        What the current stage does (e.g. ``"fitting kfte-freeform (FTE, then K-FTE)"``).
+        What the current stage does (e.g. ``"fitting kfte-freeform to 50 frames"``).
     number, total : int
         The stage's number (from 1) and the number of stages of this part of the demo.
     expected_s : float
@@ -178,14 +178,14 @@ def run_demo(
     stages = _Stages(
         [
             (
-                f"generating a synthetic gallop and a virtual {n_cameras}-camera rig",
+                f"generating a synthetic gallop and a {n_cameras}-camera rig",
                 EXPECTED_S["generate"],
             ),
             (
-                f"fitting the FTE to {n_frames} frames (triangulation, inverse kinematics, FTE)",
+                f"fitting the FTE to {n_frames} frames",
                 EXPECTED_S["fte_per_frame"] * n_frames,
             ),
-            ("evaluating against the synthetic truth", EXPECTED_S["evaluate"]),
+            ("evaluating against the truth", EXPECTED_S["evaluate"]),
         ],
         progress,
         step,
@@ -352,18 +352,17 @@ def run_kinetic_demo(
     n_sim = (n_frames - 1) * round(sim_fps / camera_fps) + 1 + 2 * margin
     plan = [
         (
-            f"simulating a physically consistent gallop at {sim_fps:g} Hz, {n_sim} frames "
-            "(true torques and GRF)",
+            f"simulating the true gallop: {n_sim} frames at {sim_fps:g} Hz",
             EXPECTED_S["simulation_per_frame"] * n_sim,
         )
     ]
     for method in KINETIC_METHODS:
         plan += [
             (
-                f"fitting {method} to {n_frames} frames (FTE, then K-FTE)",
+                f"fitting {method} to {n_frames} frames",
                 EXPECTED_S["kfte_per_frame"] * n_frames,
             ),
-            (f"drawing and exporting {method} against the truth", EXPECTED_S["figures"]),
+            (f"figures and exports of {method}", EXPECTED_S["figures"]),
         ]
     stages = _Stages(plan, progress, step)
     skeleton = load_skeleton("cheetah")
