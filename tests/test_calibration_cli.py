@@ -3,6 +3,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from wildmotion.calibration import parse_board
@@ -94,6 +95,103 @@ def test_intrinsics_command(tmp_path):
     result, text = invoke("report", out, "--out", tmp_path / "report")
     assert result.exit_code == 0, text
     assert (tmp_path / "report" / "cam1_reprojection.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def central_frames(tmp_path_factory):
+    """10 rendered views of a pinhole camera, the board near the image centre only."""
+    from test_calibration_intrinsics import CAMERAS, central_poses
+
+    folder = tmp_path_factory.mktemp("central") / "cam1_frames"
+    folder.mkdir()
+    truth = CAMERAS["pinhole"]
+    rng = np.random.default_rng(0)
+    tex = BOARD.texture()
+    for i, pose in enumerate(central_poses(BOARD, truth, 10, rng)):
+        image = render_board(BOARD, truth, pose, texture=tex, rng=rng)
+        cv2.imwrite(str(folder / f"f{i:02d}.png"), image)
+    return folder
+
+
+def test_intrinsics_warns_when_the_distortion_is_extrapolated(central_frames, tmp_path):
+    base = ["intrinsics", "--board", BOARD_SPEC, "--images", central_frames]
+    result, text = invoke(*base, "--free-k3", "--name", "cam1", "--out", tmp_path / "free.toml")
+    assert result.exit_code == 0, text
+    assert "cam1: the pinhole distortion model (k1, k2, p1, p2, k3) is extrapolated" in text
+    assert "--fix-k3" in text and "near the image corners" in text
+    assert "fitted: fx, fy, cx, cy, k1, k2, p1, p2, k3" in text
+    assert read_calibration(tmp_path / "free.toml")[0].distortion[4] != 0
+    for k3 in ([], ["--fix-k3"]):
+        result, text = invoke(*base, *k3, "--name", "cam1", "--out", tmp_path / "fixed.toml")
+        assert result.exit_code == 0, text
+        assert "extrapolated" not in text and "warning" not in text.lower()
+        assert "fitted: fx, fy, cx, cy, k1, k2, p1, p2; fixed: k3 = 0" in text
+        assert "board views reach" in text and "of the way to the image corners" in text
+        assert read_calibration(tmp_path / "fixed.toml")[0].distortion[4] == 0
+    result, text = invoke(
+        *base, "--distortion-terms", "2", "--fix-principal-point", "--out", tmp_path / "c.toml"
+    )
+    assert result.exit_code == 0, text
+    assert "fixed: cx, cy at the image centre, p1 = 0, p2 = 0, k3 = 0" in text
+    cam = read_calibration(tmp_path / "c.toml")[0]
+    np.testing.assert_allclose(cam.matrix[:2, 2], [319.5, 239.5])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--distortion-terms", "3"], "fits 0, 1, 2, 4, 5 distortion terms, not 3"),
+        (["--distortion-terms", "5", "--fix-k3"], "fixing k3 contradicts fitting 5"),
+        (["--model", "fisheye", "--distortion-terms", "5"], "fits 0, 1, 2, 3, 4"),
+    ],
+)
+def test_bad_distortion_options_are_refused_before_any_work(tmp_path, args, message):
+    result, text = invoke(
+        "intrinsics",
+        "--board",
+        BOARD_SPEC,
+        "--images",
+        tmp_path / "missing",
+        *args,
+        "--out",
+        tmp_path / "c.toml",
+    )
+    # A usage error is drawn in a box as wide as the terminal: read it without the box.
+    text = " ".join(text.replace("│", " ").split())
+    assert result.exit_code == 2 and message in text
+    assert "no such image folder" not in text
+
+
+def test_a_board_in_mm_is_refused(tmp_path):
+    result, text = invoke(
+        "intrinsics",
+        "--board",
+        "checkerboard:4x7:60",
+        "--images",
+        tmp_path,
+        "--out",
+        tmp_path / "c.toml",
+    )
+    assert result.exit_code == 1
+    assert "square size 60 m is implausible" in text and "for 60 mm give 0.06" in text
+
+
+def test_option_help_is_not_eaten_as_markup():
+    """Brackets in the help (``[points]``, ``[x, y]``) survive rich's markup (issue 15)."""
+    from rich.text import Text
+
+    group = typer.main.get_command(calibrate_app)
+    commands = group.commands  # type: ignore[attr-defined]
+    assert {"intrinsics", "extrinsics", "world", "report", "from-animal"} <= set(commands)
+    for name, command in commands.items():
+        for param in command.params:
+            raw = getattr(param, "help", None) or ""
+            shown = Text.from_markup(raw).plain
+            assert shown == raw.replace("\\[", "["), (name, param.name, shown)
+    target = next(p for p in commands["intrinsics"].params if p.name == "target")
+    assert "[points] NAME = [x, y] in m" in Text.from_markup(target.help).plain
+    result = runner.invoke(calibrate_app, ["intrinsics", "--help"], env={"COLUMNS": "250"})
+    assert "[points] NAME = [x, y] in m" in " ".join(result.output.replace("│", " ").split())
 
 
 def test_intrinsics_from_labels(tmp_path):
@@ -259,6 +357,58 @@ def test_extrinsics_missing_camera_folder(rig_scene, tmp_path):
     assert "no frames for camera 'cam1'" in text
 
 
+def test_extrinsics_with_the_camera_in_the_frame_names(rig_scene, tmp_path):
+    """sleap-anipose's layout: <camera>/calibration_images/<camera>-<frame>.png."""
+    import shutil
+
+    root, truth, intrinsics = rig_scene
+    frames = tmp_path / "session"
+    for cam in truth.cameras:
+        folder = frames / cam.name / "calibration_images"
+        folder.mkdir(parents=True)
+        for path in sorted((root / "frames" / cam.name).iterdir()):
+            shutil.copy(path, folder / f"{cam.name}-{int(path.stem)}.png")
+    out = tmp_path / "rig.toml"
+    args = ["extrinsics", "--board", BOARD_SPEC, "--images-dir", frames, "--out", out]
+    for path in intrinsics:
+        args += ["--intrinsics", path]
+    result, text = invoke(*args)
+    assert result.exit_code == 0, text
+    assert "frames matched by the file name without the camera's name" in text
+    assert "(cam1/cam1-0.png is frame 0)" in text
+    rig = read_calibration(out)
+    first = truth.cameras[0]
+    for est, cam in zip(rig.cameras[1:], truth.cameras[1:], strict=True):
+        relative = cam.rotation @ first.rotation.T
+        assert rotation_angle_deg(est.rotation, relative) < 0.1
+
+
+def test_extrinsics_frames_matching_under_no_rule(rig_scene, tmp_path):
+    intrinsics = rig_scene[2]
+    files = {"cam1": ["a.png", "b.png"], "cam2": ["x1.png", "y2.png"]}
+    for camera, names in files.items():
+        (tmp_path / camera).mkdir()
+        for name in names:
+            cv2.imwrite(str(tmp_path / camera / name), np.zeros((4, 4), np.uint8))
+    result, text = invoke(
+        "extrinsics",
+        "--board",
+        BOARD_SPEC,
+        "--images-dir",
+        tmp_path,
+        "--intrinsics",
+        intrinsics[0],
+        "--intrinsics",
+        intrinsics[1],
+        "--out",
+        tmp_path / "rig.toml",
+    )
+    assert result.exit_code == 1
+    assert "no frame is found in two camera folders" in text
+    assert "Found cam1: a.png, b.png; cam2: x1.png, y2.png" in text
+    assert "without the camera's name" in text and "frame number" in text
+
+
 def test_report_layout_only_from_jarvis_yaml(tmp_path):
     import xarray as xr
 
@@ -278,6 +428,11 @@ def test_report_layout_only_from_jarvis_yaml(tmp_path):
     assert result.exit_code == 0, text
     assert "camera layout only" in text
     assert sorted(p.name for p in out.iterdir()) == ["camera_layout.png"]
+    # The decision is the library's: no observations, the camera layout only.
+    from wildmotion.viz.calibration import write_calibration_report
+
+    assert write_calibration_report(rig, None, tmp_path / "lib") == {}
+    assert sorted(p.name for p in (tmp_path / "lib").iterdir()) == ["camera_layout.png"]
     result, text = invoke("report", tmp_path / "jarvis", "--out", out, "--units", "inch")
     assert result.exit_code == 1 and "unknown length unit 'inch'" in text
     result, text = invoke(

@@ -15,10 +15,13 @@ from wildmotion.calibration import (
     world_frame,
 )
 from wildmotion.calibration.extrinsics import (
+    FRAME_RULES,
     _Problem,
     _solve,
+    match_frame_names,
     reprojection_residuals,
     similarity_transform,
+    strip_camera_name,
     triangulate_point_linear,
 )
 from wildmotion.calibration.render import (
@@ -172,8 +175,72 @@ def test_camera_without_shared_frames(scene):
             "lonely", dets["cam1"].views[0].image_points, np.arange(54), BOARD.object_points()
         )
     )
-    with pytest.raises(CalibrationError, match=r"cameras \['cam4'\] never see the board"):
+    with pytest.raises(CalibrationError, match=r"cameras \['cam4'\] never see the board") as info:
         calibrate_extrinsics(intrinsics_only(rig), dets, board=BOARD)
+    # The message shows the frames each camera saw and how frames are matched.
+    text = str(info.value)
+    assert "Frames with the board: cam1: " in text and "cam4: " in text and "lonely" in text
+    assert "file name without the camera's name" in text
+
+
+@pytest.mark.parametrize(
+    ("stem", "camera", "expected"),
+    [
+        ("cam1-000012", "cam1", "000012"),
+        ("session_cam1_12", "cam1", "session_12"),
+        ("CAM1_frame3", "cam1", "frame3"),
+        ("cam1frame7", "cam1", "frame7"),
+        ("cam10_5", "cam1", "cam10_5"),
+        ("webcam1_5", "cam1", "webcam1_5"),
+        ("back-02242022135219-0", "back", "02242022135219-0"),
+        ("cam1", "cam1", "cam1"),
+        ("000012", "cam1", "000012"),
+    ],
+)
+def test_strip_camera_name(stem, camera, expected):
+    assert strip_camera_name(stem, camera) == expected
+
+
+@pytest.mark.parametrize(
+    ("files", "rule", "key"),
+    [
+        # Shared names stay the frame names, whatever else is in them.
+        ({"cam1": ["000001.png", "000002.png"], "cam2": ["000001.png"]}, "name", "000001"),
+        ({"cam1": ["cam-01.png"], "cam2": ["cam-01.png"]}, "name", "cam-01"),
+        # The camera as a prefix (sleap-anipose: <camera>/<camera>-<frame>.png).
+        ({"cam1": ["cam1-0001.png", "cam1-0002.png"], "cam2": ["cam2-0001.png"]}, "camera", "0001"),
+        ({"left": ["run_left_7.png"], "right": ["run_right_7.png"]}, "camera", "run_7"),
+        # Numbers padded differently, or a time stamp that differs between the cameras.
+        ({"cam1": ["s_cam1_1.png", "s_cam1_2.png"], "cam2": ["s_cam2_01.png"]}, "number", "1"),
+        (
+            {"back": ["back-02242022135219-1.jpg"], "mid": ["mid-02242022135220-1.jpg"]},
+            "number",
+            "1",
+        ),
+    ],
+)
+def test_frames_matched_across_camera_folders(files, rule, key):
+    matching = match_frame_names(files)
+    assert matching.rule == rule and matching.shared >= 1
+    first = {camera: names[0] for camera, names in files.items()}
+    assert {matching.key(c, n) for c, n in first.items()} == {key}
+    assert FRAME_RULES[rule] in matching.describe()
+    # A video's frames are keyed by their index under every rule.
+    assert matching.key("cam9", "cam9.mp4#0010") in ("0010", "10")
+
+
+def test_frames_that_match_under_no_rule():
+    files = {"cam1": ["a1.png", "a2.png", "a3.png", "a4.png"], "cam2": ["left.png", "right.png"]}
+    with pytest.raises(CalibrationError, match="no frame is found in two camera folders") as info:
+        match_frame_names(files)
+    text = str(info.value)
+    assert "cam1: a1.png, a2.png, a3.png, ... (4 in all); cam2: left.png, right.png" in text
+    for rule in FRAME_RULES.values():
+        assert rule in text
+    with pytest.raises(CalibrationError, match="x.png and x.jpg are both frame 'x'"):
+        match_frame_names({"cam1": ["x.png", "x.jpg"], "cam2": ["x.png"]})
+    # One camera folder (the others videos): nothing to match.
+    assert match_frame_names({"cam1": ["a.png"]}).rule == "name"
 
 
 def test_camera_without_detections(scene):

@@ -2,8 +2,10 @@
 
 - :mod:`~wildmotion.calibration.boards`: checkerboard and ChArUco boards.
 - :mod:`~wildmotion.calibration.render`: synthetic calibration images with known truth.
-- :mod:`~wildmotion.calibration.intrinsics`: detection and OpenCV intrinsic calibration.
-- :mod:`~wildmotion.calibration.extrinsics`: bundle adjustment of a rig; world frame.
+- :mod:`~wildmotion.calibration.intrinsics`: detection and OpenCV intrinsic calibration, and
+  how far the board views reach towards the image corners (:func:`distortion_extent`).
+- :mod:`~wildmotion.calibration.extrinsics`: frames of one instant matched across the cameras'
+  folders (:func:`match_frames`), bundle adjustment of a rig; world frame.
 - :mod:`~wildmotion.calibration.from_animal`: cameras recovered from the animal's keypoints.
 - :mod:`~wildmotion.calibration.trajectory`: those refined with the full trajectory.
 - :mod:`~wildmotion.calibration.workflows`: the workflows of the ``wildmotion calibrate``
@@ -24,9 +26,11 @@ from typing import TYPE_CHECKING, Any
 from wildmotion.calibration.boards import CharucoBoard, Checkerboard, parse_board
 from wildmotion.calibration.extrinsics import (
     ExtrinsicsReport,
+    FrameMatching,
     WorldReport,
     calibrate_extrinsics,
     detect_rig,
+    match_frames,
     triangulate_point_linear,
     world_frame,
 )
@@ -38,11 +42,13 @@ from wildmotion.calibration.from_animal import (
     recover_cameras,
 )
 from wildmotion.calibration.intrinsics import (
+    DistortionExtent,
     IntrinsicsReport,
     calibrate_intrinsics,
     detect_board,
     detect_frames,
     detect_source,
+    distortion_extent,
 )
 from wildmotion.calibration.workflows import (
     AnimalCalibration,
@@ -70,7 +76,9 @@ __all__ = [
     "Checkerboard",
     "Detection",
     "Detections",
+    "DistortionExtent",
     "ExtrinsicsReport",
+    "FrameMatching",
     "FromAnimalReport",
     "IntrinsicsReport",
     "Observations",
@@ -87,6 +95,8 @@ __all__ = [
     "detect_frames",
     "detect_rig",
     "detect_source",
+    "distortion_extent",
+    "match_frames",
     "parse_board",
     "pose_difference",
     "recover_cameras",

@@ -15,6 +15,8 @@ labelled in the images (read by :func:`wildmotion.io.targets.read_world_points` 
 from __future__ import annotations
 
 import logging
+import re
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -26,7 +28,12 @@ from scipy.sparse import coo_matrix
 
 from wildmotion.calibration.boards import Board, Checkerboard
 from wildmotion.calibration.geometry import project_camera_frame
-from wildmotion.calibration.intrinsics import VIDEO_SUFFIXES, detect_frames, iter_frames
+from wildmotion.calibration.intrinsics import (
+    VIDEO_SUFFIXES,
+    detect_frames,
+    iter_frames,
+    list_images,
+)
 from wildmotion.errors import CalibrationError
 from wildmotion.estimation.initialise import triangulate_linear
 from wildmotion.model.cameras import Camera, CameraRig, undistort
@@ -162,6 +169,12 @@ def _average_pose(poses: Sequence[Pose]) -> Pose:
     return rot, trans
 
 
+def _frames_seen(names: Sequence[str], frames_of: Mapping[str, set[str]]) -> str:
+    """Examples of the frames where each camera saw the board, and how frames are matched."""
+    seen = "; ".join(f"{n}: {_examples(sorted(frames_of[n]))}" for n in names)
+    return f"Frames with the board: {seen} (frames of one instant are matched by {_RULES_TEXT})"
+
+
 def _chain_camera_poses(names: list[str], views: dict[tuple[str, str], Pose]) -> dict[str, Pose]:
     """Camera poses (rig frame = first camera) from board poses in shared frames."""
     frames_of = {n: {f for (c, f) in views if c == n} for n in names}
@@ -184,7 +197,7 @@ def _chain_camera_poses(names: list[str], views: dict[tuple[str, str], Pose]) ->
             raise CalibrationError(
                 f"cameras {missing} never see the board in the same frame as "
                 f"{sorted(placed)} (directly or through other cameras); record frames where "
-                "the board is seen by overlapping cameras"
+                f"the board is seen by overlapping cameras. {_frames_seen(names, frames_of)}"
             )
         estimates = []
         for f in sorted(shared):
@@ -204,8 +217,187 @@ def frame_key(name: str) -> str:
     return name.rsplit("#", 1)[1] if "#" in name else Path(name).stem
 
 
+#: How synchronised frames are matched across the cameras' folders, in order of preference:
+#: :func:`match_frame_names` takes the rule that matches the most frames.
+FRAME_RULES: dict[str, str] = {
+    "name": "the same file name",
+    "camera": "the file name without the camera's name",
+    "number": "the frame number (the last number in the name, without the camera's name)",
+}
+_RULES_TEXT = ", by ".join(list(FRAME_RULES.values())[:-1]) + ", or by " + FRAME_RULES["number"]
+#: Folder inside a camera's folder that holds its board images, where the camera's folder
+#: holds none (as sleap-anipose lays out a session: ``<camera>/calibration_images/``).
+CALIBRATION_IMAGES = "calibration_images"
+#: Separators between the parts of a frame's file name.
+_SEPARATORS = "-_. "
+
+
+def strip_camera_name(stem: str, camera: str) -> str:
+    """A file stem without the camera's name in it (case-insensitive), separators tidied.
+
+    ``cam1-000012`` -> ``000012``, ``session_cam1_12`` -> ``session_12``,
+    ``cam1frame7`` -> ``frame7``; the name does not count inside a longer word or number
+    (``cam10_5`` and ``webcam1_5`` keep it for ``cam1``). A stem that is only the name stays.
+    """
+    if not camera:
+        return stem
+
+    def edge(char: str) -> str:
+        return "A-Za-z" if char.isalpha() else "0-9" if char.isdigit() else ""
+
+    head, tail = edge(camera[0]), edge(camera[-1])
+    pattern = (
+        (f"(?<![{head}])" if head else "") + re.escape(camera) + (f"(?![{tail}])" if tail else "")
+    )
+    out = re.sub(pattern, "", stem, flags=re.IGNORECASE)
+    out = re.sub(rf"[{re.escape(_SEPARATORS)}]{{2,}}", lambda m: m.group(0)[0], out)
+    return out.strip(_SEPARATORS) or stem
+
+
+def _rule_key(rule: str, camera: str, name: str) -> str:
+    """The frame key of one file (or video frame ``video#index``) under one rule."""
+    stem = frame_key(name)
+    if rule == "name":
+        return stem
+    if "#" not in name:
+        stem = strip_camera_name(stem, camera)
+    if rule == "camera":
+        return stem
+    numbers = re.findall(r"\d+", stem)
+    return str(int(numbers[-1])) if numbers else stem
+
+
+@dataclass(frozen=True)
+class FrameMatching:
+    """How the frames of a rig's cameras are matched: one frame key for every file.
+
+    Attributes
+    ----------
+    rule : str
+        The rule (a key of :data:`FRAME_RULES`).
+    keys : dict of str to dict of str to str
+        For each camera with a folder of images: file name -> frame key.
+    shared : int
+        Frame keys found in at least two cameras' folders.
+    """
+
+    rule: str
+    keys: dict[str, dict[str, str]]
+    shared: int
+
+    def key(self, camera: str, name: str) -> str:
+        """The frame key of a file (or video frame ``video#index``) of a camera."""
+        known = self.keys.get(camera, {})
+        return known[name] if name in known else _rule_key(self.rule, camera, name)
+
+    def describe(self) -> str:
+        """The rule in words, with an example."""
+        text = f"frames matched by {FRAME_RULES[self.rule]}"
+        for camera, keys in self.keys.items():
+            for name, key in keys.items():
+                if self.rule != "name":
+                    return f"{text} ({camera}/{name} is frame {key})"
+                return text
+        return text
+
+
+def _examples(names: Sequence[str], n: int = 3) -> str:
+    names = sorted(names)
+    more = f", ... ({len(names)} in all)" if len(names) > n else ""
+    return ", ".join(names[:n]) + more
+
+
+def match_frame_names(files: Mapping[str, Sequence[str]]) -> FrameMatching:
+    """Match the frames of several cameras by file name, the rule chosen by the names.
+
+    Each rule of :data:`FRAME_RULES` gives every file a frame key; a rule that gives two
+    files of one camera the same key is not used. The rule that leaves the most keys shared
+    by at least two cameras wins (ties: the earlier rule), so plain shared names stay as
+    they were, and ``cam1/cam1-0001.png`` matches ``cam2/cam2-0001.png``.
+
+    Parameters
+    ----------
+    files : mapping of str to sequence of str
+        File names of each camera (its folder of images).
+
+    Returns
+    -------
+    FrameMatching
+        The rule and every file's key.
+
+    Raises
+    ------
+    CalibrationError
+        If no rule gives unique keys within each camera, or two or more cameras have
+        files and no rule matches any frame between them; the message shows names found in
+        each folder and the rules.
+    """
+    best: FrameMatching | None = None
+    clashes: dict[str, str] = {}
+    for rule in FRAME_RULES:
+        keys: dict[str, dict[str, str]] = {}
+        for camera, names in files.items():
+            keyed = {n: _rule_key(rule, camera, n) for n in names}
+            counts = Counter(keyed.values())
+            if len(counts) < len(keyed):
+                same = next(k for k, c in counts.items() if c > 1)
+                pair = [n for n, k in keyed.items() if k == same][:2]
+                clashes[rule] = f"{camera}: {pair[0]} and {pair[1]} are both frame {same!r}"
+                break
+            keys[camera] = keyed
+        else:
+            seen = Counter(k for keyed in keys.values() for k in set(keyed.values()))
+            shared = sum(1 for c in seen.values() if c >= 2)
+            if best is None or shared > best.shared:
+                best = FrameMatching(rule, keys, shared)
+    found = "; ".join(f"{c}: {_examples(n)}" for c, n in files.items())
+    if best is None:
+        raise CalibrationError(
+            "cannot tell the frames apart: "
+            + "; ".join(dict.fromkeys(clashes.values()))
+            + f". Found {found}"
+        )
+    with_files = [c for c, n in files.items() if n]
+    if best.shared == 0 and len(with_files) >= 2:
+        raise CalibrationError(
+            f"no frame is found in two camera folders: synchronised frames are matched by "
+            f"{_RULES_TEXT}, and no rule matches any. Found {found}"
+        )
+    return best
+
+
+def match_frames(images_dir: Path, cameras: Sequence[str]) -> FrameMatching:
+    """How :func:`detect_rig` matches the frames of the cameras' folders of a rig folder.
+
+    Parameters
+    ----------
+    images_dir : pathlib.Path
+        The rig folder (see :func:`camera_source`).
+    cameras : sequence of str
+        Camera names.
+
+    Returns
+    -------
+    FrameMatching
+        The rule (:func:`match_frame_names`) and every image's frame key; videos' frames
+        are keyed by their index.
+
+    Raises
+    ------
+    CalibrationError
+        If a camera has no frames, or the folders' file names do not match.
+    """
+    sources = {c: camera_source(images_dir, c) for c in cameras}
+    return match_frame_names(
+        {c: [p.name for p in list_images(s)] for c, s in sources.items() if s.is_dir()}
+    )
+
+
 def camera_source(images_dir: Path, camera: str) -> Path:
     """The frames of one camera in a rig folder: ``DIR/<camera>/`` or ``DIR/<camera>.<video>``.
+
+    A camera folder without images whose ``calibration_images/`` folder has some
+    (sleap-anipose's layout) gives that folder.
 
     Raises
     ------
@@ -215,13 +407,17 @@ def camera_source(images_dir: Path, camera: str) -> Path:
     images_dir = Path(images_dir)
     folder = images_dir / camera
     if folder.is_dir():
+        inner = folder / CALIBRATION_IMAGES
+        if not list_images(folder) and inner.is_dir() and list_images(inner):
+            return inner
         return folder
     videos = sorted(p for p in images_dir.glob(f"{camera}.*") if p.suffix.lower() in VIDEO_SUFFIXES)
     if videos:
         return videos[0]
     raise CalibrationError(
         f"{images_dir}: no frames for camera {camera!r}; expected a folder {folder} of images "
-        f"(file names shared by synchronised frames) or a video {camera}.mp4"
+        f"(synchronised frames share a file name, or one with the camera's name taken out) "
+        f"or a video {camera}.mp4"
     )
 
 
@@ -232,6 +428,7 @@ def detect_rig(
     *,
     every: int | None = None,
     max_frames: int = 100,
+    matching: FrameMatching | None = None,
 ) -> dict[str, Detections]:
     """Find the board in the synchronised frames of every camera of a rig.
 
@@ -239,7 +436,9 @@ def detect_rig(
     ----------
     images_dir : pathlib.Path
         Folder with one image folder (or video) per camera, named after the cameras.
-        Synchronised frames have the same file name (or, for videos, frame index).
+        Synchronised frames have the same file name, or the same name once the camera's
+        name is taken out of it (``cam1/cam1-0001.png``, ``cam2/cam2-0001.png``), or the
+        same frame number in it (:data:`FRAME_RULES`); videos' frames share their index.
     cameras : sequence of str
         Camera names.
     board : Checkerboard or CharucoBoard
@@ -248,23 +447,35 @@ def detect_rig(
         Videos: take every ``every``-th frame (the same frames in every camera).
     max_frames : int
         Videos: the most frames taken.
+    matching : FrameMatching, optional
+        How frames are matched; default :func:`match_frames`.
 
     Returns
     -------
     dict of str to Detections
-        Detections per camera, frames named by :func:`frame_key`.
+        Detections per camera, views named by their frame key (shared across cameras),
+        frames without detection by their file name.
+
+    Raises
+    ------
+    CalibrationError
+        If a camera has no frames, or the folders' file names match under no rule.
     """
+    if matching is None:
+        matching = match_frames(images_dir, cameras)
+    if matching.rule != "name":
+        log.info("%s", matching.describe())
     out = {}
     for name in cameras:
         source = camera_source(images_dir, name)
         if source.is_file() and every is None:
             # Evenly spread frames would differ between videos of different lengths.
             every = 10
-        frames = (
-            (frame_key(n), img)
-            for n, img in iter_frames(source, every=every, max_frames=max_frames)
-        )
-        out[name] = detect_frames(frames, board, str(source))
+        frames = iter_frames(source, every=every, max_frames=max_frames)
+        detections = detect_frames(frames, board, str(source))
+        for view in detections.views:
+            view.frame = matching.key(name, view.frame)
+        out[name] = detections
     return out
 
 
@@ -540,7 +751,12 @@ def _shared_frames(
         seen.setdefault(f, []).append(c)
     frames = sorted(f for f, cams in seen.items() if len(cams) >= 2)
     if not frames:
-        raise CalibrationError("too few detections: no frame shows the board to two cameras")
+        names = sorted({c for c, _ in views})
+        frames_of = {n: {f for (c, f) in views if c == n} for n in names}
+        raise CalibrationError(
+            "too few detections: no frame shows the board to two cameras. "
+            + _frames_seen(names, frames_of)
+        )
     for f, cams in seen.items():
         if len(cams) < 2:
             skipped[f"{cams[0]}/{f}"] = "board seen by this camera only"

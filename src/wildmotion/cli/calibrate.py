@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from wildmotion.cli.terminal import bold, console, fail, setup_logging
@@ -114,7 +115,7 @@ def intrinsics(
     ] = None,
     target: Annotated[
         Path | None,
-        typer.Option(help="Planar target file (.toml, [points] NAME = [x, y] in m)."),
+        typer.Option(help=r"Planar target file (.toml: \[points] NAME = \[x, y] in m)."),
     ] = None,
     labels: Annotated[
         Path | None,
@@ -138,11 +139,41 @@ def intrinsics(
     reject_factor: Annotated[
         float, typer.Option(help="Reject views with RMS above this times the median.")
     ] = 3.0,
+    distortion_terms: Annotated[
+        int | None,
+        typer.Option(
+            help="Distortion terms fitted (the others are 0). Pinhole: 0 none, 1 k1, 2 k1 k2, "
+            "4 k1 k2 p1 p2, 5 with k3; fisheye: 0-4 (k1..k4). Default: pinhole 4 (k3 = 0), "
+            "fisheye 4."
+        ),
+    ] = None,
+    fix_k3: Annotated[
+        bool | None,
+        typer.Option(
+            "--fix-k3/--free-k3",
+            help="Keep k3 at 0 (fisheye: k3 and k4), or fit it. Default: pinhole k3 = 0 (a "
+            "few views near the image centre cannot pin it down, and it then moves the image "
+            "corners far), fisheye fitted.",
+        ),
+    ] = None,
+    fix_principal_point: Annotated[
+        bool,
+        typer.Option("--fix-principal-point", help="Keep the principal point at the image centre."),
+    ] = False,
 ) -> None:
-    """Calibrate one camera's intrinsics from board views or hand-labelled target views."""
+    """Calibrate one camera's intrinsics from board views or hand-labelled target views.
+
+    After the fit it reports how far the board views reached towards the image corners and
+    how far the distortion model moves points there; a model evaluated well beyond the views
+    that is uncertain or runs off there is a warning, with advice.
+    """
     _check_out(out)
     from wildmotion.calibration.boards import parse_board
-    from wildmotion.calibration.intrinsics import calibrate_intrinsics, detect_source
+    from wildmotion.calibration.intrinsics import (
+        calibrate_intrinsics,
+        detect_source,
+        resolve_distortion_terms,
+    )
     from wildmotion.io.targets import (
         observations_path,
         read_target,
@@ -161,6 +192,11 @@ def intrinsics(
     if board is not None and images is None:
         raise typer.BadParameter("--board needs --images (a folder of images or a video)")
     try:
+        terms = resolve_distortion_terms(model, distortion_terms, fix_k3)
+    except WildmotionError as err:
+        raise typer.BadParameter(str(err), param_hint="--distortion-terms") from err
+    setup_logging(False)
+    try:
         if board is not None:
             assert images is not None
             spec = parse_board(board)
@@ -173,9 +209,11 @@ def intrinsics(
         _print_failed(dets.failed)
         camera, report = calibrate_intrinsics(
             dets,
-            model,
+            model,  # type: ignore[arg-type]
             cam_name,
-            reject_factor=reject_factor,  # type: ignore[arg-type]
+            reject_factor=reject_factor,
+            distortion_terms=terms,
+            fix_principal_point=fix_principal_point,
         )
         _write_rig(CameraRig([camera]), out)
         write_observations(Observations.from_detections({cam_name: dets}), observations_path(out))
@@ -200,7 +238,9 @@ def extrinsics(
         Path,
         typer.Option(
             help="Folder with one subfolder of images (or one video) per camera, named after "
-            "the cameras; synchronised frames share a file name."
+            "the cameras (or <camera>/calibration_images/). Frames of one instant share a file "
+            "name, or the name without the camera's name (cam1/cam1-0001.png, "
+            "cam2/cam2-0001.png), or the frame number in it."
         ),
     ],
     intrinsics_files: Annotated[
@@ -222,7 +262,7 @@ def extrinsics(
     """Calibrate the camera poses of a rig by bundle adjustment over board views."""
     _check_out(out)
     from wildmotion.calibration.boards import parse_board
-    from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig
+    from wildmotion.calibration.extrinsics import calibrate_extrinsics, detect_rig, match_frames
     from wildmotion.calibration.workflows import cameras_for_rig
     from wildmotion.io.calibration import read_calibration
     from wildmotion.io.targets import observations_path, write_observations
@@ -233,9 +273,13 @@ def extrinsics(
     try:
         spec = parse_board(board)
         cams = cameras_for_rig([read_calibration(path) for path in intrinsics_files], camera)
+        names = [c.name for c in cams]
+        matching = match_frames(images_dir, names)
+        if matching.rule != "name":
+            console.print(escape(matching.describe()))
         with console.status(f"detecting {spec} in {images_dir}", spinner="dots"):
             dets = detect_rig(
-                images_dir, [c.name for c in cams], spec, every=every, max_frames=max_frames
+                images_dir, names, spec, every=every, max_frames=max_frames, matching=matching
             )
         for name, d in dets.items():
             _print_failed(d.failed, name)
@@ -315,9 +359,9 @@ def report(
     from wildmotion.io.estimate import read_estimate
     from wildmotion.io.targets import observations_path, read_observations
     from wildmotion.viz.calibration import (
+        LAYOUT_FILE,
         keypoint_centroid_track,
         write_calibration_report,
-        write_camera_layout,
     )
 
     try:
@@ -330,16 +374,16 @@ def report(
                 raise WildmotionError(f"{estimate}: cannot read the estimate: {err}") from err
             path_xyz = keypoint_centroid_track(ds)
         obs_file = observations or observations_path(rig_file)
-        if observations is None and not obs_file.is_file():
-            layout = write_camera_layout(rig, out, path_xyz)
-            console.print(
-                f"no board observations ({obs_file.name}): wrote the camera layout only, "
-                f"{bold(layout)}"
-            )
-            return
-        summary = write_calibration_report(rig, read_observations(obs_file), out, path_xyz)
+        obs = read_observations(obs_file) if observations or obs_file.is_file() else None
+        summary = write_calibration_report(rig, obs, out, path_xyz)
     except WildmotionError as err:
         fail(err)
+    if obs is None:
+        console.print(
+            f"no board observations ({escape(obs_file.name)}): wrote the camera layout only, "
+            f"{bold(out / LAYOUT_FILE)}"
+        )
+        return
     table = Table(title=f"reprojection error of {rig_file.name} (px)")
     for col in ("camera", "points", "RMS", "median", "95%", "max"):
         table.add_column(col, justify="right" if col != "camera" else "left")

@@ -334,29 +334,32 @@ def write_camera_layout(rig: CameraRig, out_dir: Path, path_xyz: np.ndarray | No
 
 def write_calibration_report(
     rig: CameraRig,
-    observations: Observations,
+    observations: Observations | None,
     out_dir: Path,
     path_xyz: np.ndarray | None = None,
 ) -> dict[str, dict[str, float]]:
     """Write the camera layout and per-camera reprojection figures and tables of a calibration.
 
+    With board observations the report has the board figures and tables; without (a rig
+    from another tool, say), only the camera layout.
+
     Parameters
     ----------
     rig : CameraRig
         The calibrated rig.
-    observations : Observations
-        Board observations of its calibration.
+    observations : Observations or None
+        Board observations of its calibration; ``None``: the camera layout only.
     out_dir : pathlib.Path
-        Output folder (created): ``camera_layout.png`` (:func:`plot_camera_layout`),
-        ``<camera>_reprojection.png`` for each camera, ``summary.csv`` (per-camera
-        statistics) and ``residuals.csv`` (every point).
+        Output folder (created): ``camera_layout.png`` (:func:`plot_camera_layout`) and,
+        with observations, ``<camera>_reprojection.png`` for each camera, ``summary.csv``
+        (per-camera statistics) and ``residuals.csv`` (every point).
     path_xyz : numpy.ndarray, optional
         ``(n, 3)`` path of the animal (m), drawn in the camera layout.
 
     Returns
     -------
     dict of str to dict
-        Statistics of each camera (see :func:`camera_stats`).
+        Statistics of each camera (see :func:`camera_stats`); empty without observations.
 
     Raises
     ------
@@ -364,6 +367,9 @@ def write_calibration_report(
         If the observations name no camera of the rig.
     """
     out_dir = Path(out_dir)
+    if observations is None:
+        write_camera_layout(rig, out_dir, path_xyz)
+        return {}
     cams = [n for n in rig.names if np.any(observations.camera == n)]
     if not cams:
         raise CalibrationError(
