@@ -17,6 +17,7 @@ from wildmotion.errors import Interrupted, WildmotionError
 
 if TYPE_CHECKING:
     from wildmotion.synthetic.demo import DemoProgress, KineticDemoResult
+    from wildmotion.viz.overlay import OverlayProgress
 
 app = typer.Typer(
     help="wildmotion: 3D kinematics, joint torques and ground reaction forces of animals from "
@@ -442,28 +443,23 @@ def demo(
 
 
 class _DemoProgress:
-    """The demo's stages, one line each: number, elapsed and expected time, what it does.
+    """The demo's stages, one line each: number, what it does, elapsed and expected time.
 
     The running stage's line also shows IPOPT's iteration; finished lines keep their time.
     """
 
     def __init__(self) -> None:
         from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-        from rich.table import Column
-
-        def fixed() -> Column:  # never squeezed: the description wraps instead
-            return Column(no_wrap=True)
 
         self.bar = Progress(
-            SpinnerColumn(finished_text="[green]done[/]", table_column=fixed()),
-            TextColumn("{task.fields[number]}", table_column=fixed()),
-            TimeElapsedColumn(table_column=fixed()),
-            TextColumn("{task.fields[expected]}", table_column=fixed()),
-            TextColumn("{task.description}", table_column=Column()),
-            TextColumn("{task.fields[note]}", table_column=fixed()),
+            SpinnerColumn(finished_text="[green]done[/]"),
+            TextColumn("{task.description}"),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[note]}"),
             console=console,
         )
         self.task: int | None = None
+        self.expected = ""
 
     def __enter__(self) -> _DemoProgress:
         self.bar.start()
@@ -476,21 +472,17 @@ class _DemoProgress:
 
     def _finish(self) -> None:
         if self.task is not None:
-            self.bar.update(self.task, completed=1, note="")
+            self.bar.update(self.task, completed=1, note=self.expected)
 
     def __call__(self, at: DemoProgress) -> None:
         """Show a ``DemoProgress``: a new line as a stage starts, else its IPOPT iteration."""
         if at.solve is None:
             self._finish()
-            self.task = self.bar.add_task(
-                escape(at.stage),
-                total=1,
-                number=f"{at.number}/{at.total}",
-                expected=f"(about {max(at.expected_s, 1):.0f} s)",
-                note="",
-            )
+            self.expected = f"(expected about {at.expected_s:.0f} s)"
+            text = escape(f"[{at.number}/{at.total}] {at.stage}")
+            self.task = self.bar.add_task(text, total=1, note=self.expected)
         elif self.task is not None:
-            note = f"{at.solve.stage}, iteration {at.solve.iteration}"
+            note = f"{at.solve.stage} iteration {at.solve.iteration} {self.expected}"
             self.bar.update(self.task, note=escape(note))
 
 
@@ -576,8 +568,9 @@ def export(
         typer.Option(
             "--format",
             "-f",
+            metavar="FORMAT",
             help="Format(s) to write (repeatable): opensim, c3d, anipose, csv, reprojection, "
-            "nwb (needs pip install \"wildmotion[nwb]\"), movement; 'default' (the first "
+            "nwb (needs pip install \"wildmotion\\[nwb]\"), movement; 'default' (the first "
             "five) or 'all'. Default: default.",
             show_default=False,
         ),
@@ -599,6 +592,101 @@ def export(
         fail(err)
     for path in paths:
         console.print(f"wrote {bold(path)}")
+
+
+def _parse_videos(items: list[str]) -> dict[str, Path]:
+    """``CAMERA=FILE`` options as a dict."""
+    out: dict[str, Path] = {}
+    for item in items:
+        name, sep, file = item.partition("=")
+        if not sep or not name or not file:
+            raise typer.BadParameter(f"expected CAMERA=FILE, got {item!r}")
+        out[name] = Path(file)
+    return out
+
+
+@app.command()
+def overlay(
+    trial: Annotated[Path, typer.Argument(help="The fitted trial folder.")],
+    estimate: Annotated[Path, typer.Argument(help="Its estimate.nc ('wildmotion fit').")],
+    video: Annotated[
+        list[str],
+        typer.Option(
+            metavar="CAMERA=FILE",
+            help="A camera's video, CAMERA=FILE (repeatable; any of the estimate's cameras).",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the overlay videos.")],
+    overwrite: Annotated[bool, typer.Option(help="Replace overlays already in OUT.")] = False,
+    codec: Annotated[
+        str, typer.Option(help="Video codec: mp4v (.mp4) or MJPG (.avi).")
+    ] = "mp4v",
+    residual_px: Annotated[
+        float, typer.Option(help="Reprojection residual (px) drawn fully red.")
+    ] = 20.0,
+) -> None:
+    """Draw the reprojected skeleton and the detections on each camera's video.
+
+    Writes OUT/<camera>_overlay.mp4 per video: the model's stick figure projected with the
+    estimate's calibration, the detections coloured by residual (green small, red large; grey
+    rings: not used) and a legend, on the frames the estimate covers (the trial's sync
+    offsets applied: video frame = camera-1 frame - offset); other frames are copied
+    unchanged.
+    """
+    import wildmotion as wm
+    from wildmotion.viz.overlay import write_overlays
+
+    videos = _parse_videos(video)
+    try:
+        ds = wm.open_estimate(estimate)
+        with _OverlayProgress() as shown:
+            paths = write_overlays(
+                trial, ds, videos, out, progress=shown, overwrite=overwrite, codec=codec,
+                residual_px=residual_px,
+            )
+    except (WildmotionError, ValueError, FileNotFoundError) as err:
+        fail(err)
+    for path in paths:
+        console.print(f"wrote {bold(path)}")
+
+
+class _OverlayProgress:
+    """A progress bar over the video frames of an overlay, all cameras together."""
+
+    def __init__(self) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.bar = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=console,
+            transient=True,
+        )
+        self.task = self.bar.add_task("overlay", total=None)
+
+    def __enter__(self) -> _OverlayProgress:
+        self.bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.bar.stop()
+
+    def __call__(self, at: OverlayProgress) -> None:
+        """Show an ``OverlayProgress``: frames written of all the videos."""
+        self.bar.update(
+            self.task, completed=at.done, total=at.total, description=escape(f"{at.camera} frames")
+        )
 
 
 @app.command()
