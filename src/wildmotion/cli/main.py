@@ -443,23 +443,28 @@ def demo(
 
 
 class _DemoProgress:
-    """The demo's stages, one line each: number, what it does, elapsed and expected time.
+    """The demo's stages, one line each: number, elapsed and expected time, what it does.
 
     The running stage's line also shows IPOPT's iteration; finished lines keep their time.
     """
 
     def __init__(self) -> None:
         from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+        from rich.table import Column
+
+        def fixed() -> Column:  # never squeezed: the description wraps instead
+            return Column(no_wrap=True)
 
         self.bar = Progress(
-            SpinnerColumn(finished_text="[green]done[/]"),
-            TextColumn("{task.description}"),
-            TimeElapsedColumn(),
-            TextColumn("{task.fields[note]}"),
+            SpinnerColumn(finished_text="[green]done[/]", table_column=fixed()),
+            TextColumn("{task.fields[number]}", table_column=fixed()),
+            TimeElapsedColumn(table_column=fixed()),
+            TextColumn("{task.fields[expected]}", table_column=fixed()),
+            TextColumn("{task.description}", table_column=Column()),
+            TextColumn("{task.fields[note]}", table_column=fixed()),
             console=console,
         )
         self.task: int | None = None
-        self.expected = ""
 
     def __enter__(self) -> _DemoProgress:
         self.bar.start()
@@ -472,17 +477,21 @@ class _DemoProgress:
 
     def _finish(self) -> None:
         if self.task is not None:
-            self.bar.update(self.task, completed=1, note=self.expected)
+            self.bar.update(self.task, completed=1, note="")
 
     def __call__(self, at: DemoProgress) -> None:
         """Show a ``DemoProgress``: a new line as a stage starts, else its IPOPT iteration."""
         if at.solve is None:
             self._finish()
-            self.expected = f"(expected about {at.expected_s:.0f} s)"
-            text = escape(f"[{at.number}/{at.total}] {at.stage}")
-            self.task = self.bar.add_task(text, total=1, note=self.expected)
+            self.task = self.bar.add_task(
+                escape(at.stage),
+                total=1,
+                number=f"{at.number}/{at.total}",
+                expected=f"(about {max(at.expected_s, 1):.0f} s)",
+                note="",
+            )
         elif self.task is not None:
-            note = f"{at.solve.stage} iteration {at.solve.iteration} {self.expected}"
+            note = f"{at.solve.stage}, iteration {at.solve.iteration}"
             self.bar.update(self.task, note=escape(note))
 
 
