@@ -67,7 +67,7 @@ def _coordinates(trial: Trial, skeleton: Skeleton) -> dict[str, Any]:
     """The estimate's coordinates: camera-1 frames and their time, and the model's names."""
     return {
         "frame": trial.frames,
-        "time": ("frame", trial.frames / trial.fps),
+        "time": ("frame", trial.frames / trial.fps, {"units": "s", "description": "frame / fps"}),
         "keypoint": skeleton.marker_names,
         "space": ["x", "y", "z"],
         "view": trial.rig.names,
