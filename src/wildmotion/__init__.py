@@ -35,6 +35,7 @@ _API = {
     "evaluate": "wildmotion.api",
     "report": "wildmotion.api",
     "export": "wildmotion.api",
+    "overlay": "wildmotion.api",
     "fitted_trial_data": "wildmotion.api",
     "estimate_summary": "wildmotion.batch",
     "TrialFit": "wildmotion.batch",
@@ -66,6 +67,7 @@ __all__ = [
     "evaluate",
     "report",
     "export",
+    "overlay",
     "fitted_trial_data",
     "estimate_summary",
     "TrialFit",
@@ -97,6 +99,7 @@ if TYPE_CHECKING:
         load_model,
         load_trial,
         open_estimate,
+        overlay,
         report,
         save_estimate,
     )

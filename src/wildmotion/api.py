@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import xarray as xr
 
@@ -502,3 +502,21 @@ def export(
     from wildmotion.io.export import export_estimate
 
     return export_estimate(open_estimate(estimate), Path(out), overwrite, formats)
+
+
+def overlay(
+    trial: str | Path | Trial | None,
+    estimate: str | Path | xr.Dataset,
+    videos: dict[str, str | Path],
+    out: str | Path,
+    **settings: Any,
+) -> list[Path]:
+    """Draw an estimate over each camera's video (camera name to video file) into ``out``.
+
+    The reprojected stick figure and the detections coloured by residual, with the sync
+    offsets applied; see :func:`wildmotion.viz.overlay.write_overlays` for ``settings``
+    (``progress``, ``overwrite``, ``codec``, ``residual_px``). Returns the videos written.
+    """
+    from wildmotion.viz.overlay import write_overlays
+
+    return write_overlays(trial, open_estimate(estimate), videos, out, **settings)

@@ -644,14 +644,12 @@ def overlay(
     unchanged.
     """
     import wildmotion as wm
-    from wildmotion.viz.overlay import write_overlays
 
     videos = _parse_videos(video)
     try:
-        ds = wm.open_estimate(estimate)
         with _OverlayProgress() as shown:
-            paths = write_overlays(
-                trial, ds, videos, out, progress=shown, overwrite=overwrite, codec=codec,
+            paths = wm.overlay(
+                trial, estimate, videos, out, progress=shown, overwrite=overwrite, codec=codec,
                 residual_px=residual_px,
             )
     except (WildmotionError, ValueError, FileNotFoundError) as err:
