@@ -14,8 +14,10 @@ the leg joint angles follow by planar inverse kinematics. The gait is the model'
 ``[synthetic.gallop]`` section (:class:`~wildmotion.model.gait.SyntheticGallop`: footfalls,
 leg geometry, swing and profiles; for the cheetah a rotary gallop, front right, front left,
 gathered flight, hind left, hind right, extended flight). A model without it has no synthetic
-gallop. Only generic numbers stay here: the virtual cameras, a margin from the joint limits
-and the search bounds of the base height.
+gallop. Only generic numbers stay here: the virtual cameras, a margin from the joint limits,
+the search bounds of the base height and the largest leg reach (a fraction of the model's own
+leg); and :data:`CONTACT_HEIGHT`, a fallback for callers of :func:`contact_windows` without a
+model.
 
 Heading convention: ``heading`` is the direction of travel in the world xy plane (radians from
 +x towards +y). The body model faces -x at zero yaw, so the base yaw is ``heading + pi``:
@@ -600,7 +602,8 @@ def virtual_rig(
     ``centre`` on the diagonals (azimuths 45, 135, 225, 315 degrees for four cameras, slightly
     jittered), 0.5-2 m above the ground, so that a path along x or y is seen from both sides
     and both ends. Images are 1280 x 720 px, ``fx = fy`` about 1400 px, with a small
-    barrel distortion ``k1``.
+    barrel distortion ``k1``. The default distance frames an animal of about a metre over a
+    few metres of path (a cheetah's 50 frames at 12 m/s); give another for other sizes.
 
     Parameters
     ----------
