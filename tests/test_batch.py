@@ -222,6 +222,29 @@ def test_summary_rows_and_grf_rmse(tmp_path: Path):
     assert [p.name for p in tmp_path.iterdir()] == ["summary.csv"]  # no temporary file left
 
 
+def test_what_a_killed_run_left_is_removed_and_a_live_run_is_respected(
+    trials: list[Path], serial: Path, tmp_path: Path
+):
+    out = tmp_path / "out"
+    shutil.copytree(serial, out)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    dead = gone.stdout.strip()  # the id of a process that has ended
+    first, second = (out / t.name for t in trials[:2])
+    (first / ".estimate.nc.lock").write_text(dead)
+    (first / ".estimate.0123abcd.tmp.nc").write_bytes(b"half an estimate")
+    (out / ".summary.csv.lock").write_text(dead)
+    (out / ".summary.0123abcd.tmp.csv").write_text("trial,sta")
+    (second / "estimate.nc").unlink()
+    (second / ".estimate.nc.lock").write_text(str(os.getppid()))  # a live process holds it
+    runs = wm.fit_many(trials, out)
+    assert [r.status for r in runs] == ["skipped", "failed", "skipped", "skipped"]
+    assert f"another wildmotion run (process {os.getppid()})" in runs[1].error
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    others = [f"{t.name}/estimate.nc" for t in trials if t != trials[1]]
+    assert left == sorted(["summary.csv", f"{trials[1].name}/.estimate.nc.lock", *others])
+
+
 # --- a run killed midway ---------------------------------------------------------------------
 
 #: Files a run may have in its output folder at any moment: estimates, the summary, their locks

@@ -171,20 +171,36 @@ def _trial_summary(estimate: xr.Dataset, trial: Trial) -> dict[str, Any]:
     return summary
 
 
+#: The variables of an estimate that a kept trial's summary reads (see :func:`_keep_existing`).
+_SUMMARY_VARIABLES = ("reprojection_residual", "likelihood", "grf")
+
+
 def _keep_existing(
     outcome: TrialFit, loaded: Trial, method: str, options: Options, subject: str | None
 ) -> None:
-    """Keep the estimate at ``outcome.estimate_path`` if it was fitted from the same inputs."""
+    """Keep the estimate at ``outcome.estimate_path`` if it was fitted from the same inputs.
+
+    Only its attributes and the variables of its summary are read (a run that skips every
+    trial reads little).
+    """
+    import xarray as xr
+
     from wildmotion.api import inputs_hash
-    from wildmotion.io.estimate import read_estimate
 
     path = outcome.estimate_path
-    existing = read_estimate(path)
-    if existing.attrs.get("inputs_hash") != inputs_hash(loaded, method, options, subject):
-        raise OutputError(
-            f"{path}: holds an estimate fitted from other inputs or settings; pass "
-            "--force (force=True) to refit it"
-        )
+    try:
+        with xr.open_dataset(
+            path, engine="h5netcdf", decode_times=False, decode_timedelta=False
+        ) as opened:
+            if opened.attrs.get("inputs_hash") != inputs_hash(loaded, method, options, subject):
+                raise OutputError(
+                    f"{path}: holds an estimate fitted from other inputs or settings; pass "
+                    "--force (force=True) to refit it"
+                )
+            existing = opened[[v for v in _SUMMARY_VARIABLES if v in opened]].load()
+            existing.attrs = dict(opened.attrs)
+    except (OSError, KeyError) as err:
+        raise OutputError(f"{path}: is not a readable estimate ({err}); pass --force") from None
     outcome.skipped = True
     outcome.summary = _trial_summary(existing, loaded)
 
