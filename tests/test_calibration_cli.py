@@ -189,9 +189,9 @@ def test_option_help_is_not_eaten_as_markup():
             shown = Text.from_markup(raw).plain
             assert shown == raw.replace("\\[", "["), (name, param.name, shown)
     target = next(p for p in commands["intrinsics"].params if p.name == "target")
-    assert "[points] NAME = [x, y] in m" in Text.from_markup(target.help).plain
+    assert "points table gives each point as NAME = x, y" in Text.from_markup(target.help).plain
     result = runner.invoke(calibrate_app, ["intrinsics", "--help"], env={"COLUMNS": "250"})
-    assert "[points] NAME = [x, y] in m" in " ".join(result.output.replace("│", " ").split())
+    assert "points table gives each point as NAME = x, y" in " ".join(result.output.split())
 
 
 def test_intrinsics_from_labels(tmp_path):

@@ -16,7 +16,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from wildmotion.cli.terminal import bold, console, fail, setup_logging
+from wildmotion.cli.terminal import MARKUP_MODE, bold, console, fail, setup_logging
 from wildmotion.errors import WildmotionError
 from wildmotion.model.cameras import CameraRig
 
@@ -29,6 +29,7 @@ calibrate_app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=MARKUP_MODE,
 )
 
 #: Failed frames listed in full before the rest are counted.
@@ -115,7 +116,10 @@ def intrinsics(
     ] = None,
     target: Annotated[
         Path | None,
-        typer.Option(help=r"Planar target file (.toml: \[points] NAME = \[x, y] in m)."),
+        typer.Option(
+            help="Planar target file: TOML whose points table gives each point as "
+            "NAME = x, y (a two-number list, in m)."
+        ),
     ] = None,
     labels: Annotated[
         Path | None,

@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from wildmotion.cli.terminal import bold, console, error_text, fail, setup_logging
+from wildmotion.cli.terminal import MARKUP_MODE, bold, console, error_text, fail, setup_logging
 from wildmotion.errors import Interrupted, WildmotionError
 
 if TYPE_CHECKING:
@@ -25,6 +25,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=MARKUP_MODE,
 )
 
 

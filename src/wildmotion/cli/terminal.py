@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import logging
+import sys
 from typing import Any, NoReturn
 
 import typer
 from rich.console import Console
-from rich.logging import RichHandler
 from rich.markup import escape
 
 #: The console every command prints to. Text is never hard-wrapped (``soft_wrap``): a long path
@@ -32,11 +32,29 @@ def fail(err: Exception) -> NoReturn:
     raise typer.Exit(code=1)
 
 
+#: How typer formats help and usage errors: rich panels on a terminal; plain click text where
+#: the output is not one (a log, a pipe, CI), so that no message is hard-wrapped at a width.
+MARKUP_MODE = "rich" if sys.stdout.isatty() else None
+
+
+class _ConsoleHandler(logging.Handler):
+    """Log records as one console line each (``warning: ...``), never wrapped."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        colour = "red" if record.levelno >= logging.ERROR else "yellow"
+        if record.levelno < logging.WARNING:
+            colour = "dim"
+        console.print(
+            f"[{colour}]{record.levelname.lower()}:[/] {escape(self.format(record))}",
+            soft_wrap=True,
+        )
+
+
 def setup_logging(verbose: bool) -> None:
     """Log records through the console: INFO and up with ``verbose``, else WARNING and up."""
     logging.basicConfig(
         level=logging.INFO if verbose else logging.WARNING,
         format="%(message)s",
-        handlers=[RichHandler(console=console, show_path=False)],
+        handlers=[_ConsoleHandler()],
         force=True,
     )
