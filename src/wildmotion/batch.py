@@ -624,6 +624,8 @@ def fit_many(
         Needs ``pip install "wildmotion[dask]"``; the trial folders and ``out`` must be
         reachable at the same paths from the workers. Run the workers with one thread each
         (``dask worker ADDRESS --nthreads 1``): a worker process fits one trial at a time.
+        Worker processes are spawned and import the caller's script: in a script, call
+        ``fit_many`` with ``workers > 1`` under ``if __name__ == "__main__":``.
 
     Returns
     -------

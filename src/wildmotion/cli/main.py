@@ -246,7 +246,9 @@ def fit(
     parallel = workers > 1 or scheduler is not None
     where = None
     if parallel:
-        where = f"{workers} workers" if scheduler in (None, "local") else f"Dask at {scheduler}"
+        where = f"{workers} worker" + ("s" if workers > 1 else "")
+        if scheduler not in (None, "local"):
+            where = f"Dask at {scheduler}"
     try:
         with _FitProgress([t.name for t in trials], method, verbose, where) as shown:
             outcomes = wm.fit_many(
