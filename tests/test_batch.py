@@ -330,6 +330,34 @@ def test_a_killed_run_leaves_only_complete_estimates_and_a_rerun_finishes(
     assert_same_estimates(out, serial, [t.name for t in trials])
 
 
+@pytest.mark.slow
+def test_sigterm_stops_the_workers_and_leaves_no_lock(trials: list[Path], tmp_path: Path):
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "wildmotion.cli.main", "fit", *map(str, trials)]
+    proc = subprocess.Popen(
+        [*command, "--out", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        holders: list[int] = []
+        while not holders:  # a worker has taken a trial's lock: fits are running
+            assert proc.poll() is None, proc.stdout.read() if proc.stdout else ""
+            holders = [p for p in _lock_holders(out) if p != proc.pid] if out.is_dir() else []
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, output
+    assert "stopped: interrupted by SIGTERM" in _one_line(output)
+    assert not any(_alive(p) for p in holders)  # the workers are gone with the run
+    found = check_no_partial_estimate(out) if out.exists() else []
+    left = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()}
+    # complete estimates (one may have been written as the run stopped) and their summary
+    assert left - {"summary.csv"} == {f.relative_to(out).as_posix() for f in found}
+
+
 # --- a Dask cluster started as a lab would: 'dask scheduler' and two 'dask worker' -----------
 
 

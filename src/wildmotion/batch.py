@@ -27,6 +27,7 @@ import logging
 import multiprocessing
 import os
 import pickle
+import signal
 import sys
 import threading
 import time
@@ -36,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from wildmotion.errors import OutputError, WildmotionError
+from wildmotion.errors import Interrupted, OutputError, WildmotionError
 from wildmotion.io.files import atomic_write, check_output_folder, output_lock
 
 if TYPE_CHECKING:
@@ -322,17 +323,24 @@ def _watch_parent(parent: int) -> None:
     os._exit(1)  # an unfinished estimate is never written: nothing is left but a stale lock
 
 
+def _stop(signum: int, frame: object) -> None:
+    raise Interrupted(signum)
+
+
 def worker_setup(parent: int | None = None) -> None:
     """Prepare a worker process: one thread per fit (:data:`WORKER_ENVIRONMENT`).
 
     Must run before :mod:`wildmotion.estimation.nlp` is imported in the process (it reads
-    ``WILDMOTION_THREADS`` once). With ``parent`` (a process id), the worker leaves as soon
-    as that process is gone, so that a killed run leaves no fit running.
+    ``WILDMOTION_THREADS`` once). With ``parent`` (the process id of the run that started
+    this pool worker), the worker leaves as soon as that process is gone, so that a killed
+    run leaves no fit running, and SIGTERM (the run stopping its workers) stops the fit as
+    in the command: nothing unfinished is written and the output's lock is released.
     """
     os.environ.update(WORKER_ENVIRONMENT)
     if "wildmotion.estimation.nlp" in sys.modules:
         log.debug("worker %d: solvers loaded before the thread count was set", os.getpid())
     if parent is not None:
+        signal.signal(signal.SIGTERM, _stop)
         threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
