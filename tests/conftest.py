@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
+
+#: Every test sees a 200-column console, whatever the terminal that runs the suite: rich
+#: reads COLUMNS once, when a console is made (at import), and tables are laid out to that
+#: width by design. Messages and logs never wrap (tests/test_cli.py checks that at 40 columns).
+os.environ["COLUMNS"] = "200"
 
 #: The shared data set, next to the repository: <repo>/../shared/data/cheetah.
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"

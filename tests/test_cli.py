@@ -40,8 +40,11 @@ def test_fit_unknown_subject(tmp_path):
     assert not (out / "estimate.nc").exists()
 
 
-def test_messages_keep_their_brackets(tmp_path):
+def test_messages_keep_their_brackets(tmp_path, monkeypatch):
     """Paths and error text are printed as they are, not read as rich markup ("[run1]")."""
+    from wildmotion.cli.terminal import console
+
+    monkeypatch.setattr(console, "width", 40)  # a long path in a narrow console: one line
     result = runner.invoke(app, ["fit", str(tmp_path / "trial[run1]"), "--out", str(tmp_path)])
     assert result.exit_code == 1
     # one line, not wrapped at the console's width whatever the temporary path's length
