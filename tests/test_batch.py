@@ -233,8 +233,10 @@ def test_what_a_killed_run_left_is_removed_and_a_live_run_is_respected(
     first, second = (out / t.name for t in trials[:2])
     (first / ".estimate.nc.lock").write_text(dead)
     (first / ".estimate.0123abcd.tmp.nc").write_bytes(b"half an estimate")
+    (first / ".wildmotion-write-test-0123abcd").write_bytes(b"")
     (out / ".summary.csv.lock").write_text(dead)
     (out / ".summary.0123abcd.tmp.csv").write_text("trial,sta")
+    (out / ".wildmotion-write-test-4567").write_bytes(b"")
     (second / "estimate.nc").unlink()
     (second / ".estimate.nc.lock").write_text(str(os.getppid()))  # a live process holds it
     runs = wm.fit_many(trials, out)
@@ -253,8 +255,11 @@ _ALLOWED = ("estimate.nc", "summary.csv", ".estimate.nc.lock", ".summary.csv.loc
 
 
 def _is_temporary(name: str) -> bool:
-    return (name.startswith(".estimate.") and name.endswith(".tmp.nc")) or (
-        name.startswith(".summary.") and name.endswith(".tmp.csv")
+    """An atomic write's temporary file, or the empty file of a folder's write check."""
+    return (
+        (name.startswith(".estimate.") and name.endswith(".tmp.nc"))
+        or (name.startswith(".summary.") and name.endswith(".tmp.csv"))
+        or name.startswith(".wildmotion-write-test-")
     )
 
 

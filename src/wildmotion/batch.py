@@ -288,13 +288,14 @@ def _process_alive(pid: int) -> bool:
     return True
 
 
-def _clear_leftovers(path: Path) -> None:
+def _clear_leftovers(path: Path, probes: bool = False) -> None:
     """Remove what a killed run left beside output ``path``: its stale lock and temporary files.
 
     Only where no other running process holds the lock of ``path`` (see
     :func:`wildmotion.io.files.output_lock`): the temporary files of an atomic write
-    (``.<stem>.<hex>.tmp<suffix>``, see :func:`wildmotion.io.files.atomic_write`), and the
-    lock unless this process holds it.
+    (``.<stem>.<hex>.tmp<suffix>``, see :func:`wildmotion.io.files.atomic_write`), the lock
+    unless this process holds it, and with ``probes`` the files of a write check (for the
+    folders that only this run writes into, while it holds the lock of their summary).
     """
     folder = path.parent
     if not folder.is_dir():
@@ -311,6 +312,9 @@ def _clear_leftovers(path: Path) -> None:
             lock.unlink(missing_ok=True)
     for tmp in folder.glob(f".{path.stem}.*.tmp{path.suffix}"):
         tmp.unlink(missing_ok=True)
+    if probes:  # the empty files of a write check (wildmotion.io.files), left by a kill
+        for probe in folder.glob(".wildmotion-write-test-*"):
+            probe.unlink(missing_ok=True)
 
 
 # --- workers --------------------------------------------------------------------------------
@@ -680,9 +684,9 @@ def fit_many(
         client = dask_client(scheduler, workers)  # an unreachable scheduler: before any work
     try:
         with output_lock(out / SUMMARY_FILE):
-            _clear_leftovers(out / SUMMARY_FILE)
+            _clear_leftovers(out / SUMMARY_FILE, probes=True)
             for path in batch.paths:
-                _clear_leftovers(path)
+                _clear_leftovers(path, probes=True)
             if workers == 1 and scheduler is None:
                 batch.run_here(trials, progress)
             else:
