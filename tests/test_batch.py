@@ -134,6 +134,22 @@ def test_workers_equal_serial_and_a_failing_trial_is_reported(
     assert not (out / "broken").exists()
 
 
+def test_workers_fit_with_one_thread_and_the_batch_module_loads_no_solver():
+    from wildmotion.batch import _run_in_pool
+
+    code = "import sys, wildmotion.batch; print(sorted({'casadi', 'numpy', 'xarray', " \
+        "'wildmotion.api', 'wildmotion.estimation.nlp'} & set(sys.modules)))"  # fmt: skip
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert loaded.stdout.strip() == "[]", loaded.stderr  # workers set their threads first
+    got: dict[int, object] = {}
+    expr = "__import__('wildmotion.estimation.nlp', fromlist=['N_THREADS']).N_THREADS"
+    env = "__import__('os').environ['OMP_NUM_THREADS']"
+    before = dict(os.environ)
+    _run_in_pool([(0, expr), (1, env)], 2, got.__setitem__, task=eval)
+    assert got == {0: 1, 1: "1"}  # one thread for the per-frame work and for OpenMP
+    assert dict(os.environ) == before  # this process's environment is left as it was
+
+
 def test_a_second_run_skips_everything_without_starting_workers(
     trials: list[Path], serial: Path, tmp_path: Path
 ):

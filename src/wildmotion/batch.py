@@ -471,9 +471,15 @@ def _environment(values: dict[str, str]) -> Iterator[None]:
 
 
 def _run_in_pool(
-    payloads: list[tuple[int, bytes]], workers: int, done: Callable[[int, TrialFit | str], None]
+    payloads: list[tuple[int, Any]],
+    workers: int,
+    done: Callable[[int, Any], None],
+    task: Callable[[Any], Any] = run_task,
 ) -> None:
-    """Run the tasks in ``workers`` spawned processes; ``done(index, fit or error)`` each."""
+    """Run ``task(payload)`` in ``workers`` spawned processes; ``done(index, result or error)``.
+
+    ``task`` is :func:`run_task` (a trial); another picklable callable serves the tests.
+    """
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     context = multiprocessing.get_context("spawn")
@@ -486,11 +492,11 @@ def _run_in_pool(
             initializer=worker_setup,
             initargs=(os.getpid(),),
         )
-        futures = {pool.submit(run_task, data): index for index, data in payloads}
+        futures = {pool.submit(task, data): index for index, data in payloads}
     try:
         for future in as_completed(futures):
             try:
-                result: TrialFit | str = future.result()
+                result = future.result()
             except Exception as err:  # noqa: BLE001 (a worker that died: BrokenProcessPool)
                 result = f"its worker process stopped unexpectedly ({type(err).__name__}: {err})"
             done(futures[future], result)
