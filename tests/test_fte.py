@@ -92,7 +92,8 @@ def test_fit_from_given_coordinates_skips_the_inverse_kinematics(cheetah, synthe
     default = fit_fte(*args, synthetic.fps)
     again = fit_fte(*args, synthetic.fps, initial_q=default.q)
     assert again.ik_stats.iterations == 0 and again.ik_stats.status.startswith("skipped")
-    assert again.stats.iterations < default.stats.iterations
+    total = default.stats.iterations + default.ik_stats.iterations  # from the triangulation
+    assert again.stats.iterations < total
     assert mpe(again.positions, default.positions) < 0.1
     # from the truth it reaches the same optimum: the start does not decide the answer here
     from_truth = fit_fte(*args, synthetic.fps, initial_q=synthetic.q_true)
@@ -164,6 +165,47 @@ def test_gauss_newton_hessian_is_positive_semidefinite_with_outliers(cheetah, sy
     exact = np.linalg.eigvalsh(_dense(exact_fn(*inputs), e_rows, e_cols, n))
     assert approx.min() >= -1e-9 * approx.max()
     assert exact.min() < -1e-3 * exact.max()  # the exact one is indefinite there
+
+
+@pytest.mark.parametrize("models", [None, ("fisheye", "pinhole", "pinhole", "fisheye")])
+def test_assembled_reprojection_hessian_is_the_exact_one(cheetah, synthetic, models):
+    """Through the markers (projection and kinematics curvature) = CasADi's symbolic Hessian."""
+    q, cams, y, w, params = _frame_inputs(cheetah, synthetic, 7)
+    y = y + np.random.default_rng(1).normal(0.0, 25.0, y.shape)  # every zone of the loss
+    models = models or synthetic.rig.models
+    thresholds = FteOptions().loss_thresholds
+    fn, rows, cols = fte.reprojection_hessian(cheetah, models, thresholds)
+    exact_fn, e_rows, e_cols = triu_hessian_function(
+        fte.reprojection_cost_function(cheetah, models, thresholds), 1
+    )
+    cams = cams.copy()
+    cams[4:8] *= 0.5  # distortion coefficients of either lens model
+    inputs = (q, cams, y, w, params.length, params.radius)
+    n = cheetah.n_dof
+    exact = _dense(exact_fn(*inputs), e_rows, e_cols, n)
+    np.testing.assert_allclose(
+        _dense(fn(*inputs), rows, cols, n), exact, rtol=1e-9, atol=1e-11 * np.abs(exact).max()
+    )
+    assert np.all(rows <= cols)
+
+
+def test_prior_hessian_is_the_symbolic_one():
+    import casadi as ca
+
+    n_dof, n_frames = 3, 9
+    q = ca.SX.sym("Q", n_dof, n_frames)
+    weights = [ca.SX.sym(name, n_dof) for name in ("motion_w", "pose_w")]
+    rate = ca.SX.sym("fps")
+    prior = ca.Function("prior", [q, *weights, rate], [fte.prior_cost(q, *weights, rate)])
+    symbolic, s_rows, s_cols = triu_hessian_function(prior, 1)
+    fn, rows, cols = fte.prior_hessian(n_dof, n_frames)
+    rng = np.random.default_rng(0)
+    inputs = (rng.normal(size=(n_dof, n_frames)), [1.0, 0.0, 2.5], [0.5, 0.0, 0.1], 120.0)
+    n = n_dof * n_frames
+    expected = _dense(symbolic(*inputs), s_rows, s_cols, n)
+    np.testing.assert_allclose(_dense(fn(*inputs), rows, cols, n), expected, rtol=1e-12)
+    with pytest.raises(ValueError, match="at least 4 frames"):
+        fte.prior_hessian(n_dof, 3)
 
 
 def test_gauss_newton_start_reaches_the_exact_optimum(cheetah, synthetic):

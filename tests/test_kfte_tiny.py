@@ -212,6 +212,50 @@ def test_a_cut_stance_without_stance_time_is_profiled_whole(caplog: pytest.LogCa
     np.testing.assert_array_equal(profile[:, 0, 2], sinusoidal_profile(5, 7, 8, 0.6, -1.0)[0])
 
 
+@pytest.mark.parametrize("name", ["tiny", "cheetah"])
+def test_assembled_dynamics_hessian_is_the_exact_one(name):
+    """J^T W J plus the curvature of the equations of motion = CasADi's symbolic Hessian."""
+    from wildmotion.estimation.hessian import triu_hessian_function
+    from wildmotion.estimation.kfte import (
+        _dynamics_cost_function,
+        _dynamics_hessian,
+        _frame_functions,
+    )
+    from wildmotion.io.skeleton import load_skeleton
+
+    model = skeleton_from_dict(TINY, "tiny") if name == "tiny" else load_skeleton(name)
+    params = model.parameters(model.default_subject)
+    symbolic, s_rows, s_cols = triu_hessian_function(
+        _dynamics_cost_function(_frame_functions(model)[0]), 4
+    )
+    fn, rows, cols = _dynamics_hessian(model)
+    rng = np.random.default_rng(2)
+    q = rng.normal(0.0, 0.3, model.n_dof)
+    inputs = (
+        q,
+        q + rng.normal(0.0, 0.01, q.size),
+        q + rng.normal(0.0, 0.02, q.size),
+        rng.uniform(-0.5, 1.5, (3, len(model.feet))),
+        params.length,
+        params.mass,
+        params.radius,
+        200.0,
+        [0.6, 0.8],
+        [1.0, 1e4],
+    )
+    n = 3 * model.n_dof + 3 * len(model.feet)
+
+    def dense(values, r, c):
+        upper = np.zeros((n, n))
+        upper[r, c] = np.asarray(values).ravel()
+        return upper
+
+    expected = dense(symbolic(*inputs), s_rows, s_cols)
+    got = dense(fn(*inputs), rows, cols)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-13 * np.abs(expected).max())
+    assert np.all(rows <= cols)
+
+
 def test_unknown_prior_names_the_known_ones():
     model = skeleton_from_dict(TINY, "tiny")
     params, rig, det, lik, q = _running(model)

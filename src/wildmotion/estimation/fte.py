@@ -22,6 +22,7 @@ from wildmotion.estimation.costs import robust_loss, third_difference
 from wildmotion.estimation.hessian import (
     BlockHessianAssembler,
     block_indices,
+    sparse_dm,
     triu_hessian_function,
 )
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
@@ -29,13 +30,19 @@ from wildmotion.estimation.nlp import (
     Block,
     SolveStats,
     VectorLayout,
+    cached_function,
     cached_solver,
     combined_stats,
     frame_map,
     ipopt_options,
     ipopt_solver,
 )
-from wildmotion.model.cameras import N_CAMERA_PARAMS, CameraRig, project_xyz
+from wildmotion.model.cameras import (
+    N_CAMERA_PARAMS,
+    CameraRig,
+    normalised_to_pixels,
+    project_xyz,
+)
 from wildmotion.model.detections import used_detections
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.validation import (
@@ -82,7 +89,9 @@ class FteOptions:
         exact Hessian starts from their result. Far from the optimum the exact Hessian can be
         strongly indefinite (frames seen by few cameras, detections in the robust loss's
         tapering zone) and IPOPT then creeps with heavy regularisation; Gauss-Newton steps do
-        not, but converge slowly at the end, where the exact Hessian is quick.
+        not, but converge slowly at the end, where the exact Hessian is quick. Five steps
+        reach the optimum of twenty on the 11 shared trials (and on synthetic rigs where some
+        frames are seen by one or two cameras) in about half the iterations.
     max_iter : int
         IPOPT iteration limit.
     tol : float
@@ -98,7 +107,7 @@ class FteOptions:
     pose_prior_weight: float = 1.0
     inlier_px: float = 15.0
     ik_sigma_m: float = 0.03
-    gauss_newton_iterations: int = 20
+    gauss_newton_iterations: int = 5
     max_iter: int = 1000
     tol: float = 1e-6
 
@@ -171,13 +180,33 @@ def prior_hessian(n_dof: int, n_frames: int) -> tuple[ca.Function, np.ndarray, n
 
     ``(Q, motion_w, pose_w, fps) -> nonzeros`` with their rows and columns in ``vec(Q)``, as
     :func:`~wildmotion.estimation.hessian.triu_hessian_function` (the prior is quadratic, so
-    the values do not depend on ``Q``).
+    the values do not depend on ``Q``). Each coordinate's prior couples only its own values at
+    frames up to 3 apart: the entry of frames ``i <= j`` is ``2 motion_w^2 fps^4 (D^T D)_ij +
+    2 pose_w^2 [i = j]`` with ``D`` the third-difference matrix, laid out here with numpy (a
+    symbolic Hessian of the whole trajectory took seconds to build at 1000 frames).
     """
-    q = ca.SX.sym("Q", n_dof, n_frames)
-    weights = [ca.SX.sym(name, n_dof) for name in ("motion_w", "pose_w")]
-    fps = ca.SX.sym("fps")
-    prior = ca.Function("prior", [q, *weights, fps], [prior_cost(q, *weights, fps)])
-    return triu_hessian_function(prior, 1)
+    if n_frames < 4:
+        raise ValueError("the constant-acceleration prior needs at least 4 frames")
+    diff = np.zeros((n_frames - 3, n_frames))
+    for k, coef in enumerate((-1.0, 3.0, -3.0, 1.0)):
+        diff[np.arange(n_frames - 3), np.arange(n_frames - 3) + k] = coef
+    band = diff.T @ diff  # (N, N), zero beyond 3 frames apart
+    i = np.concatenate([np.arange(n_frames - k) for k in range(4)])
+    j = np.concatenate([np.arange(k, n_frames) for k in range(4)])  # frame pairs i <= j <= i + 3
+    # one entry per coordinate and frame pair, coordinates fastest
+    dof = np.tile(np.arange(n_dof), i.size)
+    fi, fj = np.repeat(i, n_dof), np.repeat(j, n_dof)
+    rows, cols = fi * n_dof + dof, fj * n_dof + dof
+    entries = np.arange(rows.size)
+    diagonal = np.flatnonzero(fi == fj)
+    motion = sparse_dm(entries, dof, np.repeat(band[i, j], n_dof), (rows.size, n_dof))
+    pose = sparse_dm(diagonal, dof[diagonal], np.ones(diagonal.size), (rows.size, n_dof))
+    q = ca.MX.sym("Q", n_dof, n_frames)
+    motion_w, pose_w = ca.MX.sym("motion_w", n_dof), ca.MX.sym("pose_w", n_dof)
+    fps = ca.MX.sym("fps")
+    values = ca.mtimes(motion, 2 * motion_w**2 * fps**4) + ca.mtimes(pose, 2 * pose_w**2)
+    fn = ca.Function("prior_hess", [q, motion_w, pose_w, fps], [ca.densify(values)])
+    return fn, rows.astype(np.int64), cols.astype(np.int64)
 
 
 def reprojection_cost_function(
@@ -211,6 +240,88 @@ def reprojection_cost_function(
     return ca.Function("reprojection_cost", [q, cams, y, w, length, radius], [cost])
 
 
+def _detection_derivatives(
+    model: str, thresholds: tuple[float, float, float], gauss_newton: bool
+) -> ca.Function:
+    """Derivatives of one detection's robust cost in the camera's coordinates.
+
+    ``(xc, cam, y, w) -> (g, B)``: for the point ``xc`` (3, camera frame), the camera's
+    parameters, the detection ``y`` (2) and its weight ``w``, the gradient ``g`` (3) and the
+    Hessian ``B`` (3 x 3) of ``rho(w^2 |r|^2)``, ``r`` the pixel residual. With
+    ``gauss_newton``, ``B`` is the positive semidefinite part ``P^T (2 rho' w^2 I + 4
+    max(rho'', 0) w^4 r r^T) P`` (``P = d pixel / d xc``) of
+    :func:`reprojection_gauss_newton_hessian`; otherwise it is exact.
+    """
+    xc, cam = ca.SX.sym("xc", 3), ca.SX.sym("cam", N_CAMERA_PARAMS)
+    y, w = ca.SX.sym("y", 2), ca.SX.sym("w")
+    u, v = normalised_to_pixels(xc[0] / xc[2], xc[1] / xc[2], cam, model)
+    r = ca.vertcat(u - y[0], v - y[1])
+    s_sym = ca.SX.sym("s")
+    d1 = ca.gradient(robust_loss(s_sym, *thresholds), s_sym)
+    rho = ca.Function("loss_derivatives", [s_sym], [d1, ca.gradient(d1, s_sym)])
+    rho1, rho2 = rho(ca.sumsqr(r) * w**2)
+    jac = ca.jacobian(ca.vertcat(u, v), xc)  # (2, 3)
+    ds = 2 * w**2 * ca.mtimes(jac.T, r)  # gradient of s = w^2 |r|^2
+    if gauss_newton:
+        middle = 2 * rho1 * w**2 * ca.SX.eye(2) + 4 * ca.fmax(rho2, 0) * w**4 * ca.mtimes(r, r.T)
+        hess = ca.mtimes(jac.T, ca.mtimes(middle, jac))
+    else:
+        curvature = r[0] * ca.hessian(u, xc)[0] + r[1] * ca.hessian(v, xc)[0]
+        hess = 2 * rho1 * w**2 * (ca.mtimes(jac.T, jac) + curvature) + rho2 * ca.mtimes(ds, ds.T)
+    return ca.Function("detection_derivatives", [xc, cam, y, w], [rho1 * ds, hess])
+
+
+def reprojection_hessian(
+    skeleton: Skeleton,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    gauss_newton: bool = False,
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """Upper-triangular Hessian of :func:`reprojection_cost_function` with respect to ``q``.
+
+    Assembled through the markers: with ``p_m(q)`` the markers, ``J_m`` their Jacobians and,
+    per marker, ``g_m`` and ``A_m`` the gradient and Hessian of its detections' costs with
+    respect to its position (each camera's :func:`_detection_derivatives` turned into world
+    axes), the Hessian is ``sum_m J_m^T A_m J_m + d2/dq2 (sum_m g_m . p_m(q))``. Equal to
+    :func:`~wildmotion.estimation.hessian.triu_hessian_function` of the cost (to rounding) in
+    under half the operations. With ``gauss_newton``, the Gauss-Newton Hessian of
+    :func:`reprojection_gauss_newton_hessian` (the first term, with the PSD part of each
+    detection's Hessian). Returns the function (inputs of the cost), and the nonzeros' rows
+    and columns as :func:`~wildmotion.estimation.hessian.triu_hessian_function`.
+    """
+    cost = reprojection_cost_function(skeleton, models, thresholds)
+    q, cams, y, w, length, radius = cost.sx_in()
+    n_mk = len(skeleton.markers)
+    fk = kinematic_functions(skeleton).markers
+    pts = fk(q, length, radius)  # (3, M)
+    grad = ca.SX.zeros(3, n_mk)
+    blocks = [ca.SX.zeros(3, 3) for _ in range(n_mk)]
+    for c, model in enumerate(models):
+        rot = ca.reshape(cams[9:18, c], 3, 3).T  # world to camera, row-major in the parameters
+        xc = ca.mtimes(rot, pts) + ca.repmat(cams[18:21, c], 1, n_mk)
+        cols = slice(c * n_mk, (c + 1) * n_mk)
+        det = _detection_derivatives(model, thresholds, gauss_newton).map(n_mk)
+        g, b = det(xc, cams[:, c], y[:, cols], w[0, cols])
+        grad += ca.mtimes(rot.T, g)
+        for m in range(n_mk):
+            blocks[m] += ca.mtimes(rot.T, ca.mtimes(b[:, 3 * m : 3 * m + 3], rot))
+    jac = ca.jacobian(ca.vec(pts), q)  # (3M, n_dof)
+    hess = ca.mtimes(jac.T, ca.mtimes(ca.diagcat(*blocks), jac))
+    if not gauss_newton:
+        g_sym = ca.SX.sym("g", 3 * n_mk)
+        fk_curvature = ca.Function(
+            "marker_curvature",
+            [q, length, radius, g_sym],
+            [ca.hessian(ca.dot(g_sym, ca.vec(fk(q, length, radius))), q)[0]],
+        )
+        hess += fk_curvature(q, length, radius, ca.vec(grad))
+    upper = ca.triu(hess)
+    rows, cols = upper.sparsity().get_triplet()
+    name = "reprojection_gn_hess" if gauss_newton else "reprojection_hess"
+    fn = ca.Function(name, cost.sx_in(), [upper.nz[:]])
+    return fn, np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+
+
 def reprojection_gauss_newton_hessian(
     skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
 ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
@@ -221,34 +332,23 @@ def reprojection_gauss_newton_hessian(
     the second derivatives of the projection, which are dropped; ``rho''`` is clipped at 0, so
     the tapering and flat parts of the robust loss add no negative curvature. Returns the
     function (same inputs as the cost) of the upper triangle's nonzeros and their rows and
-    columns, as :func:`~wildmotion.estimation.hessian.triu_hessian_function`.
+    columns, as :func:`~wildmotion.estimation.hessian.triu_hessian_function` (assembled through
+    the markers, :func:`reprojection_hessian`).
     """
-    cost = reprojection_cost_function(skeleton, models, thresholds)
-    q, cams, y, w, length, radius = cost.sx_in()
-    n_mk = len(skeleton.markers)
-    fk = kinematic_functions(skeleton).markers
-    pts = fk(q, length, radius)
-    s_sym = ca.SX.sym("s")
-    loss = robust_loss(s_sym, *thresholds)
-    d1 = ca.gradient(loss, s_sym)
-    derivatives = ca.Function("loss_derivatives", [s_sym], [d1, ca.gradient(d1, s_sym)])
-    hess = ca.SX.zeros(skeleton.n_dof, skeleton.n_dof)
-    for c, model in enumerate(models):
-        u, v = project_xyz(pts[0, :], pts[1, :], pts[2, :], cams[:, c], model)
-        cols = slice(c * n_mk, (c + 1) * n_mk)
-        ru, rv, wc = (u - y[0, cols]).T, (v - y[1, cols]).T, w[0, cols].T
-        first, second = derivatives.map(n_mk)((ru**2 + rv**2).T * wc.T**2)
-        a = 2 * first.T * wc**2
-        b = 4 * ca.fmax(second.T, 0) * wc**4
-        ju, jv = ca.jacobian(u.T, q), ca.jacobian(v.T, q)
-        g = ju * ca.repmat(ru, 1, skeleton.n_dof) + jv * ca.repmat(rv, 1, skeleton.n_dof)
-        for jac in (ju, jv):
-            hess += ca.mtimes(jac.T, jac * ca.repmat(a, 1, skeleton.n_dof))
-        hess += ca.mtimes(g.T, g * ca.repmat(b, 1, skeleton.n_dof))
-    upper = ca.triu(hess)
-    rows, cols = upper.sparsity().get_triplet()
-    fn = ca.Function("reprojection_gn_hess", cost.sx_in(), [upper.nz[:]])
-    return fn, np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    return reprojection_hessian(skeleton, models, thresholds, gauss_newton=True)
+
+
+def cached_reprojection_hessian(
+    skeleton: Skeleton,
+    models: tuple[str, ...],
+    thresholds: tuple[float, float, float],
+    gauss_newton: bool = False,
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """:func:`reprojection_hessian`, built once per model, lens models and thresholds."""
+    key = ("reprojection_hessian", skeleton.name, models, thresholds, gauss_newton)
+    return cached_function(
+        key, skeleton, lambda: reprojection_hessian(skeleton, models, thresholds, gauss_newton)
+    )
 
 
 @dataclass
@@ -356,12 +456,7 @@ def _reprojection_solver(
     prior = (symbols["motion_prior"], symbols["pose_prior"], symbols["fps"])
     f = reproj.cost + prior_cost(qmat, *prior)
     p = layout.stack(symbols)
-    if gauss_newton:
-        frame_hessian = reprojection_gauss_newton_hessian(skeleton, models, thresholds)
-    else:
-        frame_hessian = triu_hessian_function(
-            reprojection_cost_function(skeleton, models, thresholds), 1
-        )
+    frame_hessian = cached_reprojection_hessian(skeleton, models, thresholds, gauss_newton)
     hess = _trajectory_hessian(qmat, p, frame_hessian, list(reproj.params.values()), prior)
     nlp = {"x": ca.vec(qmat), "p": p, "f": f}
     return ipopt_solver("fte", nlp, dict(ipopt, hess_lag=hess))

@@ -73,6 +73,18 @@ class BlockHessianAssembler:
         return ca.MX(sparsity, nz)
 
 
+def sparse_dm(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, shape: tuple) -> ca.DM:
+    """A numeric sparse CasADi matrix of the given triplets (none repeated).
+
+    CasADi stores nonzeros column-major: the triplets are ordered through scipy, and passed as
+    lists (CasADi converts numpy index arrays element by element, 20-30x slower).
+    """
+    csc = sp.csc_matrix((values, (rows, cols)), shape=shape)
+    csc.sort_indices()
+    pattern = ca.Sparsity(shape[0], shape[1], csc.indptr.tolist(), csc.indices.tolist())
+    return ca.DM(pattern, csc.data.tolist())
+
+
 def block_indices(
     local_rows: np.ndarray, local_cols: np.ndarray, index: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -32,11 +32,11 @@ from wildmotion.estimation.contact import ContactSchedule, Stance, infer_limb_ro
 from wildmotion.estimation.fte import (
     FteOptions,
     add_trajectory_hessians,
+    cached_reprojection_hessian,
     coordinate_bounds,
     prior_cost,
     prior_layout,
     prior_parameters,
-    reprojection_cost_function,
     reprojection_layout,
     reprojection_parameters,
     reprojection_term,
@@ -44,6 +44,7 @@ from wildmotion.estimation.fte import (
 from wildmotion.estimation.hessian import (
     BlockHessianAssembler,
     block_indices,
+    sparse_dm,
     triu_hessian_function,
 )
 from wildmotion.estimation.nlp import (
@@ -51,6 +52,7 @@ from wildmotion.estimation.nlp import (
     CachedSolver,
     SolveStats,
     VectorLayout,
+    cached_function,
     cached_solver,
     combined_stats,
     frame_map,
@@ -260,6 +262,116 @@ def kfte_layout(skeleton: Skeleton, n_frames: int, models: tuple[str, ...]) -> K
     )
 
 
+def _body_weight_dynamics(skeleton: Skeleton) -> tuple[list[ca.SX], ca.SX]:
+    """Inverse dynamics in body weights as an SX expression of its own symbols.
+
+    Returns the symbols ``[q, qd, qdd, f, length, mass, radius, heading]`` (``f`` the feet's
+    ``(3, n_feet)`` GRF in body weights, track frame) and ``tau`` (``n_dof``: the six base
+    rows, then the joint torques, in body weights and body-weight metres).
+    """
+    n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
+    q, qd, qdd = (ca.SX.sym(n, n_dof) for n in ("q", "qd", "qdd"))
+    f = ca.SX.sym("f", 3, n_feet)
+    length, mass, radius = (ca.SX.sym(n, n_links) for n in ("length", "mass", "radius"))
+    heading = ca.SX.sym("heading", 2)
+    weight = ca.sum1(mass) * skeleton.gravity
+    f_world = track_rotation(heading) @ f
+    tau = dynamics_functions(skeleton).inverse_dynamics(
+        q, qd, qdd, length, mass, radius, f_world * weight
+    )
+    return [q, qd, qdd, f, length, mass, radius, heading], tau / weight
+
+
+def _dynamics_hessian(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """Upper-triangular Hessian of :func:`_dynamics_cost_function` in ``(q-, q, q+, f)``.
+
+    The cost is ``tau^T W tau``: ``tau`` the inverse dynamics (base rows, torques; body
+    weights) of ``u = (q, qd, qdd, f)``, ``W`` the slack weight on the base rows and the torque
+    weight on the others. In ``u`` its Hessian is ``2 J^T W J + d2/du2 (lambda . tau)`` with
+    ``J = d tau / du`` and ``lambda = 2 W tau`` held fixed, and the central differences
+    ``qd = (q+ - q-) fps / 2``, ``qdd = (q+ - 2 q + q-) fps^2`` carry it onto the three
+    frames' coordinates. The values are those of
+    :func:`~wildmotion.estimation.hessian.triu_hessian_function` of the cost (to rounding)
+    in under half its operations (the derivatives of the equations of motion are the cost of
+    every K-FTE iteration). Returns the function (the cost's inputs), rows and columns as
+    :func:`~wildmotion.estimation.hessian.triu_hessian_function` with respect to its first
+    four inputs.
+    """
+    n_dof, n_feet = skeleton.n_dof, len(skeleton.feet)
+    symbols, tau = _body_weight_dynamics(skeleton)
+    q, qd, qdd, f, length, mass, radius, heading = symbols
+    fps, w = ca.SX.sym("fps"), ca.SX.sym("w", 2)
+    u = ca.vertcat(q, qd, qdd, ca.vec(f))
+    weights = ca.vertcat(ca.repmat(w[1], 6, 1), ca.repmat(w[0], n_dof - 6, 1))
+    lam = ca.SX.sym("lam", n_dof)
+    curvature = ca.Function(
+        "dynamics_curvature", [*symbols, lam], [ca.hessian(ca.dot(lam, tau), u)[0]]
+    )
+    jac = ca.jacobian(tau, u)
+    hess_u = 2 * ca.mtimes(jac.T, jac * ca.repmat(weights, 1, u.numel()))
+    hess_u += curvature(*symbols, 2 * weights * tau)
+    # u = diag(scale) T z, z = (q-, q, q+, vec(f))
+    eye, zero = np.eye(n_dof), np.zeros((n_dof, n_dof))
+    n_f = 3 * n_feet
+    to_u = np.block(
+        [
+            [zero, eye, zero, np.zeros((n_dof, n_f))],
+            [-eye, zero, eye, np.zeros((n_dof, n_f))],
+            [eye, -2 * eye, eye, np.zeros((n_dof, n_f))],
+            [np.zeros((n_f, 3 * n_dof)), np.eye(n_f)],
+        ]
+    )
+    one = ca.DM.ones(n_dof)
+    scale = ca.vertcat(one, ca.repmat(fps / 2, n_dof, 1), ca.repmat(fps**2, n_dof, 1))
+    scale = ca.vertcat(scale, ca.DM.ones(n_f))
+    upper_u = ca.triu(hess_u * ca.mtimes(scale, scale.T))  # in (q, q+ - q-, q+ - 2q + q-, f)
+    in_u = ca.Function("dynamics_hess_u", [*symbols, fps, w], [upper_u.nz[:]])
+    qm, qc, qp = (ca.SX.sym(n, n_dof) for n in ("q_prev", "q", "q_next"))
+    frame = in_u(qc, (qp - qm) * fps / 2, (qp - 2 * qc + qm) * fps**2, *symbols[3:], fps, w)
+    inputs = [qm, qc, qp, f, length, mass, radius, fps, heading, w]
+    per_frame = ca.Function("dynamics_cost_hess_u", inputs, [frame])
+    # the constant map of those entries onto the upper triangle in z: T^T H T, done as one
+    # sparse product (in the SX graph it took a sixth of the operations)
+    mapping, rows, cols = _congruence(to_u, *upper_u.sparsity().get_triplet())
+    mx_in = per_frame.mx_in()
+    fn = ca.Function("dynamics_cost_hess", mx_in, [ca.mtimes(mapping, per_frame(*mx_in))])
+    return fn, rows, cols
+
+
+def _congruence(
+    t: np.ndarray, rows: list[int], cols: list[int]
+) -> tuple[ca.DM, np.ndarray, np.ndarray]:
+    """The linear map of the upper-triangle entries of ``H`` to those of ``T^T H T``.
+
+    ``H`` is symmetric with upper-triangle nonzeros at ``rows``, ``cols`` (in that order).
+    Returns the sparse matrix taking them to the nonzeros of the upper triangle of
+    ``T^T H T`` and those nonzeros' rows and columns.
+    """
+    support = [np.flatnonzero(t[k]) for k in range(t.shape[0])]
+    entries: dict[tuple[int, int], dict[int, float]] = {}
+    for e, (c, d) in enumerate(zip(rows, cols, strict=True)):
+        for ci, di in {(c, d), (d, c)}:  # both halves of an off-diagonal entry
+            for a in support[ci]:
+                for b in support[di]:
+                    if a <= b:
+                        weights = entries.setdefault((int(a), int(b)), {})
+                        weights[e] = weights.get(e, 0.0) + t[ci, a] * t[di, b]
+    keys = sorted(entries, key=lambda ab: (ab[1], ab[0]))  # column-major, as CasADi
+    out_rows, in_cols, values = [], [], []
+    for k, key in enumerate(keys):
+        for e, v in entries[key].items():
+            if v != 0.0:
+                out_rows.append(k)
+                in_cols.append(e)
+                values.append(v)
+    mapping = sparse_dm(
+        np.array(out_rows), np.array(in_cols), np.array(values), (len(keys), len(rows))
+    )
+    z_rows = np.array([ab[0] for ab in keys], dtype=np.int64)
+    z_cols = np.array([ab[1] for ab in keys], dtype=np.int64)
+    return mapping, z_rows, z_cols
+
+
 def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
     """Per-frame dynamics and the feet's kinematics.
 
@@ -430,11 +542,13 @@ def _kfte_solver(
     asm = BlockHessianAssembler(layout.variables.size)
     q_index, f_index = layout.variables.indices("q"), layout.variables.indices("grf")
 
-    dyn_h, r, c = triu_hessian_function(frame_cost, 4)
+    dyn_h, r, c = cached_function(
+        ("dynamics_hessian", skeleton.name), skeleton, lambda: _dynamics_hessian(skeleton)
+    )
     idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
     asm.add(lam_f * frame_map(dyn_h, inner)(*dyn_inputs), *block_indices(r, c, idx))
 
-    rep_h = triu_hessian_function(reprojection_cost_function(skeleton, models, thresholds), 1)
+    rep_h = cached_reprojection_hessian(skeleton, models, thresholds)
     add_trajectory_hessians(asm, qmat, lam_f, rep_h, list(reproj.params.values()), priors)
 
     f_sx = ca.SX.sym("F", 3 * n_feet, inner)

@@ -225,9 +225,15 @@ class CachedSolver:
         self.uses = 0
         #: The solver's iteration reporter (see :func:`ipopt_solver`), if it has one.
         self.callback: _IterationCallback | None = getattr(solver, "iteration_callback", None)
+        #: The multipliers ``(lam_x, lam_g)`` of the last solve (None before the first).
+        self.multipliers: tuple[np.ndarray, np.ndarray] | None = None
 
     def solve(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, **bounds):
         """Solve from ``x0``; ``bounds`` may hold ``lbg`` and ``ubg``. Returns ``(x, stats)``.
+
+        ``bounds`` may also hold ``lam_x0`` and ``lam_g0``, multipliers to start from (used by
+        IPOPT where the solver was built with ``warm_start_init_point``). The solution's
+        multipliers are kept as :attr:`multipliers` ``(lam_x, lam_g)``.
 
         Raises
         ------
@@ -252,6 +258,7 @@ class CachedSolver:
             solve_time_s=elapsed,
         )
         self.uses += 1
+        self.multipliers = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         return np.asarray(sol["x"]).ravel(), stats
 
 
@@ -393,6 +400,24 @@ def cached_solver(key: tuple, skeleton: Skeleton, build: Callable[[], ca.Functio
     return entry[1]
 
 
+_FUNCTIONS: dict[tuple, tuple[Skeleton, Any]] = {}
+
+
+def cached_function(key: tuple, skeleton: Skeleton, build: Callable[[], Any]) -> Any:
+    """The per-frame function(s) of structure ``key`` for ``skeleton``, built by ``build`` once.
+
+    For the symbolic pieces several solvers share (e.g. the reprojection Hessian of the FTE
+    and of the K-FTE, for every frame count): they depend on the model and the cameras' lens
+    models only. :func:`clear_solver_cache` forgets them too, so a cold build is cold.
+    """
+    entry = _FUNCTIONS.get(key)
+    if entry is None or entry[0] is not skeleton:
+        entry = (skeleton, build())
+        _FUNCTIONS[key] = entry
+    return entry[1]
+
+
 def clear_solver_cache() -> None:
-    """Forget every built solver (the next fit of each structure builds it again)."""
+    """Forget every built solver and per-frame function (the next fit builds them again)."""
     _SOLVERS.clear()
+    _FUNCTIONS.clear()
