@@ -2,21 +2,36 @@
 
 Usage::
 
-    python benchmarks/trial_length.py [--frames 50,100,200] [--methods fte,kfte-freeform]
+    python benchmarks/trial_length.py [--frames 100,200,500,1000] [--cameras 4]
+        [--methods fte,kfte-freeform,kfte-sinusoidal] [--json out.json]
 
-Each length is a synthetic gallop of the cheetah model (12 m/s, 200 fps) seen by 6 virtual
-cameras 16 m from the middle of the path, so that every camera sees the animal in every frame,
-with DeepLabCut-like noise and outliers. The contact windows are the truth's. K-FTE times
-exclude the FTE that initialises them. Memory is the process's peak resident size after each
-fit (so it only grows down the table).
+Each length is a synthetic gallop of the cheetah model (12 m/s, 200 fps, about 4 strides a
+second) seen by ``--cameras`` virtual cameras with DeepLabCut-like noise and outliers. The
+cameras stand ``16 m x max(1, frames / 200)`` from the middle of the path with their focal
+length and image size scaled alike, so that at every length every camera sees the whole path
+and the animal spans as many pixels as at 200 frames (16 m, 1280 x 720 px): every frame is as
+hard to fit at every length. The contact windows are the truth's.
+
+Every length runs in its own process, so each row's solver builds are cold and its peak memory
+(the process's peak resident size) is its own. "FTE" rows include the triangulation and the
+inverse kinematics; K-FTE rows exclude the FTE that initialises them. ``cpu s`` is the
+process's CPU time (all threads) for the fit, ``wall s`` its elapsed time: on a machine shared
+with other work the two differ, and the load average is printed with each row.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
+import subprocess
+import sys
 import time
+from pathlib import Path
+from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -25,6 +40,7 @@ from wildmotion.estimation.fte import fit_fte
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.evaluation import mpe
 from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.cameras import Camera, CameraRig
 from wildmotion.skeleton.kinematics import foot_positions, marker_positions
 from wildmotion.synthetic.gallop import (
     contact_windows,
@@ -33,58 +49,154 @@ from wildmotion.synthetic.gallop import (
     virtual_rig,
 )
 
-FPS, SPEED, CAMERAS, DISTANCE = 200.0, 12.0, 6, 16.0
+FPS, SPEED, DISTANCE, REFERENCE_FRAMES = 200.0, 12.0, 16.0, 200
+
+
+def scaled_rig(centre: np.ndarray, n_cameras: int, n_frames: int) -> CameraRig:
+    """Cameras that see the whole path of ``n_frames`` frames as a 200-frame rig sees its own.
+
+    :func:`~wildmotion.synthetic.gallop.virtual_rig` at ``16 m x max(1, n_frames / 200)``,
+    its focal lengths, principal points and image sizes multiplied by the same factor.
+    """
+    scale = max(1.0, n_frames / REFERENCE_FRAMES)
+    rig = virtual_rig(centre, n_cameras=n_cameras, distance=DISTANCE * scale, seed=2)
+    cameras = []
+    for cam in rig.cameras:
+        matrix = cam.matrix.copy()
+        matrix[:2] *= scale
+        width, height = cam.image_size
+        cameras.append(
+            Camera(
+                name=cam.name,
+                model=cam.model,
+                matrix=matrix,
+                distortion=cam.distortion,
+                rotation=cam.rotation,
+                translation=cam.translation,
+                image_size=(round(width * scale), round(height * scale)),
+            )
+        )
+    return CameraRig(cameras)
+
+
+def synthetic_trial(n_frames: int, n_cameras: int) -> dict[str, Any]:
+    """The benchmark's trial of ``n_frames`` frames: model, truth, rig, detections, stances."""
+    skeleton = load_skeleton("cheetah")
+    params = skeleton.parameters("arabia")
+    q = gallop_trajectory(skeleton, params, n_frames, FPS, SPEED, 0.0, seed=2)
+    truth = marker_positions(skeleton, q, params)
+    rig = scaled_rig(truth.reshape(-1, 3).mean(axis=0), n_cameras, n_frames)
+    detections, likelihood = dlc_like_detections(rig, truth, seed=3)
+    windows = contact_windows(foot_positions(skeleton, q, params)[..., 2], skeleton.foot_names)
+    stances = [Stance(w.foot, w.start, w.end) for ws in windows.values() for w in ws]
+    return {
+        "skeleton": skeleton,
+        "params": params,
+        "truth": truth,
+        "rig": rig,
+        "detections": detections,
+        "likelihood": likelihood,
+        "stances": stances,
+    }
 
 
 def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _timed(fn: Any) -> tuple[Any, float, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - wall, time.process_time() - cpu
+
+
+def run_length(n_frames: int, n_cameras: int, methods: list[str]) -> list[dict[str, Any]]:
+    """Fit one length with every method (in this process); one row per method."""
+    trial = synthetic_trial(n_frames, n_cameras)
+    sk, params, rig = trial["skeleton"], trial["params"], trial["rig"]
+    det, lik = trial["detections"], trial["likelihood"]
+    fte, wall, cpu = _timed(lambda: fit_fte(sk, params, rig, det, lik, FPS))
+    iterations = fte.stats.iterations + fte.ik_stats.iterations
+    rows = [
+        {
+            "method": "fte",
+            "build_s": fte.timings["build_s"],
+            "solve_s": fte.timings["solve_s"],
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "iterations": iterations,
+            "mpe_mm": mpe(fte.positions, trial["truth"]),
+            "peak_mb": _peak_memory_mb(),
+        }
+    ]
+    for method in (m for m in methods if m.startswith("kfte-")):
+        kin, wall, cpu = _timed(
+            lambda m=method: fit_kfte(
+                sk, params, rig, det, lik, FPS, fte.q, trial["stances"], 0.0, KfteOptions(),
+                prior=m.removeprefix("kfte-"),
+            )
+        )
+        rows.append(
+            {
+                "method": method,
+                "build_s": kin.stats.build_time_s,
+                "solve_s": kin.stats.solve_time_s,
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "iterations": kin.stats.iterations,
+                "mpe_mm": mpe(kin.positions, trial["truth"]),
+                "peak_mb": _peak_memory_mb(),
+            }
+        )
+    load = os.getloadavg()[0]
+    for row in rows:
+        row.update(frames=n_frames, cameras=n_cameras, load=load)
+    return [r for r in rows if r["method"] in methods]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", default="50,100,200", help="comma-separated trial lengths")
+    parser.add_argument("--frames", default="100,200,500,1000", help="comma-separated lengths")
+    parser.add_argument("--cameras", type=int, default=4)
     parser.add_argument("--methods", default="fte,kfte-freeform,kfte-sinusoidal")
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON")
+    parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # child process
     args = parser.parse_args()
     methods = args.methods.split(",")
-    skeleton = load_skeleton("cheetah")
-    params = skeleton.parameters("arabia")
-    table = Table(title=f"fit time against trial length ({FPS:g} fps, {CAMERAS} cameras)")
-    for column in ("frames", "method", "build s", "solve s", "iterations", "MPE mm", "peak MB"):
-        table.add_column(column, justify="right")
+    if args.one:
+        print(json.dumps(run_length(int(args.frames), args.cameras, methods)))
+        return
+    rows = []
     for n_frames in (int(v) for v in args.frames.split(",")):
-        q = gallop_trajectory(skeleton, params, n_frames, FPS, SPEED, 0.0, seed=2)
-        truth = marker_positions(skeleton, q, params)
-        centre = truth.reshape(-1, 3).mean(axis=0)
-        rig = virtual_rig(centre, n_cameras=CAMERAS, distance=DISTANCE, seed=2)
-        detections, likelihood = dlc_like_detections(rig, truth, seed=3)
-        fte = fit_fte(skeleton, params, rig, detections, likelihood, FPS)
-        rows = {"fte": (fte.timings, fte.stats.iterations, fte.positions, _peak_memory_mb())}
-        windows = contact_windows(foot_positions(skeleton, q, params)[..., 2], skeleton.foot_names)
-        stances = [Stance(w.foot, w.start, w.end) for ws in windows.values() for w in ws]
-        for method in (m for m in methods if m.startswith("kfte-")):
-            prior = method.removeprefix("kfte-")
-            t0 = time.perf_counter()
-            kin = fit_kfte(
-                skeleton, params, rig, detections, likelihood, FPS, fte.q, stances, 0.0,
-                KfteOptions(), prior=prior,
-            )
-            wall = time.perf_counter() - t0
-            timings = {"build_s": kin.stats.build_time_s, "solve_s": wall - kin.stats.build_time_s}
-            rows[method] = (timings, kin.stats.iterations, kin.positions, _peak_memory_mb())
-        for method in methods:
-            timings, iterations, positions, memory = rows[method]
-            table.add_row(
-                str(n_frames),
-                method,
-                f"{timings['build_s']:.1f}",
-                f"{timings['solve_s']:.1f}",
-                str(iterations),
-                f"{mpe(positions, truth):.1f}",
-                f"{memory:.0f}",
-            )
-    Console().print(table)
+        command = [sys.executable, __file__, "--one", "--frames", str(n_frames)]
+        command += ["--cameras", str(args.cameras), "--methods", args.methods]
+        out = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+        rows += json.loads(out.strip().splitlines()[-1])
+        print(f"{n_frames} frames done (load {os.getloadavg()[0]:.1f})", file=sys.stderr)
+    table = Table(title=f"fit time against trial length ({FPS:g} fps, {args.cameras} cameras)")
+    columns = ("frames", "method", "build s", "solve s", "wall s", "cpu s", "iterations")
+    for column in (*columns, "cpu s / iter", "MPE mm", "peak MB", "load"):
+        table.add_column(column, justify="right")
+    for r in rows:
+        table.add_row(
+            str(r["frames"]),
+            r["method"],
+            f"{r['build_s']:.1f}",
+            f"{r['solve_s']:.1f}",
+            f"{r['wall_s']:.1f}",
+            f"{r['cpu_s']:.1f}",
+            str(r["iterations"]),
+            f"{r['cpu_s'] / max(r['iterations'], 1):.2f}",
+            f"{r['mpe_mm']:.1f}",
+            f"{r['peak_mb']:.0f}",
+            f"{r['load']:.1f}",
+        )
+    Console(width=160).print(table)
     print("MPE against the synthetic truth; the kinematic gallop is not dynamically consistent,")
     print("so K-FTE positions are expected to move away from it, most under the sinusoidal prior.")
+    print("FTE iterations count the inverse kinematics' too.")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":
