@@ -80,7 +80,7 @@ def test_kinetics_section_of_a_model_file_is_checked(kinetics, message):
 
 def test_priors_are_found_by_name_and_unknown_names_are_refused():
     options = KfteOptions(sinusoidal_band=0.3, peak_grf_bw={"HFL": 1.5}, max_grf_bw=4.0)
-    assert list(GRF_PRIORS) == ["sinusoidal", "freeform", "learned"]
+    assert list(GRF_PRIORS) == ["sinusoidal", "freeform", "learned", "measured"]
     assert grf_prior("sinusoidal", options) == SinusoidalPrior(0.3, 0.2, {"HFL": 1.5})
     assert grf_prior("freeform", options) == FreeformPrior(4.0)
     mine = FreeformPrior(2.0)

@@ -25,18 +25,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import xarray as xr
 
 from wildmotion.errors import ModelError, TrialError
 from wildmotion.estimation.camera_diagnostics import record_camera_report
+from wildmotion.estimation.contact import Stance
 from wildmotion.estimation.contact_refine import kfte_contacts
 from wildmotion.estimation.dataset import estimate_dataset, package_versions
 from wildmotion.estimation.fte import FteOptions
 from wildmotion.estimation.kfte import (
     KfteOptions,
 )
+from wildmotion.estimation.measured_grf import MeasuredPrior, plate_stances
 from wildmotion.estimation.nlp import SolveProgress, one_blas_thread, report_progress
-from wildmotion.estimation.priors import GRF_PRIORS, check_peak_grf
+from wildmotion.estimation.priors import GRF_PRIORS, GrfPrior, check_peak_grf
 from wildmotion.estimation.rig_checks import check_rig
 from wildmotion.estimation.windows import fit_fte_windowed, fit_kfte_windowed
 from wildmotion.io.estimate import read_estimate, write_estimate
@@ -190,9 +193,10 @@ def fit(
     ----------
     trial : Trial
         A trial read by :func:`load_trial` (it carries its body model).
-    method : {"fte", "kfte-sinusoidal", "kfte-freeform"}
-        Kinematic FTE, or K-FTE with the sinusoidal or the freeform GRF prior (both start from
-        the kinematic FTE).
+    method : {"fte", "kfte-sinusoidal", "kfte-freeform", "kfte-learned", "kfte-measured"}
+        Kinematic FTE, or K-FTE (started from the kinematic FTE) with the sinusoidal, the
+        freeform or the learned GRF prior, or with the force plates' GRF as inputs
+        (``"kfte-measured"``: :func:`measured_prior`).
     options : FteOptions or KfteOptions, optional
         The method's options (:class:`FteOptions` for ``"fte"``, :class:`KfteOptions`
         otherwise); default the method's defaults with the likelihood threshold and noise
@@ -251,8 +255,11 @@ def fit(
                 "GRF); fit it with method 'fte' (kinematics), or add its feet"
             )
         check_peak_grf(skeleton, options.peak_grf_bw)  # before the FTE, not after it
+    prior: str | GrfPrior = method.removeprefix("kfte-")
+    if prior == MeasuredPrior.name:
+        prior = measured_prior(trial, params, options)
     with report_progress(progress), one_blas_thread():
-        estimate = _fit(trial, skeleton, params, method, options, verbose)
+        estimate = _fit(trial, skeleton, params, method, options, verbose, prior)
     source, defaults = pose_source_defaults(trial)
     estimate.attrs["pose_source"] = source
     estimate.attrs["pose_source_defaults"] = defaults.to_dict()
@@ -270,6 +277,7 @@ def _fit(
     method: str,
     options: Options,
     verbose: bool,
+    prior: str | GrfPrior,
 ) -> xr.Dataset:
     """The solves of :func:`fit`, its checks done: FTE, then the K-FTE where asked for."""
     fte_options = options.fte if isinstance(options, KfteOptions) else options
@@ -280,7 +288,10 @@ def _fit(
     )
     kinetics = source = None
     if isinstance(options, KfteOptions):
-        stances, source = kfte_contacts(trial, params, result.q, options, verbose)
+        if isinstance(prior, MeasuredPrior):
+            stances, source = _measured_contacts(trial, params, result.q, prior, options)
+        else:
+            stances, source = kfte_contacts(trial, params, result.q, options, verbose)
         kinetics = fit_kfte_windowed(
             skeleton,
             params,
@@ -293,12 +304,67 @@ def _fit(
             trial.ground_height,
             options,
             verbose,
-            prior=method.removeprefix("kfte-"),
+            prior=prior,
         )
     total = time.perf_counter() - t0
     return estimate_dataset(
         trial, skeleton, params, result, method, options, total, kinetics, source
     )
+
+
+def measured_prior(trial: Trial, params: SegmentParameters, options: KfteOptions) -> MeasuredPrior:
+    """The ``kfte-measured`` prior of a trial: its force plates at its frames, in body weights.
+
+    The plates are ``options.force_plates``, else the trial's ``force_plates/grf.csv``.
+
+    Raises
+    ------
+    TrialError
+        Naming the plate file (or the trial, where it has none) and what does not fit.
+    """
+    from wildmotion.io.forceplates import load_force_plates
+
+    path = options.force_plates or trial.force_plate_file
+    if path is None:
+        raise TrialError(
+            f"{trial.path}: method kfte-measured needs force plates: the trial has no "
+            "force_plates/grf.csv; give the plate table with --force-plates FILE "
+            "(KfteOptions.force_plates)"
+        )
+    plates = load_force_plates(Path(path))
+    body_weight = params.total_mass * trial.model.gravity
+    made = MeasuredPrior.from_plates(plates, trial.frames, body_weight, options)
+    try:
+        made.check(trial.model)
+    except ValueError as err:
+        raise TrialError(
+            f"{path}: {err} (camera-1 frames {trial.start_frame}..{trial.end_frame})"
+        ) from err
+    if made.clipped_frames:
+        log.info(
+            "%s: %d loaded frames' horizontal force lies outside the friction pyramid "
+            "(mu %.2f); scaled onto it",
+            path,
+            made.clipped_frames,
+            options.friction,
+        )
+    return made
+
+
+def _measured_contacts(
+    trial: Trial,
+    params: SegmentParameters,
+    q: np.ndarray,
+    prior: MeasuredPrior,
+    options: KfteOptions,
+) -> tuple[list[Stance], str]:
+    """Contact windows of ``kfte-measured``: the plates' for their feet, the usual for others."""
+    stances = plate_stances(prior, trial.start_frame)
+    others = [f for f in trial.model.foot_names if f not in prior.feet]
+    if not others:
+        return stances, "force_plate"
+    found, source = kfte_contacts(trial, params, q, options)
+    return stances + [s for s in found if s.foot in others], f"force_plate+{source}"
 
 
 def save_estimate(estimate: xr.Dataset, path: str | Path) -> Path:

@@ -615,6 +615,63 @@ def contact_timing_summary(table: pd.DataFrame) -> dict[str, float]:
     return out
 
 
+#: Columns of :func:`torque_agreement`.
+TORQUE_AGREEMENT_COLUMNS = ("joints", "frames", "mean_r", "pooled_r", "rmse", "rmse_pct_peak")
+
+
+def torque_agreement(
+    torque: xr.DataArray, reference: xr.DataArray, groups: dict[str, Sequence[str]]
+) -> pd.DataFrame:
+    """How closely two joint-torque series agree, per group of joints.
+
+    Parameters
+    ----------
+    torque, reference : xarray.DataArray
+        ``(frame, joint)`` torques in the same units and sign convention; compared on the
+        frames both have, where both are finite.
+    groups : dict of str to sequence of str
+        Joint names per group (e.g. the model's ``joint_groups``); joints missing from either
+        series are left out.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index: each group, then ``"all"``. Columns :data:`TORQUE_AGREEMENT_COLUMNS`: the
+        number of joints and frames, ``mean_r`` the mean over the joints of each joint's
+        Pearson correlation, ``pooled_r`` the correlation of the group's values pooled,
+        ``rmse`` (the series' units) and ``rmse_pct_peak`` (in % of the reference's largest
+        ``|torque|`` in the group).
+    """
+    a, b = xr.align(torque, reference, join="inner", exclude=["joint"])
+    known = set(map(str, a["joint"].values)) & set(map(str, b["joint"].values))
+    rows = {}
+    named = {g: [j for j in js if j in known] for g, js in groups.items()}
+    named["all"] = [j for js in named.values() for j in js]
+    for group, joints in named.items():
+        x = a.sel(joint=joints).transpose("frame", "joint").to_numpy()
+        y = b.sel(joint=joints).transpose("frame", "joint").to_numpy()
+        ok = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+        x, y = x[ok], y[ok]
+        if not joints or len(x) < 3:
+            rows[group] = [len(joints), len(x), *[math.nan] * 4]
+            continue
+        per_joint = [np.corrcoef(x[:, j], y[:, j])[0, 1] for j in range(len(joints))]
+        diff = x - y
+        peak = float(np.abs(y).max())
+        rmse = _rmse(diff)
+        rows[group] = [
+            len(joints),
+            len(x),
+            float(np.nanmean(per_joint)),
+            float(np.corrcoef(x.ravel(), y.ravel())[0, 1]),
+            rmse,
+            100.0 * rmse / peak if peak > 0 else math.nan,
+        ]
+    table = pd.DataFrame.from_dict(rows, orient="index", columns=list(TORQUE_AGREEMENT_COLUMNS))
+    table.index.name = "group"
+    return table
+
+
 @dataclass
 class EvaluationReport:
     """Metrics of one estimate.

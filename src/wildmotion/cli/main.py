@@ -140,8 +140,9 @@ def fit(
         str,
         typer.Option(
             help="Estimator: 'fte' (kinematic full-trajectory estimation), 'kfte-sinusoidal' "
-            "(joint torques and GRF with the half-sine GRF prior) or 'kfte-freeform' (no GRF "
-            "profile assumed)."
+            "(joint torques and GRF with the half-sine GRF prior), 'kfte-freeform' (no GRF "
+            "profile assumed), 'kfte-learned' (a GRF prior learned from force plates) or "
+            "'kfte-measured' (the force plates' GRF as inputs: torques from measured forces)."
         ),
     ] = "fte",
     model: Annotated[
@@ -201,6 +202,13 @@ def fit(
     grf_prior_weight: Annotated[
         float, typer.Option(help="kfte-learned: multiplier of the prior's Mahalanobis cost.")
     ] = 1e4,
+    force_plates: Annotated[
+        Path | None,
+        typer.Option(
+            help="kfte-measured: force-plate table (<foot>_Fx_N, _Fy_N, _Fz_N per camera-1 "
+            "frame); default the trial's force_plates/grf.csv."
+        ),
+    ] = None,
     refine_contacts: Annotated[
         bool,
         typer.Option(
@@ -284,6 +292,7 @@ def fit(
                 grf_prior_file=None if grf_prior is None else str(grf_prior),
                 grf_prior_weight=grf_prior_weight,
                 refine_contacts=refine_contacts,
+                force_plates=None if force_plates is None else str(force_plates),
             )
         skeleton = wm.load_model(model)
     except (WildmotionError, ValueError) as err:
@@ -293,7 +302,14 @@ def fit(
         try:
             with _FitProgress([trials[0].name], method, verbose) as shown:
                 ds = wm.fit_and_save(
-                    trials[0], path, method, options, skeleton, subject, verbose, overwrite,
+                    trials[0],
+                    path,
+                    method,
+                    options,
+                    skeleton,
+                    subject,
+                    verbose,
+                    overwrite,
                     progress=shown.iteration,
                 )
         except (WildmotionError, ValueError) as err:
@@ -326,8 +342,18 @@ def fit(
     try:
         with _FitProgress([t.name for t in trials], method, verbose, where) as shown:
             outcomes = wm.fit_many(
-                trials, out, method, options, skeleton, subject, verbose, show, force,
-                progress=shown.iteration, workers=workers, scheduler=scheduler,
+                trials,
+                out,
+                method,
+                options,
+                skeleton,
+                subject,
+                verbose,
+                show,
+                force,
+                progress=shown.iteration,
+                workers=workers,
+                scheduler=scheduler,
             )
     except (WildmotionError, ValueError) as err:
         fail(err)
@@ -813,9 +839,7 @@ def overlay(
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the overlay videos.")],
     overwrite: Annotated[bool, typer.Option(help="Replace overlays already in OUT.")] = False,
-    codec: Annotated[
-        str, typer.Option(help="Video codec: mp4v (.mp4) or MJPG (.avi).")
-    ] = "mp4v",
+    codec: Annotated[str, typer.Option(help="Video codec: mp4v (.mp4) or MJPG (.avi).")] = "mp4v",
     residual_px: Annotated[
         float, typer.Option(help="Reprojection residual (px) drawn fully red.")
     ] = 20.0,
@@ -834,7 +858,13 @@ def overlay(
     try:
         with _OverlayProgress() as shown:
             paths = wm.overlay(
-                trial, estimate, videos, out, progress=shown, overwrite=overwrite, codec=codec,
+                trial,
+                estimate,
+                videos,
+                out,
+                progress=shown,
+                overwrite=overwrite,
+                codec=codec,
                 residual_px=residual_px,
             )
     except (WildmotionError, ValueError, FileNotFoundError) as err:

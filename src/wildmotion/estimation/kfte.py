@@ -151,6 +151,10 @@ class KfteOptions:
         1e4; the sinusoidal prior's 91 N): at 1 the motion, whose weight support the K-FTE
         does not enforce, pulls the forces well below the plates'. Chosen on the same trials
         it was then validated on, so not an independent validation.
+    force_plates : str, optional
+        Force-plate table of ``kfte-measured`` (``<foot>_F{x,y,z}_N`` per camera-1 frame,
+        :func:`~wildmotion.io.forceplates.load_force_plates`); default the trial's
+        ``force_plates/grf.csv``.
     fte : FteOptions
         Options of the kinematic part (detection filter, reprojection cost, pose prior, the
         initial FTE) and the IPOPT iteration limit and tolerance of every solve.
@@ -172,6 +176,7 @@ class KfteOptions:
     refine_contacts: bool = False
     grf_prior_file: str | None = None
     grf_prior_weight: float = 1e4
+    force_plates: str | None = None
     fte: FteOptions = field(default_factory=FteOptions)
 
     def __post_init__(self) -> None:
@@ -720,6 +725,15 @@ def _check_weight_support(bounds: GrfBounds, prior: str) -> tuple[float, float]:
     """:func:`weight_support` of the prior's bounds; warns where it cannot carry the animal."""
     support = weight_support(bounds.lower, bounds.upper)
     if not support[0] - WEIGHT_SUPPORT_TOLERANCE <= 1.0 <= support[1] + WEIGHT_SUPPORT_TOLERANCE:
+        if support[0] == support[1]:  # the forces are given (measured)
+            log.warning(
+                "the %s GRF carry %.2f body weights on average over the trial (over whole "
+                "strides about 1): part strides, or the model's mass or the plates' "
+                "calibration; the K-FTE will bend the motion to fit them",
+                prior,
+                support[0],
+            )
+            return support
         log.warning(
             "the contact windows and the %s GRF prior let the feet carry %.2f-%.2f body weights "
             "on average over the trial, far from the animal's 1: check the contact windows; "
@@ -1081,7 +1095,7 @@ def fit_kfte_setup(
         stances=stances,
         body_weight=params.total_mass * skeleton.gravity,
         speed=speed,
-        heading=running_heading(com_velocity),
+        heading=np.array([1.0, 0.0]) if grf_model.world_axes else running_heading(com_velocity),
         mask=schedule.mask,
         bounds=bounds,
         support=_check_weight_support(bounds, grf_model.name),

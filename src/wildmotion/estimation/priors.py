@@ -131,6 +131,9 @@ class GrfPrior(ABC):
     #: Name in the registry (:data:`GRF_PRIORS`), in ``fit_kfte(prior=...)`` and in the method
     #: ``kfte-<name>``.
     name: ClassVar[str] = ""
+    #: Whether the prior's forces are in world axes (measured ones) rather than the track
+    #: frame of the running direction; the K-FTE's track frame is then the world's.
+    world_axes: ClassVar[bool] = False
 
     @classmethod
     @abstractmethod
@@ -516,5 +519,6 @@ def prior_bound_frames(
     return out
 
 
-# the learned prior registers itself (after the classes it builds on)
+# the learned and measured priors register themselves (after the classes they build on)
 from wildmotion.estimation import learned_prior as _learned_prior  # noqa: E402, F401
+from wildmotion.estimation import measured_grf as _measured_grf  # noqa: E402, F401

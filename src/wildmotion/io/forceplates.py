@@ -147,3 +147,34 @@ def plate_contacts(plates: xr.DataArray, threshold_n: float = 0.0) -> list[Plate
                 )
             )
     return out
+
+
+def write_force_plates(plates: xr.DataArray, path: Path) -> Path:
+    """Write a GRF table in the layout :func:`load_force_plates` reads, atomically.
+
+    Parameters
+    ----------
+    plates : xarray.DataArray
+        Forces in N with dims ``("frame", "foot", "space")`` (``space`` ``x``, ``y``, ``z``);
+        a ``time`` coordinate along ``frame`` becomes the ``time_s`` column. NaN is written
+        as an empty field.
+    path : pathlib.Path
+        The CSV file.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+    """
+    from wildmotion.io.files import atomic_write
+
+    table = plates.transpose("frame", "foot", "space").sel(space=list(_SPACE))
+    columns: dict[str, np.ndarray] = {"frame": table["frame"].to_numpy().astype(np.int64)}
+    if "time" in table.coords:
+        columns["time_s"] = table["time"].to_numpy().astype(float)
+    for j, foot in enumerate(table["foot"].to_numpy()):
+        for a, axis in enumerate(_SPACE):
+            columns[f"{foot}_F{axis}_N"] = table.to_numpy()[:, j, a]
+    path = Path(path)
+    atomic_write(path, lambda tmp: pd.DataFrame(columns).to_csv(tmp, index=False))
+    return path
