@@ -470,6 +470,7 @@ def test_write_report(tmp_path: Path, kinetic: xr.Dataset) -> None:
     paths = write_report(kinetic, out, force_plates=make_plates(kinetic))
     names = sorted(p.name for p in paths)
     stems = [
+        "contact_timing",
         "grf",
         "joint_kinetics",
         "reprojection_errors",
@@ -477,9 +478,10 @@ def test_write_report(tmp_path: Path, kinetic: xr.Dataset) -> None:
         "stick_figures",
         "vertical_grf_bw",
     ]
-    assert names == sorted(f"{s}.{f}" for s in stems for f in ("png", "pdf"))
+    figures = [f"{s}.{f}" for s in stems for f in ("png", "pdf")]
+    assert names == sorted([*figures, "contact_timing.csv"])  # with plates and contacts
     for path in paths:
-        assert path.is_file() and path.stat().st_size > 1000
+        assert path.is_file() and path.stat().st_size > (100 if path.suffix == ".csv" else 1000)
     assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert paths[1].read_bytes()[:5] == b"%PDF-"
     assert sorted(p.name for p in out.iterdir()) == names  # no temporary files left

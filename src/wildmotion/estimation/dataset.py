@@ -50,7 +50,8 @@ def estimate_dataset(
     points, ``foot_position(frame, foot, space)`` (m, the feet's contact points) and provenance
     attributes. With ``kinetics``: ``torque(frame, joint)`` (N m),
     ``grf(frame, foot, space)`` (N), ``dynamics_slack(frame, base_dof)``, ``contact(frame, foot)``,
-    ``grf_prior`` (sinusoidal prior) and the kinematic FTE's positions as ``fte_position``.
+    ``grf_prior`` (the prior's profile), ``grf_prior_sd`` (its sd, for the learned prior) and
+    the kinematic FTE's positions as ``fte_position``.
     Unless the options' ``uncertainty`` is off, the standard deviations ``position_sd``,
     ``q_sd``, ``joint_angle_sd``, ``foot_position_sd`` and, with ``kinetics``, ``torque_sd``
     and ``grf_sd`` (dims and units of the variable; :mod:`wildmotion.estimation.uncertainty`),
@@ -271,6 +272,16 @@ def _kinetic_variables(kinetics: KfteResult, kinematic: FteResult) -> dict[str, 
     }
     if kinetics.profile is not None:
         data["grf_prior"] = (("frame", "foot", "space"), kinetics.profile, {"units": "N"})
+    if kinetics.profile_sd is not None:
+        data["grf_prior_sd"] = (
+            ("frame", "foot", "space"),
+            kinetics.profile_sd,
+            {
+                "units": "N",
+                "description": "standard deviation of grf_prior (learned prior), world axes "
+                "(|R| @ sd of the track frame, KfteResult); NaN where the prior gives none",
+            },
+        )
     return data
 
 

@@ -216,6 +216,16 @@ class KfteResult:
     frames on the edges of its band; None for the freeform prior). ``optimum``: the NLP's
     bounds and multipliers at the solution, where it was solved as one problem;
     ``grf_quadratic`` the prior's quadratic GRF cost of the whole trial, if it has one.
+    ``profile_sd`` the standard deviation of ``profile`` (N, world axes; NaN where the prior
+    gives none), for a prior that has one (the learned prior): each world component's sd is
+    ``|R| @ sd_track`` with ``R`` :func:`track_rotation` and the components the prior does not
+    model (NaN, the lateral force) counted as 0, NaN where none of the track components a
+    world one projects has an sd. The learned prior's horizontal sd lives in
+    one track component (fore-aft), so the world ``x`` and ``y`` sd are its projections
+    ``|hx| sd``, ``|hy| sd``: exact marginals (``sqrt(R**2 @ sd**2)`` gives the same with one
+    component), and ``|hx| sd_x + |hy| sd_y`` gives the fore-aft sd back exactly (the
+    figures' fore-aft band); for several modelled horizontal components it would be an upper
+    bound.
     """
 
     q: np.ndarray
@@ -235,6 +245,7 @@ class KfteResult:
     timings: dict[str, float]
     optimum: Optimum | None = None
     grf_quadratic: GrfQuadratic | None = None
+    profile_sd: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -1039,7 +1050,12 @@ class KfteSetup:
         inner = self.bounds.frames(slice(1, n_frames - 1))
         bound_frames = self.grf_model.diagnose(f_in[..., 2], inner)
         to_world = track_rotation(self.heading)
-        profile = self.bounds.profile
+        profile, profile_sd = self.bounds.profile, self.bounds.profile_sd
+        if profile_sd is not None:  # |R| @ sd, unmodelled components as 0 (KfteResult)
+            reach = np.abs(to_world).T
+            known = np.isfinite(profile_sd).astype(float) @ (reach > 0) > 0
+            world_sd = np.nan_to_num(profile_sd) @ reach * weight
+            profile_sd = np.where(known, world_sd, np.nan)
         return KfteResult(
             q=q,
             positions=marker_positions(self.skeleton, q, self.params),
@@ -1058,6 +1074,7 @@ class KfteSetup:
             timings=timings,
             optimum=optimum,
             grf_quadratic=self.bounds.quadratic,
+            profile_sd=profile_sd,
         )
 
 

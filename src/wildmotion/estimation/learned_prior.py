@@ -250,19 +250,32 @@ class LearnedPrior(GrfPrior):
         """The learned mean profile of every complete stance (body weights, track frame)."""
         return self._terms(schedule)[0]
 
+    def profile_sd(self, schedule: ContactSchedule) -> np.ndarray:
+        """The learned standard deviation of :meth:`profile` (body weights, track frame).
+
+        At each frame of a complete stance, the square root of the covariance's diagonal
+        interpolated to the stance's phases (the Markov chain of the cost keeps these marginal
+        variances; the cost's ``weight`` scales the cost, not this spread); NaN elsewhere and
+        for the components the prior does not model (the lateral force, a component of a limb
+        class without a learned mean).
+        """
+        return self._terms(schedule)[3]
+
     def bounds(self, schedule: ContactSchedule) -> GrfBounds:
         """Freeform bounds in the windows; the Mahalanobis cost of each complete stance."""
         base = FreeformPrior(self.max_grf_bw).bounds(schedule)
-        mean, diag, off = self._terms(schedule)
+        mean, diag, off, sd = self._terms(schedule)
         linear = diag * mean  # b = Q m, Q tridiagonal in time
         linear[:-1] += off[:-1] * mean[1:]
         linear[1:] += off[:-1] * mean[:-1]
         w = self.weight
         quad = GrfQuadratic(w * diag, w * off, w * linear)
-        return GrfBounds(base.feet, base.contact, base.lower, base.upper, mean, quad)
+        return GrfBounds(base.feet, base.contact, base.lower, base.upper, mean, quad, profile_sd=sd)
 
-    def _terms(self, schedule: ContactSchedule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Mean, precision diagonal and off-diagonal ``(n_frames, n_feet, 3)`` of the stances."""
+    def _terms(
+        self, schedule: ContactSchedule
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Mean, precision diagonal, off-diagonal and sd ``(n_frames, n_feet, 3)`` of stances."""
         prior = self.model()
         skeleton, n = schedule.skeleton, schedule.n_frames
         limbs = {f.name: f.limb or "all" for f in skeleton.feet}
@@ -271,6 +284,7 @@ class LearnedPrior(GrfPrior):
         mean = np.zeros((n, len(skeleton.feet), 3))
         diag = np.zeros_like(mean)
         off = np.zeros_like(mean)
+        sd = np.full_like(mean, np.nan)
         for s in schedule.stances:
             if s.start <= 0 or s.end >= n - 1:
                 continue  # cut by the trial: its normalised time is unknown
@@ -293,4 +307,5 @@ class LearnedPrior(GrfPrior):
                 mean[frames, j, axis] = interp @ mu
                 diag[frames, j, axis] = q_diag
                 off[s.start : s.end, j, axis] = q_off
-        return mean, diag, off
+                sd[frames, j, axis] = np.sqrt(np.maximum(np.diag(c_frames), 0.0))
+        return mean, diag, off, sd

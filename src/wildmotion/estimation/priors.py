@@ -104,6 +104,10 @@ class GrfBounds:
     quadratic : GrfQuadratic or None
         A cost on the GRF that the K-FTE adds to its objective (a learned prior's Mahalanobis
         term), for a prior that has one.
+    profile_sd : numpy.ndarray or None
+        ``(n_frames, n_feet, 3)`` standard deviation of ``profile`` (same units and frame),
+        for a prior that has one; NaN where the prior gives none (a component or frame it
+        does not model).
     """
 
     feet: list[str]
@@ -112,6 +116,7 @@ class GrfBounds:
     upper: np.ndarray
     profile: np.ndarray | None = None
     quadratic: GrfQuadratic | None = None
+    profile_sd: np.ndarray | None = None
 
     def frames(self, index: slice) -> GrfBounds:
         """The same bounds at the frames ``index`` only."""
@@ -122,6 +127,7 @@ class GrfBounds:
             upper=self.upper[index],
             profile=None if self.profile is None else self.profile[index],
             quadratic=None if self.quadratic is None else self.quadratic.frames(index),
+            profile_sd=None if self.profile_sd is None else self.profile_sd[index],
         )
 
 

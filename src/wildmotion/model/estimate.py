@@ -62,6 +62,9 @@ VARIABLES: dict[str, Variable] = {
     "torque": Variable(("frame", "joint"), "N m", "joint torques (K-FTE)"),
     "grf": Variable(("frame", "foot", "space"), "N", "ground reaction forces (K-FTE)"),
     "grf_prior": Variable(("frame", "foot", "space"), "N", "GRF prior profile (sinusoidal)"),
+    "grf_prior_sd": Variable(
+        ("frame", "foot", "space"), "N", "standard deviation of grf_prior (kfte-learned)"
+    ),
     "contact": Variable(("frame", "foot"), "1", "1 where the foot may carry load"),
     "dynamics_slack": Variable(
         ("frame", "base_dof"), "N (base_x/y/z), N m (angles)", "unactuated base residual"

@@ -18,7 +18,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import xarray as xr
+from matplotlib import colors as mcolors
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -48,7 +50,15 @@ _USED_COLOUR = "tab:green"
 _REJECTED_COLOUR = "tab:purple"
 _CONTACT_COLOUR = "0.88"
 _GRF_COLOUR = "0.1"
+_PLATE_CONTACT_COLOUR = "0.1"
+_FIT_CONTACT_COLOUR = "0.55"
 _PNG_DPI = 200
+#: Height of the plate-contact bar along the bottom of a GRF panel (fraction of the axes).
+_PLATE_BAR_HEIGHT = 0.035
+_PLATE_CONTACT_GID = "plate-contact"
+_FIT_CONTACT_GID = "fit-contact"
+#: Legend entry of the shaded contact windows the fit used.
+_FIT_CONTACT_LABEL = "contact windows (fit)"
 
 
 class _TimeAxis:
@@ -126,6 +136,59 @@ def _shade_contacts(ax: Axes, windows: Sequence[tuple[int, int]], tx: _TimeAxis)
         )
 
 
+def _plate_windows(plates: xr.DataArray | None) -> dict[str, list[tuple[int, int]]]:
+    """Each foot's contact windows on ``plates`` (frames with ``Fz > 0``), as frame numbers.
+
+    :func:`wildmotion.io.forceplates.plate_contacts` of the plates; empty without plates.
+    """
+    from wildmotion.io.forceplates import plate_contacts
+
+    out: dict[str, list[tuple[int, int]]] = {}
+    if plates is None:
+        return out
+    for pc in plate_contacts(plates):
+        out.setdefault(pc.foot, []).append((pc.start, pc.end))
+    return out
+
+
+def _reference_contact_label(reference_label: str) -> str:
+    """Legend entry of the reference's own contact windows (``"plate contact"`` for plates)."""
+    return "plate contact" if "plate" in reference_label else f"{reference_label} contact"
+
+
+def _mark_plate_contacts(ax: Axes, windows: Sequence[tuple[int, int]], tx: _TimeAxis) -> None:
+    """A thin bar along the bottom of ``ax`` over each of the reference's contact windows."""
+    half = 0.5 * tx.frame_width
+    for first, last in windows:
+        left = float(tx(first)) - half
+        ax.add_patch(
+            Rectangle(
+                (left, 0.0),
+                float(tx(last)) + half - left,
+                _PLATE_BAR_HEIGHT,
+                transform=ax.get_xaxis_transform(),
+                facecolor=_PLATE_CONTACT_COLOUR,
+                lw=0,
+                zorder=6,
+                gid=_PLATE_CONTACT_GID,
+            )
+        )
+
+
+def _darker(colour: str) -> tuple[float, float, float]:
+    """``colour`` darkened, for the prior's dotted line drawn over the estimate's solid one."""
+    r, g, b = mcolors.to_rgb(colour)
+    return 0.55 * r, 0.55 * g, 0.55 * b
+
+
+def _prior_label(ds: xr.Dataset) -> str:
+    """Legend entry of ``grf_prior``: what the dotted profile is, by the estimate's method."""
+    method = str(ds.attrs.get("method", "") or "")
+    return {"kfte-measured": "measured input", "kfte-learned": "learned prior mean"}.get(
+        method, "prior profile"
+    )
+
+
 def _plates_in_range(force_plates: xr.DataArray | None, ds: xr.Dataset) -> xr.DataArray | None:
     """The force-plate samples within the estimate's frames, or None."""
     if force_plates is None:
@@ -201,6 +264,68 @@ def _band_handle() -> Patch:
     return Patch(color="0.3", alpha=_BAND_ALPHA + 0.1, label=f"estimate +-{BAND_SD:g} sd")
 
 
+_PRIOR_BAND_ALPHA = 0.10
+_PRIOR_BAND_HATCH = "////"
+_PRIOR_BAND_GID = "prior-band"
+_PRIOR_BAND_LABEL = f"prior +-{BAND_SD:g} sd"
+
+
+def _prior_component_sd(sd: xr.DataArray, comp: str, heading: Sequence[float] | None) -> np.ndarray:
+    """The sd of :func:`_component` of the prior, from ``grf_prior_sd`` (world axes).
+
+    The prior's world ``x`` / ``y`` sd are the projections ``|hx| s``, ``|hy| s`` of its one
+    fore-aft sd ``s`` (:class:`~wildmotion.estimation.kfte.KfteResult`), so the fore-aft sd is
+    ``|hx| sd_x + |hy| sd_y`` (exactly ``s``); a NaN axis counts as 0 where the other has one.
+    """
+    if comp == "z" or heading is None:
+        return sd.sel(space="z" if comp == "z" else "x").to_numpy()
+    hx, hy = (abs(float(v)) for v in heading)
+    sx, sy = (sd.sel(space=a).to_numpy() for a in ("x", "y"))
+    value = hx * np.nan_to_num(sx) + hy * np.nan_to_num(sy)
+    return np.where(np.isfinite(sx) | np.isfinite(sy), value, np.nan)
+
+
+def _prior_band(
+    ax: Axes,
+    x: np.ndarray,
+    y: np.ndarray,
+    sd: np.ndarray | None,
+    colour: str,
+    label: str | None = None,
+) -> bool:
+    """Hatch the prior's ``y +- BAND_SD sd`` (where finite); returns whether anything was drawn."""
+    if sd is None:
+        return False
+    ok = np.isfinite(y) & np.isfinite(sd)
+    if not ok.any():
+        return False
+    lo, hi = np.where(ok, y - BAND_SD * sd, np.nan), np.where(ok, y + BAND_SD * sd, np.nan)
+    ax.fill_between(
+        x,
+        lo,
+        hi,
+        where=ok,
+        facecolor=mcolors.to_rgba(colour, _PRIOR_BAND_ALPHA),
+        edgecolor=mcolors.to_rgba(colour, 0.45),
+        hatch=_PRIOR_BAND_HATCH,
+        lw=0,
+        zorder=1.5,
+        gid=_PRIOR_BAND_GID,
+        label=label,
+    )
+    return True
+
+
+def _prior_band_handle() -> Patch:
+    return Patch(
+        facecolor=mcolors.to_rgba("0.3", _PRIOR_BAND_ALPHA + 0.05),
+        edgecolor=mcolors.to_rgba("0.3", 0.5),
+        hatch=_PRIOR_BAND_HATCH,
+        lw=0,
+        label=_PRIOR_BAND_LABEL,
+    )
+
+
 def plot_grf(
     ds: xr.Dataset, force_plates: xr.DataArray | None = None, reference_label: str = "force plate"
 ) -> Figure:
@@ -210,14 +335,20 @@ def plot_grf(
     vertical (Fz) and fore-aft components over time (fore-aft: along the attribute
     ``running_direction``, positive propulsive; world x where it is absent): the estimate as
     solid lines with a band of +-2 sd where the estimate has ``grf_sd``, the force plates
-    dashed, the prior profile ``grf_prior`` (if present) dotted, and the contact windows of
-    ``contact`` shaded. With a known body weight the right-hand axes also read in body weights.
+    dashed, the prior profile ``grf_prior`` (if present) dotted (labelled "learned prior mean"
+    for ``kfte-learned``, "measured input" for ``kfte-measured``) with a hatched band of +-2
+    sd where the estimate has ``grf_prior_sd``, and the contact windows of ``contact`` (the
+    ones the fit used) shaded. With force plates, a thin bar along the bottom of each panel
+    marks the plates' own contact windows (frames with ``Fz > 0``,
+    :func:`wildmotion.io.forceplates.plate_contacts`). With a known body weight the
+    right-hand axes also read in body weights.
 
     Parameters
     ----------
     ds : xarray.Dataset
         A kinetic estimate with ``grf(frame, foot, space)`` in N; optionally ``contact(frame,
-        foot)``, ``grf_prior(frame, foot, space)`` and the attribute ``body_weight_N``.
+        foot)``, ``grf_prior(frame, foot, space)``, ``grf_prior_sd`` and the attribute
+        ``body_weight_N``.
     force_plates : xarray.DataArray, optional
         Measured forces ``(frame, foot, space)`` in N (see
         :func:`wildmotion.io.forceplates.load_force_plates`), matched by frame and foot name;
@@ -239,8 +370,10 @@ def plot_grf(
     grf = ds["grf"].transpose("frame", "foot", "space")
     feet = [str(f) for f in grf["foot"].values]
     prior = ds["grf_prior"] if "grf_prior" in ds.data_vars else None
+    prior_sd = ds["grf_prior_sd"] if "grf_prior_sd" in ds.data_vars else None
     plates = _plates_in_range(force_plates, ds)
     plate_feet = [] if plates is None else [str(f) for f in plates["foot"].values]
+    plate_windows = _plate_windows(plates)
     tx = _TimeAxis(ds)
     x = tx(ds["frame"].to_numpy())
     bw = body_weight(ds)
@@ -251,18 +384,24 @@ def plot_grf(
     fig = Figure(figsize=(4.4 * ncols + 0.6, 3.0 * nrows + 1.0), layout="constrained")
     grid = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     axes = _drop_unused(fig, grid, len(feet))
-    shaded = has_prior = has_plates = has_band = False
+    shaded = has_prior = has_plates = has_band = has_prior_band = has_plate_contact = False
     for i, (ax, foot) in enumerate(zip(axes, feet, strict=True)):
         windows = _contact_runs(ds, foot)
         _shade_contacts(ax, windows, tx)
         shaded |= bool(windows)
+        if plate_windows.get(foot):
+            _mark_plate_contacts(ax, plate_windows[foot], tx)
+            has_plate_contact = True
         ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
         for comp, colour in (("z", _FZ_COLOUR), ("fore-aft", _FX_COLOUR)):
             if prior is not None and foot in prior["foot"].values:
                 y = _component(prior.sel(foot=foot), comp, heading)
                 if np.isfinite(y).any():
-                    ax.plot(x, y, color=colour, ls=":", lw=1.4, zorder=2)
+                    ax.plot(x, y, color=_darker(colour), ls=":", lw=1.5, zorder=4.5)
                     has_prior = True
+                if prior_sd is not None and foot in prior_sd["foot"].values:
+                    sd = _prior_component_sd(prior_sd.sel(foot=foot), comp, heading)
+                    has_prior_band |= _prior_band(ax, x, y, sd, colour)
             if plates is not None and foot in plate_feet:
                 y = _component(plates.sel(foot=foot), comp, heading)
                 if np.isfinite(y).any():
@@ -303,9 +442,15 @@ def plot_grf(
     if has_plates:
         handles.append(Line2D([], [], color="0.2", lw=1.4, ls="--", label=reference_label))
     if has_prior:
-        handles.append(Line2D([], [], color="0.2", lw=1.4, ls=":", label="prior profile"))
+        handles.append(Line2D([], [], color="0.2", lw=1.4, ls=":", label=_prior_label(ds)))
+    if has_prior_band:
+        handles.append(_prior_band_handle())
     if shaded:
-        handles.append(Patch(color=_CONTACT_COLOUR, label="contact"))
+        handles.append(Patch(color=_CONTACT_COLOUR, label=_FIT_CONTACT_LABEL))
+    if has_plate_contact:
+        handles.append(
+            Patch(color=_PLATE_CONTACT_COLOUR, label=_reference_contact_label(reference_label))
+        )
     fig.legend(handles=handles, loc="outside lower center", ncols=3)
     fig.suptitle(f"Ground reaction forces: {_describe(ds)}")
     return fig
@@ -323,15 +468,20 @@ def plot_vertical_grf_bw(
 
     The vertical force summed over the feet is divided by the body weight (a frame where any
     foot's force is unknown is left out), with a band of +-2 sd where the estimate has
-    ``grf_total_sd``. A horizontal line marks 1 body weight, the mean vertical force over a
-    stride of steady locomotion. Where the estimate has ``contact``, a footfall diagram below
-    shows the contact window of each foot.
+    ``grf_total_sd``; the prior's total (dotted, labelled as in :func:`plot_grf`) with a
+    hatched band of +-2 sd where the estimate has ``grf_prior_sd`` (the feet's stances are
+    independent in the prior, so the variances of the feet it models add). A horizontal line
+    marks 1 body weight, the mean vertical force over a stride of steady locomotion. Where the
+    estimate has ``contact`` or force plates are given, a footfall diagram below shows each
+    foot's contact windows: those the fit used (upper bar) and, with plates, the plates' own
+    (frames with ``Fz > 0``, lower thin bar).
 
     Parameters
     ----------
     ds : xarray.Dataset
         A kinetic estimate with ``grf(frame, foot, space)`` in N and the attribute
-        ``body_weight_N`` (or ``body_mass_kg``); optionally ``grf_prior`` and ``contact``.
+        ``body_weight_N`` (or ``body_mass_kg``); optionally ``grf_prior``, ``grf_prior_sd``
+        and ``contact``.
     force_plates : xarray.DataArray, optional
         Measured forces ``(frame, foot, space)`` in N (or another reference, such as a
         synthetic trial's true GRF).
@@ -341,7 +491,7 @@ def plot_vertical_grf_bw(
     Returns
     -------
     matplotlib.figure.Figure
-        The force axes, plus the footfall axes where ``contact`` exists.
+        The force axes, plus the footfall axes where ``contact`` or plate contacts exist.
 
     Raises
     ------
@@ -360,7 +510,9 @@ def plot_vertical_grf_bw(
     x = tx(frames)
     feet = [str(f) for f in ds["grf"]["foot"].values]
     windows = {foot: _contact_runs(ds, foot) for foot in feet}
-    gait = any(windows.values())
+    plates = _plates_in_range(force_plates, ds)
+    plate_windows = _plate_windows(plates)
+    gait = any(windows.values()) or any(plate_windows.get(foot) for foot in feet)
 
     fig = Figure(figsize=(8.6, 4.8 if gait else 3.8), layout="constrained")
     if gait:
@@ -383,8 +535,20 @@ def plot_vertical_grf_bw(
     if "grf_prior" in ds.data_vars:
         total = _total_vertical(ds["grf_prior"]) / bw
         if np.isfinite(total).any():
-            ax.plot(x, total, color=_FZ_COLOUR, lw=1.4, ls=":", label="prior profile")
-    plates = _plates_in_range(force_plates, ds)
+            ax.plot(
+                x,
+                total,
+                color=_darker(_FZ_COLOUR),
+                lw=1.5,
+                ls=":",
+                zorder=4.5,
+                label=_prior_label(ds),
+            )
+        if "grf_prior_sd" in ds.data_vars:
+            var = (ds["grf_prior_sd"].sel(space="z").transpose("frame", "foot") ** 2).to_numpy()
+            modelled = np.isfinite(var).any(axis=1)
+            sd = np.where(modelled, np.sqrt(np.nansum(var, axis=1)), np.nan) / bw
+            _prior_band(ax, x, total, sd, _FZ_COLOUR, label=_PRIOR_BAND_LABEL)
     if plates is not None:
         total = _total_vertical(plates) / bw
         if np.isfinite(total).any():
@@ -409,9 +573,36 @@ def plot_vertical_grf_bw(
         ax.set_xlabel(tx.label)
         return fig
     half = 0.5 * tx.frame_width
+
+    def spans(runs: Sequence[tuple[int, int]]) -> list[tuple[float, float]]:
+        return [(float(tx(a)) - half, float(tx(b) - tx(a)) + 2 * half) for a, b in runs]
+
+    both = bool(plate_windows)
+    fit_bar = (-0.38, 0.5) if both else (-0.35, 0.7)
     for row, foot in enumerate(feet):
-        spans = [(float(tx(a)) - half, float(tx(b) - tx(a)) + 2 * half) for a, b in windows[foot]]
-        ax_gait.broken_barh(spans, (row - 0.35, 0.7), color="0.35")
+        if windows[foot]:
+            bars = ax_gait.broken_barh(
+                spans(windows[foot]), (row + fit_bar[0], fit_bar[1]), color=_FIT_CONTACT_COLOUR
+            )
+            bars.set_gid(_FIT_CONTACT_GID)
+        if plate_windows.get(foot):
+            bars = ax_gait.broken_barh(
+                spans(plate_windows[foot]), (row + 0.17, 0.2), color=_PLATE_CONTACT_COLOUR
+            )
+            bars.set_gid(_PLATE_CONTACT_GID)
+    if both:
+        gait_handles = [
+            Patch(color=_PLATE_CONTACT_COLOUR, label=_reference_contact_label(reference_label))
+        ]
+        if any(windows.values()):
+            gait_handles.insert(0, Patch(color=_FIT_CONTACT_COLOUR, label=_FIT_CONTACT_LABEL))
+        ax_gait.legend(
+            handles=gait_handles,
+            loc="upper left",
+            bbox_to_anchor=(1.01, 1.0),
+            fontsize="small",
+            borderaxespad=0,
+        )
     ax_gait.set_yticks(range(len(feet)), feet)
     ax_gait.set_ylim(len(feet) - 0.5, -0.5)
     ax_gait.set_ylabel("Contact")
@@ -1223,6 +1414,110 @@ def plot_reprojection_errors(ds: xr.Dataset) -> Figure:
     return fig
 
 
+def report_contact_timing(ds: xr.Dataset, force_plates: xr.DataArray) -> pd.DataFrame | None:
+    """The touchdown / lift-off errors of the estimate's contact windows against the plates.
+
+    :func:`wildmotion.evaluation.contact_timing` of ``contact`` and ``force_plates`` at the
+    estimate's frame rate (errors in ms NaN without one); None where the estimate has no
+    ``contact`` or shares no frame or foot with the plates.
+    """
+    from wildmotion.evaluation import contact_timing
+
+    if "contact" not in ds.data_vars:
+        return None
+    fps = frame_rate(ds)
+    try:
+        return contact_timing(ds["contact"], force_plates, math.nan if fps is None else fps)
+    except ValueError:
+        return None
+
+
+def _edge_text(frames: float, ms: float) -> str:
+    """``"+1 (+5.0 ms)"`` of an edge error; ``"–"`` where it is not timed."""
+    if not math.isfinite(frames):
+        return "–"
+    text = f"{frames:+.0f}" if frames else "0"
+    if not math.isfinite(ms):
+        return text
+    return f"{text} ({ms:+.1f} ms)" if frames else f"{text} (0 ms)"
+
+
+def _window_text(start: float, end: float) -> str:
+    """``"120–135"`` of a window (frames, inclusive); ``"–"`` where there is none."""
+    if not (math.isfinite(start) and math.isfinite(end)):
+        return "–"
+    return f"{start:.0f}–{end:.0f}"
+
+
+def plot_contact_timing(table: pd.DataFrame, ds: xr.Dataset | None = None) -> Figure:
+    """A table figure of the contact timing errors (:func:`report_contact_timing`).
+
+    One row per stance: its foot and status, the plate's and the fit's windows (camera-1
+    frames, inclusive) and the touchdown and lift-off errors (fit minus plate, positive:
+    late) in frames and ms; under the title the counts and the median absolute errors
+    (:func:`wildmotion.evaluation.contact_timing_summary`).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A :func:`wildmotion.evaluation.contact_timing` table.
+    ds : xarray.Dataset, optional
+        The estimate, for the title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes holding the table.
+    """
+    from wildmotion.evaluation import contact_timing_summary
+
+    summary = contact_timing_summary(table)
+    header = ["foot", "status", "plate frames", "fit frames", "touchdown error", "lift-off error"]
+    rows = [
+        [
+            str(r["foot"]),
+            str(r["status"]),
+            _window_text(float(r["plate_start"]), float(r["plate_end"])),
+            _window_text(float(r["start"]), float(r["end"])),
+            _edge_text(float(r["touchdown_frames"]), float(r["touchdown_ms"])),
+            _edge_text(float(r["liftoff_frames"]), float(r["liftoff_ms"])),
+        ]
+        for _, r in table.iterrows()
+    ]
+    fig = Figure(figsize=(8.6, 0.75 + 0.25 * (len(rows) + 1)), layout="constrained")
+    ax = fig.subplots(1, 1)
+    ax.set_axis_off()
+    if rows:
+        cells = ax.table(cellText=rows, colLabels=header, loc="upper center", cellLoc="center")
+        cells.auto_set_font_size(False)
+        cells.set_fontsize(8.5)
+        cells.scale(1.0, 1.15)
+        for (row, _), cell in cells.get_celld().items():
+            cell.set_edgecolor("0.75")
+            if row == 0:
+                cell.set_facecolor("0.92")
+                cell.set_text_props(weight="bold")
+    else:
+        ax.text(0.5, 0.5, "no stances on the plates", ha="center", va="center")
+
+    def median(edge: str) -> str:
+        frames, ms = summary[f"median_{edge}_frames"], summary[f"median_{edge}_ms"]
+        if not math.isfinite(frames):
+            return "–"
+        return f"{frames:.1f} frames" + (f" ({ms:.1f} ms)" if math.isfinite(ms) else "")
+
+    title = "Contact timing, fit against force plates"
+    if ds is not None:
+        title += f": {_describe(ds)}"
+    fig.suptitle(
+        f"{title}\n{summary['stances']} plate stances, {summary['missed']} missed, "
+        f"{summary['extra']} extra; median |touchdown error| {median('touchdown')}, "
+        f"|lift-off error| {median('liftoff')}",
+        fontsize="medium",
+    )
+    return fig
+
+
 def _save(fig: Figure, path: Path, fmt: str) -> None:
     """Save ``fig`` to ``path`` atomically (temporary file beside it, then ``os.replace``)."""
     dpi = _PNG_DPI if fmt == "png" else "figure"
@@ -1240,9 +1535,12 @@ def write_report(
     """Write every figure that applies to an estimate.
 
     Figures (file stems): ``grf`` and ``vertical_grf_bw`` (kinetic estimates, the latter with a
-    known body weight), ``joint_kinetics`` (with the model's joint panels), ``stick_figures``,
-    ``reprojection_frame<N>`` (with the cameras and detections) and ``reprojection_errors``.
-    Each file is written atomically.
+    known body weight), ``contact_timing`` (with force plates and the estimate's ``contact``:
+    :func:`plot_contact_timing`), ``joint_kinetics`` (with the model's joint panels),
+    ``stick_figures``, ``reprojection_frame<N>`` (with the cameras and detections) and
+    ``reprojection_errors``; with force plates and ``contact`` also the table
+    ``contact_timing.csv`` (the columns of :func:`wildmotion.evaluation.contact_timing`, one
+    row per stance, index ``stance``). Each file is written atomically.
 
     Parameters
     ----------
@@ -1264,7 +1562,8 @@ def write_report(
     Returns
     -------
     list of pathlib.Path
-        The files written, figure by figure, in the order of ``formats``.
+        The files written, figure by figure, in the order of ``formats``, then
+        ``contact_timing.csv`` where written.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -1277,6 +1576,9 @@ def write_report(
         figures.append(("grf", lambda: plot_grf(ds, forces, labels[0])))
         if body_weight(ds) is not None:
             figures.append(("vertical_grf_bw", lambda: plot_vertical_grf_bw(ds, forces, labels[1])))
+    timing = None if force_plates is None else report_contact_timing(ds, force_plates)
+    if timing is not None:
+        figures.append(("contact_timing", lambda: plot_contact_timing(timing, ds)))
     if "joint_angle" in ds.data_vars and joint_panels(ds):
         torque = None if truth is None else truth["torque"]
         figures.append(("joint_kinetics", lambda: plot_joint_kinetics(ds, torque)))
@@ -1294,4 +1596,8 @@ def write_report(
             path = out / f"{stem}.{fmt}"
             _save(fig, path, fmt)
             paths.append(path)
+    if timing is not None:
+        path = out / "contact_timing.csv"
+        atomic_write(path, lambda tmp: timing.to_csv(tmp))
+        paths.append(path)
     return paths
