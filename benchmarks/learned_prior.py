@@ -49,7 +49,12 @@ def main() -> None:
     parser = benchmark_parser(__doc__)
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--contacts", choices=("plates", "detected", "both"), default="plates")
-    parser.add_argument("--weight", type=float, default=1.0, help="KfteOptions.grf_prior_weight")
+    parser.add_argument(
+        "--weight",
+        type=float,
+        default=KfteOptions().grf_prior_weight,
+        help="KfteOptions.grf_prior_weight (default the package's)",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
     console = Console(width=200)

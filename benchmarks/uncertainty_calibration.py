@@ -14,7 +14,12 @@ Usage::
 2. The 3 shared kinetic trials: the fraction of stance frames whose measured vertical force
    lies within the K-FTE's +-2 sd, and the mean 2 sd over the plate's peak, per method; with
    the floor of the check: the frames whose error is within 40 % of the peak, and the most
-   frames any band of mean 2 sd = 40 % of the peak could contain (:func:`best_coverage`).
+   frames any band of mean 2 sd = 40 % of the peak could contain (:func:`best_coverage`), and
+   for the sinusoidal method the stance frames whose measured force lies inside the prior's
+   own band (``KfteOptions.sinusoidal_band`` around its profile): the method's GRF cannot leave
+   that band (a constraint of its NLP), so its posterior gives the plates outside it no
+   probability, and no interval honest to the method covers more than these frames plus the
+   few just outside the band edge.
 
 Every fit's uncertainty time over its fit time is printed too (the cost). ``--quick``: 3
 seeds. Prints the load average with the timings (the machine is shared).
@@ -35,6 +40,7 @@ from rich.console import Console
 from rich.table import Table
 
 from wildmotion.api import fit, load_trial
+from wildmotion.estimation.kfte import KfteOptions
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
@@ -148,7 +154,7 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
     kinetic = [t for t in trials if t.get("has_force_plates")]
     table = Table(title="Shared kinetic trials: measured Fz inside the K-FTE's +-2 sd")
     columns = ("trial", "method", "stance frames", "inside %", "mean 2 sd / peak %")
-    columns += ("error <= 40 % peak, %", "best inside % at 40 %")
+    columns += ("error <= 40 % peak, %", "best inside % at 40 %", "inside the prior's band %")
     for column in columns:
         table.add_column(column, justify="right")
     costs: list[float] = []
@@ -171,7 +177,11 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
             measured = plates.sel(space="z").reindex(frame=frames).transpose("frame", "foot")
             fz = estimate["grf"].sel(space="z").transpose("frame", "foot")
             sd = estimate["grf_sd"].sel(space="z").transpose("frame", "foot")
-            inside, widths, errors, n = [], [], [], 0
+            inside, widths, errors, in_band, n = [], [], [], [], 0
+            band = KfteOptions().sinusoidal_band
+            prior = None
+            if method == "kfte-sinusoidal":
+                prior = estimate["grf_prior"].sel(space="z").transpose("frame", "foot")
             for foot in plates["foot"].values:
                 m = measured.sel(foot=foot).to_numpy()
                 e, s = fz.sel(foot=foot).to_numpy(), sd.sel(foot=foot).to_numpy()
@@ -183,6 +193,9 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
                 inside.append(np.abs(e[ok] - m[ok]) <= 2 * s[ok])
                 widths.append(2 * s[ok] / peak)
                 errors.append(np.abs(e[ok] - m[ok]) / peak)
+                if prior is not None:
+                    p = prior.sel(foot=foot).to_numpy()[ok]
+                    in_band.append((m[ok] >= (1 - band) * p) & (m[ok] <= (1 + band) * p))
                 n += int(ok.sum())
             if not inside:
                 continue
@@ -195,6 +208,7 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
                 f"{100 * np.mean(np.concatenate(widths)):.0f}",
                 f"{100 * np.mean(error <= 0.4):.0f}",
                 f"{100 * best_coverage(error, 0.4):.0f}",
+                f"{100 * np.mean(np.concatenate(in_band)):.0f}" if in_band else "",
             )
     return table, costs
 
