@@ -265,6 +265,29 @@ def test_grf_figure_draws_the_prior_band_and_the_plates_contacts(fitted):
     assert "prior +-2 sd" not in [t.get_text() for t in free.legends[0].get_texts()]
 
 
+def test_the_prior_is_drawn_only_where_it_has_something_to_say(fitted):
+    """Outside the fit's windows, and on a stance the prior leaves free, no dotted profile."""
+    ds = fitted["kfte-learned"]
+    fig = plot_grf(ds)
+    t = ds["time"].to_numpy() * 1e3
+    a, b = STANCE
+    for ax in fig.axes:
+        dotted = [line for line in ax.lines if line.get_linestyle() == ":"]
+        assert len(dotted) == 2
+        for line in dotted:
+            drawn = np.isfinite(np.asarray(line.get_ydata(), dtype=float))
+            np.testing.assert_array_equal(np.asarray(line.get_xdata())[drawn], t[a : b + 1])
+    free_r = ds.copy()
+    free_r["grf_prior_sd"] = ds["grf_prior_sd"].where(ds["foot"] != "R")  # R: no prior
+    fig = plot_grf(free_r)
+    assert not [line for line in fig.axes[1].lines if line.get_linestyle() == ":"]
+    assert not _gid(fig.axes[1], "prior-band") and len(_gid(fig.axes[0], "prior-band")) == 2
+    # the total has no prior where a loaded foot has none (here: every stance frame)
+    ax = plot_vertical_grf_bw(free_r).axes[0]
+    assert "learned prior mean" not in ax.get_legend_handles_labels()[1]
+    assert not _gid(ax, "prior-band")
+
+
 def test_footfall_diagram_shows_the_fits_and_the_plates_windows(fitted):
     ds = fitted["kfte-learned"]
     fig = plot_vertical_grf_bw(ds, _plates(ds))

@@ -175,6 +175,28 @@ def _mark_plate_contacts(ax: Axes, windows: Sequence[tuple[int, int]], tx: _Time
         )
 
 
+def _foot_contact(ds: xr.Dataset, foot: str) -> np.ndarray | None:
+    """``(frame,)`` bool: where ``foot`` may carry load (``contact``); None where unknown."""
+    if "contact" not in ds.data_vars or foot not in ds["contact"].coords["foot"].values:
+        return None
+    return np.nan_to_num(ds["contact"].sel(foot=foot).transpose("frame").to_numpy()) > 0
+
+
+def _prior_where_used(
+    y: np.ndarray, in_contact: np.ndarray | None, sd: np.ndarray | None
+) -> np.ndarray:
+    """A prior profile where it says something, NaN elsewhere.
+
+    That is in the fit's contact windows (outside them the force is fixed at zero) and, for a
+    prior with an sd, where it has one (the learned prior leaves a stance cut by the trial
+    free: its profile's zeros there are no expectation).
+    """
+    shown = np.ones(y.shape, bool) if in_contact is None else in_contact.copy()
+    if sd is not None:
+        shown &= np.isfinite(sd)
+    return np.where(shown, y, np.nan)
+
+
 def _darker(colour: str) -> tuple[float, float, float]:
     """``colour`` darkened, for the prior's dotted line drawn over the estimate's solid one."""
     r, g, b = mcolors.to_rgb(colour)
@@ -338,10 +360,12 @@ def plot_grf(
     dashed, the prior profile ``grf_prior`` (if present) dotted (labelled "learned prior mean"
     for ``kfte-learned``, "measured input" for ``kfte-measured``) with a hatched band of +-2
     sd where the estimate has ``grf_prior_sd``, and the contact windows of ``contact`` (the
-    ones the fit used) shaded. With force plates, a thin bar along the bottom of each panel
-    marks the plates' own contact windows (frames with ``Fz > 0``,
-    :func:`wildmotion.io.forceplates.plate_contacts`). With a known body weight the
-    right-hand axes also read in body weights.
+    ones the fit used) shaded. The profile is drawn inside those windows only (the force is
+    zero outside them), and with ``grf_prior_sd`` only where the prior has an sd (not on a
+    stance the learned prior leaves free, one cut by the trial). With force plates, a thin
+    bar along the bottom of each panel marks the plates' own contact windows (frames with
+    ``Fz > 0``, :func:`wildmotion.io.forceplates.plate_contacts`). With a known body weight
+    the right-hand axes also read in body weights.
 
     Parameters
     ----------
@@ -393,15 +417,19 @@ def plot_grf(
             _mark_plate_contacts(ax, plate_windows[foot], tx)
             has_plate_contact = True
         ax.axhline(0.0, color="0.5", lw=0.6, zorder=1)
+        in_contact = _foot_contact(ds, foot)
         for comp, colour in (("z", _FZ_COLOUR), ("fore-aft", _FX_COLOUR)):
             if prior is not None and foot in prior["foot"].values:
-                y = _component(prior.sel(foot=foot), comp, heading)
+                sd = None
+                if prior_sd is not None and foot in prior_sd["foot"].values:
+                    sd = _prior_component_sd(prior_sd.sel(foot=foot), comp, heading)
+                y = _prior_where_used(
+                    _component(prior.sel(foot=foot), comp, heading), in_contact, sd
+                )
                 if np.isfinite(y).any():
                     ax.plot(x, y, color=_darker(colour), ls=":", lw=1.5, zorder=4.5)
                     has_prior = True
-                if prior_sd is not None and foot in prior_sd["foot"].values:
-                    sd = _prior_component_sd(prior_sd.sel(foot=foot), comp, heading)
-                    has_prior_band |= _prior_band(ax, x, y, sd, colour)
+                has_prior_band |= _prior_band(ax, x, y, sd, colour)
             if plates is not None and foot in plate_feet:
                 y = _component(plates.sel(foot=foot), comp, heading)
                 if np.isfinite(y).any():
@@ -468,9 +496,10 @@ def plot_vertical_grf_bw(
 
     The vertical force summed over the feet is divided by the body weight (a frame where any
     foot's force is unknown is left out), with a band of +-2 sd where the estimate has
-    ``grf_total_sd``; the prior's total (dotted, labelled as in :func:`plot_grf`) with a
-    hatched band of +-2 sd where the estimate has ``grf_prior_sd`` (the feet's stances are
-    independent in the prior, so the variances of the feet it models add). A horizontal line
+    ``grf_total_sd``; the prior's total (dotted, labelled as in :func:`plot_grf`; at frames
+    with a foot in contact and, with ``grf_prior_sd``, where the prior models every loaded
+    foot) with a hatched band of +-2 sd where the estimate has ``grf_prior_sd`` (the feet's
+    stances are independent in the prior, so their variances add). A horizontal line
     marks 1 body weight, the mean vertical force over a stride of steady locomotion. Where the
     estimate has ``contact`` or force plates are given, a footfall diagram below shows each
     foot's contact windows: those the fit used (upper bar) and, with plates, the plates' own
@@ -534,6 +563,21 @@ def plot_vertical_grf_bw(
         ax.fill_between([], [], [], color=_FZ_COLOUR, alpha=_BAND_ALPHA, label=f"+-{BAND_SD:g} sd")
     if "grf_prior" in ds.data_vars:
         total = _total_vertical(ds["grf_prior"]) / bw
+        contact = None
+        if "contact" in ds.data_vars:
+            contact = ds["contact"].sel(foot=feet).transpose("frame", "foot").to_numpy() > 0
+            total = np.where(contact.any(axis=1), total, np.nan)  # flight: no force, no prior
+        var = None
+        if "grf_prior_sd" in ds.data_vars:
+            prior_sd = ds["grf_prior_sd"].sel(foot=feet, space="z").transpose("frame", "foot")
+            var = prior_sd.to_numpy() ** 2
+            # a frame whose loaded feet the prior does not all model has no total prior
+            finite = np.isfinite(var)
+            if contact is None:
+                shown = finite.any(axis=1)
+            else:
+                shown = ~(contact & ~finite).any(axis=1)
+            total = np.where(shown, total, np.nan)
         if np.isfinite(total).any():
             ax.plot(
                 x,
@@ -544,10 +588,8 @@ def plot_vertical_grf_bw(
                 zorder=4.5,
                 label=_prior_label(ds),
             )
-        if "grf_prior_sd" in ds.data_vars:
-            var = (ds["grf_prior_sd"].sel(space="z").transpose("frame", "foot") ** 2).to_numpy()
-            modelled = np.isfinite(var).any(axis=1)
-            sd = np.where(modelled, np.sqrt(np.nansum(var, axis=1)), np.nan) / bw
+        if var is not None:
+            sd = np.sqrt(np.nansum(var, axis=1)) / bw
             _prior_band(ax, x, total, sd, _FZ_COLOUR, label=_PRIOR_BAND_LABEL)
     if plates is not None:
         total = _total_vertical(plates) / bw
@@ -1484,7 +1526,7 @@ def plot_contact_timing(table: pd.DataFrame, ds: xr.Dataset | None = None) -> Fi
         ]
         for _, r in table.iterrows()
     ]
-    fig = Figure(figsize=(8.6, 0.75 + 0.25 * (len(rows) + 1)), layout="constrained")
+    fig = Figure(figsize=(8.6, 0.6 + 0.21 * (len(rows) + 1)), layout="constrained")
     ax = fig.subplots(1, 1)
     ax.set_axis_off()
     if rows:
