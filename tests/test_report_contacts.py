@@ -24,6 +24,7 @@ from wildmotion.estimation.dataset import estimate_dataset
 from wildmotion.estimation.fte import FteOptions, fit_fte
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte, fit_kfte_setup
 from wildmotion.estimation.learned_prior import FORMAT, N_PHASES, LearnedPrior, phases
+from wildmotion.estimation.windows import fit_kfte_windowed
 from wildmotion.evaluation import CONTACT_COLUMNS, contact_timing
 from wildmotion.io.estimate import read_estimate, write_estimate
 from wildmotion.io.grf_prior import read_grf_prior, write_grf_prior
@@ -154,6 +155,7 @@ def fitted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     prior_path = _prior_file(folder)
     options = KfteOptions(fte=fte_options, grf_prior_file=str(prior_path))
     out: dict[str, object] = {"model": model, "params": params, "prior": prior_path}
+    out["inputs"] = (model, params, rig, det, lik, FPS, kin.q, stances, 0.0)
     for method in ("kfte-learned", "kfte-freeform"):
         res = fit_kfte(
             model, params, rig, det, lik, FPS, kin.q, stances, 0.0, options, prior=method[5:]
@@ -221,6 +223,15 @@ def test_the_prior_sd_rotates_to_world_axes_with_the_running_heading(fitted):
     np.testing.assert_allclose(world[..., 2], track[..., 2])
     fore_aft = 0.6 * world[..., 0] + 0.8 * world[..., 1]  # what the figure draws
     np.testing.assert_allclose(fore_aft[a : b + 1], track[a : b + 1, :, 0])
+
+
+def test_a_windowed_fit_keeps_the_whole_trials_prior_sd(fitted):
+    """The windows share the whole trial's prior (fit_kfte_setup): the same sd comes out."""
+    fte = FteOptions(uncertainty=False, window_frames=10, window_overlap=5)
+    options = KfteOptions(fte=fte, grf_prior_file=str(fitted["prior"]))
+    res = fit_kfte_windowed(*fitted["inputs"], options, prior="learned")
+    assert res.stats.success and "2 windows" in res.stats.status
+    np.testing.assert_array_equal(res.profile_sd, fitted["kfte-learned result"].profile_sd)
 
 
 def _gid(ax, gid: str) -> list:
