@@ -255,3 +255,56 @@ def test_fte_on_a_shared_trial_matches_the_reference(cheetah, shared_data: Path)
     assert ds.sizes["frame"] == meta["n_frames"]
     positions = marker_positions(cheetah, ds["q"].to_numpy(), cheetah.parameters("arabia"))
     np.testing.assert_allclose(positions, ds["position"].to_numpy(), atol=1e-12)
+
+
+#: Segment dimensions (length m, mass kg, radius m) that ``model init --template cheetah``
+#: measured on shiraz 0908 (its own triangulation, 9.0 px): lengths 10-50 % off the preset's.
+MEASURED_SHIRAZ_0908 = {
+    "base": [0.4023, 21.5863, 0.1028],
+    "bodyF": [0.3233, 10.7931, 0.0997],
+    "neck": [0.3270, 0.3084, 0.1062],
+    "tail0": [0.3325, 0.3084, 0.0303],
+    "tail1": [0.3336, 0.1542, 0.0236],
+    "UF*": [0.3586, 0.1582, 0.0179],
+    "LF*": [0.2389, 0.0629, 0.0043],
+    "HF*": [0.1149, 0.0154, 0.0066],
+    "UB*": [0.3290, 0.1943, 0.0123],
+    "LB*": [0.2197, 0.0925, 0.0088],
+    "HB*": [0.1793, 0.0555, 0.0081],
+}
+
+
+def test_inverse_kinematics_start_of_a_measured_model_keeps_its_heading(shared_data: Path):
+    """The start of shiraz 0908 with lengths measured on it (before: a spin of 38 rad).
+
+    Its first guess leaves 286 triangulated markers beyond the robust loss's reach; the plain
+    inverse kinematics then turned the body about the vertical frame after frame (the third
+    differences do not penalise a parabolic yaw) and ended 421 mm (median) from the points.
+    The retry from a widened loss ends 72 mm from them, heading steady.
+    """
+    import tomllib
+
+    from wildmotion.api import load_trial
+    from wildmotion.io.skeleton import skeleton_from_dict
+
+    folder = shared_data / "kinetic" / "2009_09_08_shiraz_trial04"
+    if not folder.is_dir():
+        pytest.skip(f"shared trial not found at {folder}")
+    preset = Path(fte.__file__).parents[1] / "presets" / "cheetah.toml"
+    data = tomllib.loads(preset.read_text(encoding="utf-8"))
+    data["subjects"]["shiraz"] = MEASURED_SHIRAZ_0908
+    skeleton = skeleton_from_dict(data, "measured shiraz")
+    trial = load_trial(folder, skeleton)
+    params = skeleton.parameters("shiraz")
+    q, points, _, _ = fte.kinematic_start(
+        skeleton,
+        params,
+        trial.rig,
+        trial.keypoints.to_numpy(),
+        trial.likelihood.to_numpy(),
+        trial.fps,
+        FteOptions(),
+    )
+    assert np.ptp(q[:, 3]) < 1.0  # yaw range (rad); the run is straight
+    distance = np.linalg.norm(marker_positions(skeleton, q, params) - points, axis=-1)
+    assert np.nanmedian(distance) < 0.1  # m; measured 0.072

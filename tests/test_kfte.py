@@ -294,7 +294,7 @@ def test_kfte_on_force_plate_trial(
     assert np.all(inner[~contact] == 0.0)  # forces only inside contact windows
     assert np.all(inner[..., 2] >= -1e-6)  # non-negative normal force
     mu = ds.attrs["options"]["friction"]
-    hx, hy = ds.attrs["running_direction"]  # the pyramid's axes: along and across the run
+    hx, hy = ds.attrs["grf_track_direction"]  # the pyramid's axes: along and across the run
     along_across = inner[..., :2] @ np.array([[hx, -hy], [hy, hx]])
     assert np.all(np.abs(along_across) <= mu * inner[..., 2:3] + 1e-4)  # friction pyramid
     weight = ds.attrs["body_weight_N"]

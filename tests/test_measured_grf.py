@@ -67,6 +67,9 @@ def test_measured_components_are_fixed_and_the_missing_one_bounded(tiny):
     assert bounds.lower[6, 1, 0] == pytest.approx(-1.3 * 0.5)  # scaled onto the pyramid
     np.testing.assert_array_equal(bounds.lower[[0, -1]], 0.0)  # unloaded: no force
     np.testing.assert_array_equal(bounds.upper[[0, -1]], 0.0)
+    assert np.isnan(bounds.profile[inner, 0, 1]).all()  # the free component has no input
+    np.testing.assert_array_equal(bounds.profile[inner, 0, 0], 0.1)
+    np.testing.assert_array_equal(bounds.profile[[0, -1]], 0.0)
 
 
 def test_feet_without_plates_are_free_in_their_windows(tiny):
@@ -202,8 +205,12 @@ def test_cli_fits_a_kinetic_trial_on_its_plates(tmp_path: Path, shared_data: Pat
     args = ["fit", str(folder), "--method", "kfte-measured", "--force-plates", str(plates)]
     result = CliRunner().invoke(app, [*args, "--out", str(out)])
     assert result.exit_code == 0, result.output
-    estimate = xr.open_dataset(out / "estimate.nc")
+    from wildmotion.api import open_estimate
+
+    estimate = open_estimate(out / "estimate.nc")
     assert estimate.attrs["method"] == "kfte-measured"
+    assert estimate.attrs["grf_track_direction"] == [1.0, 0.0]  # the plates' world axes
+    assert estimate.attrs["running_direction"][0] < -0.99  # the run is along -x
     measured = load_force_plates(plates)
     fitted = estimate["grf"].sel(foot=measured["foot"], frame=measured["frame"])
     inner = slice(1, -1)

@@ -295,7 +295,8 @@ def _kinetic_attrs(
     attrs.update(
         body_weight_N=float(kinetics.body_weight),
         running_speed_m_s=float(kinetics.speed),
-        running_direction=[float(v) for v in kinetics.heading],
+        running_direction=[float(v) for v in kinetics.running_direction],
+        grf_track_direction=[float(v) for v in kinetics.heading],
         grf_weight_support_bw=list(kinetics.weight_support),
         grf_prior=method.removeprefix("kfte-"),
         contact_source=contact_source,

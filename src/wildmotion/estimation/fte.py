@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -63,6 +63,13 @@ log = logging.getLogger(__name__)
 #: (:func:`fit_fte`'s ``hold``): the motion prior's third differences span four frames, so
 #: three held frames give a window the history its first free frame is penalised against.
 HELD_FRAMES = 3
+
+#: Factor on the robust loss's thresholds of the inverse kinematics' retry (see
+#: :func:`kinematic_start`): a marker beyond the outermost threshold no longer pulls, so a
+#: first guess that leaves many markers there can be carried off by the priors alone (a model
+#: whose lengths differ from the first guess's spun about the vertical); the widened loss lets
+#: every marker pull first.
+IK_RETRY_LOSS_SCALE = 10.0
 
 
 @dataclass(frozen=True)
@@ -720,12 +727,43 @@ def kinematic_start(
     q0 = _clip_to_bounds(initial_coordinates(skeleton, points, params), skeleton)
     q0 = _continue_from(q0, held, skeleton)
     prior_w = prior_weights(skeleton, options)
-    x_ik, ik_stats = _inverse_kinematics(
-        skeleton, params, points, q0, prior_w, fps, lbx, ubx, options, verbose
-    )
-    timings["ik_build_s"] = ik_stats.build_time_s
-    timings["ik_solve_s"] = ik_stats.solve_time_s
-    return x_ik.reshape(n_frames, skeleton.n_dof), points, ik_stats, timings
+
+    def solve(start: np.ndarray, opts: FteOptions) -> tuple[np.ndarray, SolveStats]:
+        x, stats = _inverse_kinematics(
+            skeleton, params, points, start, prior_w, fps, lbx, ubx, opts, verbose
+        )
+        return x.reshape(n_frames, skeleton.n_dof), stats
+
+    q_ik, ik_stats = solve(q0, options)
+    runs = [ik_stats]
+    start_out = _markers_out_of_reach(skeleton, params, q0, points, options)
+    if _markers_out_of_reach(skeleton, params, q_ik, points, options) > start_out:
+        log.info(
+            "inverse kinematics left more markers beyond the robust loss's reach than its "
+            "first guess (%d); solved again from a widened loss",
+            start_out,
+        )
+        scale = IK_RETRY_LOSS_SCALE
+        wide = replace(options, loss_thresholds=tuple(scale * t for t in options.loss_thresholds))
+        q_wide, wide_stats = solve(q0, wide)
+        q_ik, ik_stats = solve(q_wide, options)
+        runs += [wide_stats, ik_stats]
+    timings["ik_build_s"] = sum(r.build_time_s for r in runs)
+    timings["ik_solve_s"] = sum(r.solve_time_s for r in runs)
+    return q_ik, points, ik_stats, timings
+
+
+def _markers_out_of_reach(
+    skeleton: Skeleton,
+    params: SegmentParameters,
+    q: np.ndarray,
+    points: np.ndarray,
+    options: FteOptions,
+) -> int:
+    """Triangulated markers of ``q`` beyond the inverse kinematics' outermost loss threshold."""
+    distance = np.linalg.norm(marker_positions(skeleton, q, params) - points, axis=-1)
+    reach = options.loss_thresholds[-1] * options.ik_sigma_m
+    return int(np.sum(distance[np.isfinite(distance)] > reach))
 
 
 def fit_fte(

@@ -209,8 +209,10 @@ class KfteOptions:
 class KfteResult:
     """Result of :func:`fit_kfte` (forces in N, torques in N m; NaN at the two end frames).
 
-    ``grf`` and ``profile`` are in world axes; ``heading`` is the unit horizontal running
-    direction that set the track frame of the GRF variables (:func:`track_rotation`).
+    ``grf`` and ``profile`` are in world axes; ``heading`` is the unit horizontal direction
+    that set the track frame of the GRF variables and the friction pyramid
+    (:func:`track_rotation`): the running direction, or world ``+x`` for a prior in world
+    axes (measured forces); ``running_direction`` is always the running direction.
     ``prior_bound_frames`` is the GRF prior's diagnosis of the solution
     (:meth:`~wildmotion.estimation.priors.GrfPrior.diagnose`: the sinusoidal prior's stance
     frames on the edges of its band; None for the freeform prior). ``optimum``: the NLP's
@@ -239,6 +241,7 @@ class KfteResult:
     body_weight: float
     speed: float
     heading: np.ndarray
+    running_direction: np.ndarray
     weight_support: tuple[float, float]
     prior_bound_frames: dict[str, dict[str, int]] | None
     stats: SolveStats
@@ -1010,7 +1013,8 @@ class KfteSetup:
     """What a K-FTE sets up for the whole trial before solving (:func:`fit_kfte_setup`).
 
     The contact windows (limb roles filled in), the body weight (N), the running speed and
-    heading of the kinematic start, the contact mask and the GRF prior's bounds of every
+    direction of the kinematic start, the track frame's heading (the running direction, or
+    world ``+x`` for a prior in world axes), the contact mask and the GRF prior's bounds of every
     frame, and the range of weight support they allow.
     """
 
@@ -1023,6 +1027,7 @@ class KfteSetup:
     body_weight: float
     speed: float
     heading: np.ndarray
+    running_direction: np.ndarray
     mask: np.ndarray
     bounds: GrfBounds
     support: tuple[float, float]
@@ -1051,10 +1056,13 @@ class KfteSetup:
         bound_frames = self.grf_model.diagnose(f_in[..., 2], inner)
         to_world = track_rotation(self.heading)
         profile, profile_sd = self.bounds.profile, self.bounds.profile_sd
+        reach = np.abs(to_world).T > 0
+        if profile is not None:  # a world component is unknown where a NaN one reaches it
+            unknown = (~np.isfinite(profile)).astype(float) @ reach > 0
+            profile = np.where(unknown, np.nan, np.nan_to_num(profile) @ to_world.T * weight)
         if profile_sd is not None:  # |R| @ sd, unmodelled components as 0 (KfteResult)
-            reach = np.abs(to_world).T
-            known = np.isfinite(profile_sd).astype(float) @ (reach > 0) > 0
-            world_sd = np.nan_to_num(profile_sd) @ reach * weight
+            known = np.isfinite(profile_sd).astype(float) @ reach > 0
+            world_sd = np.nan_to_num(profile_sd) @ np.abs(to_world).T * weight
             profile_sd = np.where(known, world_sd, np.nan)
         return KfteResult(
             q=q,
@@ -1063,11 +1071,12 @@ class KfteSetup:
             torque=torque,
             slack=slack,
             contact=self.bounds.contact,
-            profile=None if profile is None else profile @ to_world.T * weight,
+            profile=profile,
             stances=self.stances,
             body_weight=weight,
             speed=self.speed,
             heading=self.heading,
+            running_direction=self.running_direction,
             weight_support=self.support,
             prior_bound_frames=bound_frames,
             stats=stats,
@@ -1103,6 +1112,7 @@ def fit_kfte_setup(
     speed, com_velocity = running_speed(skeleton, params, q_init, fps)
     schedule = ContactSchedule(skeleton, stances, n_frames, fps, speed)
     bounds = grf_model.bounds(schedule)
+    running = running_heading(com_velocity)
     return KfteSetup(
         skeleton=skeleton,
         params=params,
@@ -1112,7 +1122,8 @@ def fit_kfte_setup(
         stances=stances,
         body_weight=params.total_mass * skeleton.gravity,
         speed=speed,
-        heading=np.array([1.0, 0.0]) if grf_model.world_axes else running_heading(com_velocity),
+        heading=np.array([1.0, 0.0]) if grf_model.world_axes else running,
+        running_direction=running,
         mask=schedule.mask,
         bounds=bounds,
         support=_check_weight_support(bounds, grf_model.name),

@@ -126,8 +126,8 @@ class MeasuredPrior(GrfPrior):
             raise ValueError("the force plates carry no load (Fz > 0) in the trial's frames")
 
     def profile(self, schedule: ContactSchedule) -> np.ndarray:
-        """The forces the K-FTE is given: measured values (clipped to the pyramid), else 0."""
-        return self._fixed(schedule)[0]
+        """The forces the K-FTE is given (clipped to the pyramid); NaN where it is free."""
+        return self.bounds(schedule).profile
 
     def bounds(self, schedule: ContactSchedule) -> GrfBounds:
         """Measured components fixed, the unrecorded horizontal one bounded by the recorded."""
@@ -135,7 +135,8 @@ class MeasuredPrior(GrfPrior):
         value, fixed, bounded, bound = self._fixed(schedule)
         lower = np.where(fixed, value, np.where(bounded, -bound, base.lower))
         upper = np.where(fixed, value, np.where(bounded, bound, base.upper))
-        return GrfBounds(base.feet, base.contact, lower, upper, profile=value)
+        profile = np.where(fixed | ~schedule.mask[..., None], value, np.nan)
+        return GrfBounds(base.feet, base.contact, lower, upper, profile=profile)
 
     def _fixed(
         self, schedule: ContactSchedule
