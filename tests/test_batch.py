@@ -76,8 +76,9 @@ def serial(trials: list[Path], tmp_path_factory: pytest.TempPathFactory) -> Path
 
 def assert_same_estimates(out: Path, reference: Path, names: list[str]) -> None:
     for name in names:
-        ours, theirs = read_estimate(out / name / "estimate.nc"), read_estimate(
-            reference / name / "estimate.nc"
+        ours, theirs = (
+            read_estimate(out / name / "estimate.nc"),
+            read_estimate(reference / name / "estimate.nc"),
         )
         assert ours.attrs["iterations"] == theirs.attrs["iterations"], name
         assert ours.attrs["inputs_hash"] == theirs.attrs["inputs_hash"], name

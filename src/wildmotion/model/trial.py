@@ -134,4 +134,3 @@ class Trial:
     def camera_names(self) -> list[str]:
         """Camera names, in the order of the ``view`` dimension."""
         return self.rig.names
-
