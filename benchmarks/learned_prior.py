@@ -14,8 +14,9 @@ not a validation, shown for reference); ``sinusoidal`` and ``freeform`` as ``fit
 contacts removed from a copy of its metadata (windows detected from the motion), ``both``
 does both; ``--weight`` is the learned prior's ``KfteOptions.grf_prior_weight``. Columns:
 vertical GRF RMSE (N and % of the plates' peak), vertical impulse error (%), the contact
-edges' median absolute errors (frames) and the fit's time. Last, per method and contacts, the
-means over the trials.
+edges' median absolute errors (frames) and the fit's time. Then, per method and contacts, the
+means over the trials. Last, the floor of the impulse target (:func:`impulse_floor`): each
+stance's impulse as the held-out prior's mean alone would give it.
 """
 
 from __future__ import annotations
@@ -43,6 +44,36 @@ from wildmotion.evaluation import contact_timing, contact_timing_summary  # noqa
 from wildmotion.io.grf_prior import plate_stances, write_grf_prior  # noqa: E402
 
 METHODS = ("sinusoidal", "learned-held-out", "learned-default", "freeform")
+
+
+def impulse_floor(kinetic: list[Path]) -> Table:
+    """The held-out prior's mean alone against each stance: the floor of the impulse target.
+
+    Per complete plate stance, its mean vertical force over the stance (body weights) beside
+    the mean of the other trials' stances of its limb class, which is what a prior learned on
+    them expects over the same stance time: their ratio is the stance impulse error of the
+    prior's mean. Where the motion does not decide the amplitude, no weight of the prior
+    brings the impulse closer than this.
+    """
+    table = Table(title="stance impulse of the held-out prior's mean alone")
+    for col in ("trial", "foot", "limb", "stance mean BW", "others' mean BW", "impulse error %"):
+        table.add_column(col, justify="left" if col in ("trial", "foot", "limb") else "right")
+    skeleton = load_trial(kinetic[0]).model
+    stances = {f.name: plate_stances(f, skeleton) for f in kinetic}
+    for name, own in stances.items():
+        others = [s for other, group in stances.items() if other != name for s in group]
+        for stance in own:
+            expected = np.mean([np.mean(o.z) for o in others if o.limb == stance.limb])
+            measured = float(np.mean(stance.z))
+            table.add_row(
+                name,
+                stance.foot,
+                stance.limb,
+                f"{measured:.2f}",
+                f"{expected:.2f}",
+                f"{100 * (expected / measured - 1):+.0f}",
+            )
+    return table
 
 
 def main() -> None:
@@ -152,6 +183,7 @@ def main() -> None:
                 )
     console.print(table)
     console.print(f"load average {os.getloadavg()}")
+    console.print(impulse_floor(kinetic))
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 
