@@ -387,3 +387,30 @@ def test_the_experimenter_is_seen_more_but_moves_less(trial_folder: Path, monkey
     nose = trial.keypoints.sel(view="cam3", keypoint="nose").to_numpy()
     moved = np.nanmax(nose[:, 0]) - np.nanmin(nose[:, 0])
     assert moved < 10  # px: the standing experimenter's nose
+
+
+def test_each_trial_of_a_batch_gets_its_own_source_defaults(
+    trial_folder: Path, tmp_path: Path
+) -> None:
+    """A study mixing pose tools: options given once, each trial's threshold its source's."""
+    import wildmotion as wm
+
+    given = wm.FteOptions(likelihood_threshold=0.5, max_iter=321, uncertainty=False)
+    mixed = wm.with_source_defaults(trial_folder, "fte", given)
+    assert mixed.likelihood_threshold == 0.3  # OpenPose-style JSON
+    assert mixed.max_iter == 321 and mixed.uncertainty is False  # the rest as given
+    kinetic = wm.with_source_defaults(trial_folder, "kfte-freeform", wm.KfteOptions(fte=given))
+    assert kinetic.fte.likelihood_threshold == 0.3 and kinetic.fte.max_iter == 321
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
+
+    synthetic = make_synthetic_trial(n_frames=12, n_cameras=3, seed=0)
+    demo = write_synthetic_trial(synthetic, tmp_path / "demo")  # DeepLabCut files: 0.5
+    low = wm.FteOptions(likelihood_threshold=0.2, max_iter=321, uncertainty=False)
+    [outcome] = wm.fit_many([demo], tmp_path / "out", "fte", low, source_defaults=True)
+    assert outcome.ok, outcome.error
+    estimate = wm.open_estimate(outcome.estimate_path)
+    assert estimate.attrs["likelihood_threshold"] == 0.5
+    assert estimate.attrs["options"]["max_iter"] == 321
+    [again] = wm.fit_many([demo], tmp_path / "out", "fte", low, source_defaults=True)
+    assert again.skipped  # the same settings: its inputs hash matches

@@ -42,6 +42,7 @@ _API = {
     "view": "wildmotion.api",
     "fitted_trial_data": "wildmotion.api",
     "source_options": "wildmotion.api",
+    "with_source_defaults": "wildmotion.api",
     "pose_source_defaults": "wildmotion.api",
     "left_out_camera": "wildmotion.left_out",
     "without_cameras": "wildmotion.left_out",
@@ -81,6 +82,7 @@ __all__ = [
     "view",
     "fitted_trial_data",
     "source_options",
+    "with_source_defaults",
     "pose_source_defaults",
     "left_out_camera",
     "without_cameras",
@@ -121,6 +123,7 @@ if TYPE_CHECKING:
         save_estimate,
         source_options,
         view,
+        with_source_defaults,
         write_model,
     )
     from wildmotion.batch import TrialFit, estimate_summary, fit_many

@@ -21,7 +21,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -150,11 +150,24 @@ def source_options(trial: Trial | str | Path, method: str = "fte") -> Options:
     The likelihood threshold and the keypoint-noise scale (``sigma_scale``) of the trial's
     kind of detections (:func:`pose_source_defaults`); everything else the method's defaults.
     """
+    return with_source_defaults(trial, method, None)
+
+
+def with_source_defaults(
+    trial: Trial | str | Path, method: str, options: Options | None
+) -> Options:
+    """``options`` (default the method's) with the trial's likelihood threshold and noise scale.
+
+    The two settings that depend on the kind of detections (:func:`pose_source_defaults`)
+    are the trial's; every other setting is kept.
+    """
     _, defaults = pose_source_defaults(trial)
-    fte = FteOptions(
-        likelihood_threshold=defaults.likelihood_threshold, sigma_scale=defaults.sigma_scale
+    options = method_options(method, options)
+    fte = options.fte if isinstance(options, KfteOptions) else options
+    fte = replace(
+        fte, likelihood_threshold=defaults.likelihood_threshold, sigma_scale=defaults.sigma_scale
     )
-    return method_options(method, fte if method == "fte" else KfteOptions(fte=fte))
+    return replace(options, fte=fte) if isinstance(options, KfteOptions) else fte
 
 
 def check_detections(trial: Trial, threshold: float) -> None:

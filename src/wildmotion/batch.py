@@ -210,18 +210,21 @@ def _fit_or_keep(
     outcome: TrialFit,
     trial: str | Path | Trial,
     method: str,
-    options: Options,
+    options: Options | None,
     skeleton: Skeleton,
     subject: str | None,
     verbose: bool,
     force: bool,
     progress: Callable[[SolveProgress], None] | None,
+    source_defaults: bool = False,
 ) -> None:
     """Fit one trial of :func:`fit_many` into ``outcome``, or keep its up-to-date estimate."""
-    from wildmotion.api import fit_and_save, load_trial
+    from wildmotion.api import fit_and_save, load_trial, with_source_defaults
     from wildmotion.model.trial import Trial
 
     loaded = trial if isinstance(trial, Trial) else load_trial(trial, skeleton)
+    if source_defaults:
+        options = with_source_defaults(loaded, method, options)
     path = outcome.estimate_path
     if path.is_file() and not force:
         _keep_existing(outcome, loaded, method, options, subject)
@@ -359,10 +362,11 @@ class _Task:
     estimate_path: Path
     has_model: bool  # a Trial given with its model (else fitted without, as serially)
     method: str
-    options: Options
+    options: Options | None
     subject: str | None
     verbose: bool
     force: bool
+    source_defaults: bool
 
 
 #: Body models a worker has unpickled, by digest: the same object for every trial of a model,
@@ -412,6 +416,7 @@ def run_task(payload: bytes) -> TrialFit:
                 task.verbose,
                 task.force,
                 None,
+                task.source_defaults,
             )
         except (WildmotionError, ValueError) as err:
             outcome.error = str(err)
@@ -595,6 +600,7 @@ def fit_many(
     progress: Callable[[SolveProgress], None] | None = None,
     workers: int = 1,
     scheduler: str | None = None,
+    source_defaults: bool = False,
 ) -> list[TrialFit]:
     """Fit several trials, writing ``out/<trial>/estimate.nc`` for each and ``out/summary.csv``.
 
@@ -644,6 +650,11 @@ def fit_many(
         (``dask worker ADDRESS --nthreads 1``): a worker process fits one trial at a time.
         Worker processes are spawned and import the caller's script: in a script, call
         ``fit_many`` with ``workers > 1`` under ``if __name__ == "__main__":``.
+    source_defaults : bool
+        Give each trial the likelihood threshold and keypoint-noise scale of its own kind of
+        detections (:func:`~wildmotion.api.with_source_defaults`), the rest of ``options`` as
+        given, for a study whose trials come from several pose tools. Without ``options`` every
+        trial gets its own source's defaults anyway (as :func:`~wildmotion.api.fit` does).
 
     Returns
     -------
@@ -677,10 +688,11 @@ def fit_many(
         skeleton=load_model(model),
         settings={
             "method": method,
-            "options": method_options(method, options),
+            "options": None if options is None else method_options(method, options),
             "subject": subject,
             "verbose": verbose,
             "force": force,
+            "source_defaults": source_defaults,
         },
         on_result=on_result,
     )
@@ -746,6 +758,7 @@ class _Batch:
                 s["verbose"],
                 s["force"],
                 progress,
+                s["source_defaults"],
             )
         except (WildmotionError, ValueError) as err:
             outcome.error = str(err)
@@ -764,7 +777,7 @@ class _Batch:
         self, trials: list[str | Path | Trial], workers: int, scheduler: str | None, client: Any
     ) -> None:
         """Fit the trials in worker processes, or on the Dask cluster of ``client``."""
-        from wildmotion.api import load_trial
+        from wildmotion.api import load_trial, with_source_defaults
         from wildmotion.model.trial import Trial
 
         s = self.settings
@@ -776,7 +789,10 @@ class _Batch:
             outcome = TrialFit(self.names[index], self.paths[index])  # kept or refused here
             try:
                 loaded = trial if isinstance(trial, Trial) else load_trial(trial, self.skeleton)
-                _keep_existing(outcome, loaded, s["method"], s["options"], s["subject"])
+                options = s["options"]
+                if s["source_defaults"]:
+                    options = with_source_defaults(loaded, s["method"], options)
+                _keep_existing(outcome, loaded, s["method"], options, s["subject"])
             except (WildmotionError, ValueError) as err:
                 outcome.error = str(err)
             self.finish(index, outcome)

@@ -157,9 +157,9 @@ def fit(
     likelihood_threshold: Annotated[
         float | None,
         typer.Option(
-            help="Ignore detections with likelihood at or below this (default: that of the "
-            "pose files' kind, of the first trial: 0.5 for DeepLabCut, SLEAP and Lightning "
-            "Pose, 0.3 for OpenPose-style JSON)."
+            help="Ignore detections with likelihood at or below this (default: that of each "
+            "trial's pose files' kind, with its keypoint-noise scale: 0.5 for DeepLabCut, SLEAP "
+            "and Lightning Pose, 0.3 for OpenPose-style JSON)."
         ),
     ] = None,
     camera_weight: Annotated[
@@ -354,6 +354,7 @@ def fit(
                 progress=shown.iteration,
                 workers=workers,
                 scheduler=scheduler,
+                source_defaults=likelihood_threshold is None,
             )
     except (WildmotionError, ValueError) as err:
         fail(err)
