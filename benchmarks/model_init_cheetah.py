@@ -78,11 +78,11 @@ def main() -> None:
             "links": len(ratio),
             "ratio_min": float(ratio.min()),
             "ratio_max": float(ratio.max()),
-            "fte_mpe_between_mm": 1000 * mpe(positions["made"], positions["preset"]),
+            "fte_mpe_between_mm": mpe(positions["made"], positions["preset"]),
             "preset_px": residual["preset"],
             "made_px": residual["made"],
-            "preset_vs_ref_mm": 1000 * mpe(positions["preset"], ref_positions),
-            "made_vs_ref_mm": 1000 * mpe(positions["made"], ref_positions),
+            "preset_vs_ref_mm": mpe(positions["preset"], ref_positions),
+            "made_vs_ref_mm": mpe(positions["made"], ref_positions),
             "init_s": init_s,
         }
         console.print(row)
