@@ -209,6 +209,7 @@ def test_fit_several_trials_shares_the_solver_and_reports_failures(tmp_path):
     text = " ".join(result.output.split())
     assert "1 of 3 trials failed: run_c" in text and "malformed JSON" in text
     assert "fte: 2 of 3 trials fitted" in text  # the closing table, a row per trial
+    assert text.count("median residual per camera: cam1") == 2  # each fitted trial's cameras
     first, second = (read_estimate(out / name / "estimate.nc") for name in ("run_a", "run_b"))
     assert first.attrs["success"] and second.attrs["success"]
     assert second.attrs["build_time_s"] < 0.1 * first.attrs["build_time_s"]  # solver reused

@@ -146,7 +146,15 @@ def estimate_summary(estimate: xr.Dataset) -> dict[str, Any]:
         "total_time_s": float(estimate.attrs["total_time_s"]),
         "median_px": float(stats["median"]),
         "mean_px": float(stats["mean"]),
+        "camera_median_px": _attr_dict(estimate.attrs.get("camera_median_px")),
     }
+
+
+def _attr_dict(value: Any) -> dict[str, Any]:
+    """A dict attribute of an estimate, read back (a file stores it as JSON text) or not."""
+    if isinstance(value, str):
+        value = json.loads(value)
+    return dict(value or {})
 
 
 def _grf_rmse(estimate: xr.Dataset, trial: Trial) -> float | None:

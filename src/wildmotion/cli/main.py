@@ -117,6 +117,14 @@ def _batch_table(outcomes: list, method: str) -> Table:
     return table
 
 
+def _camera_line(summary: dict) -> str:
+    """The per-camera median residuals of a fit's summary, on one line."""
+    medians = summary.get("camera_median_px") or {}
+    return "median residual per camera: " + ", ".join(
+        f"{camera} {px:.1f} px" for camera, px in medians.items()
+    )
+
+
 @app.command()
 def fit(
     trials: Annotated[
@@ -314,12 +322,9 @@ def fit(
                 )
         except (WildmotionError, ValueError) as err:
             fail(err)
-        console.print(_summary_table(ds.attrs["trial"], method, wm.estimate_summary(ds)))
-        medians = ds.attrs.get("camera_median_px") or {}
-        console.print(
-            "median residual per camera: "
-            + ", ".join(f"{camera} {px:.1f} px" for camera, px in medians.items())
-        )
+        summary = wm.estimate_summary(ds)
+        console.print(_summary_table(ds.attrs["trial"], method, summary))
+        console.print(_camera_line(summary))
         console.print(f"wrote {bold(path)}")
         return
 
@@ -328,6 +333,7 @@ def fit(
             console.print(f"{outcome.name}: up to date, kept {bold(outcome.estimate_path)}")
         elif outcome.ok:
             console.print(_summary_table(outcome.name, method, outcome.summary))
+            console.print(_camera_line(outcome.summary))
             console.print(f"wrote {bold(outcome.estimate_path)}")
         else:
             console.print(error_text(outcome.error))
