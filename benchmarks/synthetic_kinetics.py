@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/synthetic_kinetics.py [--truths arabia:0,arabia:1,shiraz:0,jules:0]
+        [--methods sinusoidal,freeform,learned,...] [--learned-weight W]
 
 Each truth is the kinetic demo's gallop (:func:`wildmotion.synthetic.kinetics.
 make_kinetic_synthetic_trial`, 1 kHz simulation, 4 cameras at 200 fps) of one subject's model
@@ -12,7 +13,9 @@ and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
 - ``sinusoidal, true peaks``: the same, with each foot's peak set to the truth's own peak
   vertical force (``KfteOptions.peak_grf_bw``): what the method gives when the regression is
   right about the peaks, so that what is left is the shape of its half-sine and Fx spline;
-- ``freeform``: no GRF profile.
+- ``freeform``: no GRF profile;
+- ``learned``: ``kfte-learned`` with the package's prior (learned from the shared cheetah
+  force plates, none of which these truths come from).
 
 Errors as the demo prints them (:func:`wildmotion.synthetic.demo.kinetic_errors`): vertical
 GRF RMSE in % of the true peak, joint torque RMSE in % of each group's true peak, MPE in mm.
@@ -56,6 +59,13 @@ def main() -> None:
     parser.add_argument(
         "--truths", default="arabia:0,arabia:1,shiraz:0,jules:0", help="SUBJECT:SEED,..."
     )
+    parser.add_argument("--methods", help="labels to run (default all), comma-separated")
+    parser.add_argument(
+        "--learned-weight",
+        type=float,
+        default=KfteOptions().grf_prior_weight,
+        help="the learned prior's KfteOptions.grf_prior_weight (default the package's)",
+    )
     args = parser.parse_args()
     console = Console(width=160)  # the table is wide; also when printed to a file
     skeleton = load_skeleton("cheetah")
@@ -78,8 +88,10 @@ def main() -> None:
                 ("sinusoidal", "kfte-sinusoidal", KfteOptions()),
                 ("sinusoidal, true peaks", "kfte-sinusoidal", KfteOptions(peak_grf_bw=true_peaks)),
                 ("freeform", "kfte-freeform", KfteOptions()),
+                ("learned", "kfte-learned", KfteOptions(grf_prior_weight=args.learned_weight)),
             )
-            for label, method, options in runs:
+            wanted = args.methods.split(",") if args.methods else [r[0] for r in runs]
+            for label, method, options in (r for r in runs if r[0] in wanted):
                 with console.status(f"{subject} seed {seed}: {label}"):
                     estimate = fit(trial, method, options)
                 errors = kinetic_errors(estimate, truth)

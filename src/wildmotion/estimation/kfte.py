@@ -218,16 +218,12 @@ class KfteResult:
     frames on the edges of its band; None for the freeform prior). ``optimum``: the NLP's
     bounds and multipliers at the solution, where it was solved as one problem;
     ``grf_quadratic`` the prior's quadratic GRF cost of the whole trial, if it has one.
-    ``profile_sd`` the standard deviation of ``profile`` (N, world axes; NaN where the prior
-    gives none), for a prior that has one (the learned prior): each world component's sd is
-    ``|R| @ sd_track`` with ``R`` :func:`track_rotation` and the components the prior does not
-    model (NaN, the lateral force) counted as 0, NaN where none of the track components a
-    world one projects has an sd. The learned prior's horizontal sd lives in
-    one track component (fore-aft), so the world ``x`` and ``y`` sd are its projections
-    ``|hx| sd``, ``|hy| sd``: exact marginals (``sqrt(R**2 @ sd**2)`` gives the same with one
-    component), and ``|hx| sd_x + |hy| sd_y`` gives the fore-aft sd back exactly (the
-    figures' fore-aft band); for several modelled horizontal components it would be an upper
-    bound.
+    ``profile`` is NaN where a track component the prior leaves free reaches the world one.
+    ``profile_sd`` (a prior that has one: the learned) is ``|R| @ sd_track`` in N, ``R``
+    :func:`track_rotation`, unmodelled components counted as 0 and NaN where none reaches: the
+    learned prior models one horizontal component (fore-aft), so its world ``x`` and ``y`` sd
+    are exact marginals and ``|hx| sd_x + |hy| sd_y`` gives the fore-aft sd back (the figures'
+    band).
     """
 
     q: np.ndarray
