@@ -99,11 +99,8 @@ def _camera(name: str, centre: np.ndarray) -> Camera:
     )
 
 
-@pytest.mark.parametrize("prior", ["freeform"])
-def test_standing_still_weight_is_carried_by_the_feet(prior):
-    model = skeleton_from_dict(TINY, "tiny")
-    params = model.parameters("s")
-    n = 12
+def standing_still(model, params, n: int):
+    """The tiny model standing still, seen by three cameras: (q, rig, truth, detections, lik)."""
     q = np.zeros((n, model.n_dof))
     q[:, 2] = 0.4  # body centre 0.4 m up: feet exactly on the ground
     rig = CameraRig(
@@ -115,7 +112,15 @@ def test_standing_still_weight_is_carried_by_the_feet(prior):
     )
     truth = marker_positions(model, q, params)
     det = rig.project(truth).transpose(1, 0, 2, 3)
-    lik = np.ones(det.shape[:3])
+    return q, rig, truth, det, np.ones(det.shape[:3])
+
+
+@pytest.mark.parametrize("prior", ["freeform"])
+def test_standing_still_weight_is_carried_by_the_feet(prior):
+    model = skeleton_from_dict(TINY, "tiny")
+    params = model.parameters("s")
+    n = 12
+    q, rig, truth, det, lik = standing_still(model, params, n)
     kin = fit_fte(model, params, rig, det, lik, 100.0)
     np.testing.assert_allclose(kin.positions, truth, atol=1e-3)
     stances = [Stance("L", 0, n - 1), Stance("R", 0, n - 1)]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import xarray as xr
-from test_kfte_tiny import TINY, _camera
+from test_kfte_tiny import TINY, standing_still
 
 from wildmotion.errors import TrialError
 from wildmotion.estimation.contact import ContactSchedule, Stance
@@ -17,9 +17,7 @@ from wildmotion.estimation.measured_grf import MeasuredPrior, plate_stances
 from wildmotion.evaluation import torque_agreement
 from wildmotion.io.forceplates import load_force_plates, write_force_plates
 from wildmotion.io.skeleton import skeleton_from_dict
-from wildmotion.model.cameras import CameraRig
 from wildmotion.skeleton.dynamics import inverse_dynamics
-from wildmotion.skeleton.kinematics import marker_positions
 
 N = 12
 
@@ -103,18 +101,7 @@ def test_standing_on_measured_forces_gives_their_inverse_dynamics(tiny):
     """The K-FTE keeps the measured forces exactly; its torques are those forces' ID."""
     model, params = tiny
     weight = params.total_mass * model.gravity
-    q = np.zeros((N, model.n_dof))
-    q[:, 2] = 0.4  # body centre 0.4 m up: feet exactly on the ground
-    rig = CameraRig(
-        [
-            _camera("a", np.array([3.0, -3, 1])),
-            _camera("b", np.array([-3.0, -3, 1.5])),
-            _camera("c", np.array([0.0, 4, 1])),
-        ]
-    )
-    truth = marker_positions(model, q, params)
-    det = rig.project(truth).transpose(1, 0, 2, 3)
-    lik = np.ones(det.shape[:3])
+    q, rig, truth, det, lik = standing_still(model, params, N)
     kin = fit_fte(model, params, rig, det, lik, 100.0)
     plates = _plates(weight)
     plates[6, 1, 0] = -0.1 * weight  # inside the pyramid everywhere

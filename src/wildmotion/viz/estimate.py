@@ -16,6 +16,7 @@ import math
 import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -268,18 +269,23 @@ def _component_sd(sd: xr.DataArray, comp: str, heading: Sequence[float] | None) 
     return np.sqrt((hx * sx) ** 2 + (hy * sy) ** 2)
 
 
-def _band(ax: Axes, x: np.ndarray, y: np.ndarray, sd: np.ndarray | None, colour: str) -> bool:
-    """Shade ``y +- BAND_SD sd`` (where finite); returns whether anything was drawn."""
+def _fill_sd_band(
+    ax: Axes, x: np.ndarray, y: np.ndarray, sd: np.ndarray | None, **style: Any
+) -> bool:
+    """Fill ``y +- BAND_SD sd`` where both are finite; returns whether anything was drawn."""
     if sd is None:
         return False
     ok = np.isfinite(y) & np.isfinite(sd)
     if not ok.any():
         return False
-    lo, hi = np.where(ok, y - BAND_SD * sd, np.nan), np.where(ok, y + BAND_SD * sd, np.nan)
-    ax.fill_between(
-        x, lo, hi, where=ok, color=colour, alpha=_BAND_ALPHA, lw=0, zorder=3, gid=_BAND_GID
-    )
+    ax.fill_between(x, y - BAND_SD * sd, y + BAND_SD * sd, where=ok, **style)
     return True
+
+
+def _band(ax: Axes, x: np.ndarray, y: np.ndarray, sd: np.ndarray | None, colour: str) -> bool:
+    """Shade the estimate's ``y +- BAND_SD sd``; returns whether anything was drawn."""
+    style = {"color": colour, "alpha": _BAND_ALPHA, "lw": 0, "zorder": 3, "gid": _BAND_GID}
+    return _fill_sd_band(ax, x, y, sd, **style)
 
 
 def _band_handle() -> Patch:
@@ -315,18 +321,12 @@ def _prior_band(
     colour: str,
     label: str | None = None,
 ) -> bool:
-    """Hatch the prior's ``y +- BAND_SD sd`` (where finite); returns whether anything was drawn."""
-    if sd is None:
-        return False
-    ok = np.isfinite(y) & np.isfinite(sd)
-    if not ok.any():
-        return False
-    lo, hi = np.where(ok, y - BAND_SD * sd, np.nan), np.where(ok, y + BAND_SD * sd, np.nan)
-    ax.fill_between(
+    """Hatch the prior's ``y +- BAND_SD sd``; returns whether anything was drawn."""
+    return _fill_sd_band(
+        ax,
         x,
-        lo,
-        hi,
-        where=ok,
+        y,
+        sd,
         facecolor=mcolors.to_rgba(colour, _PRIOR_BAND_ALPHA),
         edgecolor=mcolors.to_rgba(colour, 0.45),
         hatch=_PRIOR_BAND_HATCH,
@@ -335,7 +335,6 @@ def _prior_band(
         gid=_PRIOR_BAND_GID,
         label=label,
     )
-    return True
 
 
 def _prior_band_handle() -> Patch:
