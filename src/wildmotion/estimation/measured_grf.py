@@ -111,7 +111,7 @@ class MeasuredPrior(GrfPrior):
     @property
     def clipped_frames(self) -> int:
         """Loaded frames whose measured horizontal force lies outside the friction pyramid."""
-        horizontal = np.nanmax(np.abs(np.nan_to_num(self.grf_bw[..., :2])), axis=-1)
+        horizontal = np.max(np.abs(np.nan_to_num(self.grf_bw[..., :2])), axis=-1)
         return int(np.sum(self.measured & (horizontal > self.friction * self.grf_bw[..., 2])))
 
     def check(self, skeleton: Skeleton) -> None:
