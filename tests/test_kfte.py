@@ -335,7 +335,9 @@ def test_kfte_on_force_plate_trial(
 
     figures = write_report(ds, tmp_path / "report", trial.force_plates, formats=("png",))
     assert {p.stem for p in figures} >= {"grf", "joint_kinetics", "stick_figures"}
-    assert all(p.stat().st_size > 10_000 for p in figures)
+    assert all(p.stat().st_size > 10_000 for p in figures if p.suffix == ".png")
+    timing = pd.read_csv(tmp_path / "report" / "contact_timing.csv", index_col="stance")
+    assert len(timing) == len(windows)  # the plate windows: every stance timed against itself
     exported = {p.name for p in export_estimate(ds, tmp_path / "export")}
     assert {"markers.trc", "markers.c3d", "grf.mot", "joint_torques.sto", "cam3.csv"} <= exported
     loads = pd.read_csv(tmp_path / "export" / "grf.mot", sep="\t", skiprows=6, index_col="time")
