@@ -279,8 +279,9 @@ def test_inverse_kinematics_start_of_a_measured_model_keeps_its_heading(shared_d
 
     Its first guess leaves 286 triangulated markers beyond the robust loss's reach; the plain
     inverse kinematics then turned the body about the vertical frame after frame (the third
-    differences do not penalise a parabolic yaw) and ended 421 mm (median) from the points.
-    The retry from a widened loss ends 72 mm from them, heading steady.
+    differences do not penalise a parabolic yaw) and ended 421 mm (median) from the points,
+    beyond the loss's linear part (0.3 m). The retry from a widened loss ends 72 mm from them,
+    heading steady.
     """
     import tomllib
 

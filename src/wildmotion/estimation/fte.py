@@ -65,10 +65,10 @@ log = logging.getLogger(__name__)
 HELD_FRAMES = 3
 
 #: Factor on the robust loss's thresholds of the inverse kinematics' retry (see
-#: :func:`kinematic_start`): a marker beyond the outermost threshold no longer pulls, so a
-#: first guess that leaves many markers there can be carried off by the priors alone (a model
-#: whose lengths differ from the first guess's spun about the vertical); the widened loss lets
-#: every marker pull first.
+#: :func:`kinematic_start`): where the solve ends with most markers beyond the loss's linear
+#: part (median distance over its middle threshold), they barely pull, and the priors alone
+#: may have carried the body off (a model whose lengths differ from the first guess's spun
+#: about the vertical); from a loss widened this much every marker pulls first.
 IK_RETRY_LOSS_SCALE = 10.0
 
 
@@ -736,12 +736,12 @@ def kinematic_start(
 
     q_ik, ik_stats = solve(q0, options)
     runs = [ik_stats]
-    start_out = _markers_out_of_reach(skeleton, params, q0, points, options)
-    if _markers_out_of_reach(skeleton, params, q_ik, points, options) > start_out:
+    median = _median_marker_distance(skeleton, params, q_ik, points)
+    if median > options.loss_thresholds[1] * options.ik_sigma_m:
         log.info(
-            "inverse kinematics left more markers beyond the robust loss's reach than its "
-            "first guess (%d); solved again from a widened loss",
-            start_out,
+            "inverse kinematics ended %.0f mm (median) from the triangulated points, where the "
+            "robust loss no longer pulls most markers; solved again from a widened loss",
+            1000 * median,
         )
         scale = IK_RETRY_LOSS_SCALE
         wide = replace(options, loss_thresholds=tuple(scale * t for t in options.loss_thresholds))
@@ -753,17 +753,12 @@ def kinematic_start(
     return q_ik, points, ik_stats, timings
 
 
-def _markers_out_of_reach(
-    skeleton: Skeleton,
-    params: SegmentParameters,
-    q: np.ndarray,
-    points: np.ndarray,
-    options: FteOptions,
-) -> int:
-    """Triangulated markers of ``q`` beyond the inverse kinematics' outermost loss threshold."""
+def _median_marker_distance(
+    skeleton: Skeleton, params: SegmentParameters, q: np.ndarray, points: np.ndarray
+) -> float:
+    """Median distance (m) of the model's markers at ``q`` from the triangulated points."""
     distance = np.linalg.norm(marker_positions(skeleton, q, params) - points, axis=-1)
-    reach = options.loss_thresholds[-1] * options.ik_sigma_m
-    return int(np.sum(distance[np.isfinite(distance)] > reach))
+    return float(np.nanmedian(distance))
 
 
 def fit_fte(
