@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/trial_length.py [--frames 100,200,500,1000] [--cameras 4]
-        [--methods fte,kfte-freeform,kfte-sinusoidal] [--window 200 --overlap 50]
+        [--methods fte,kfte-freeform,kfte-sinusoidal] [--window 400 --overlap 50]
         [--one-problem] [--json out.json]
 
 Each length is a synthetic gallop of the cheetah model (12 m/s, 200 fps, about 4 strides a

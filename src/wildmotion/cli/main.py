@@ -180,7 +180,7 @@ def fit(
             help="Trials longer than this many frames are fitted in overlapping windows of "
             "this length, joined without seams (time and memory linear in the length)."
         ),
-    ] = 200,
+    ] = 400,
     window_overlap: Annotated[int, typer.Option(help="Frames neighbouring windows share.")] = 50,
     uncertainty: Annotated[
         bool,

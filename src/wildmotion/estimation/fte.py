@@ -113,7 +113,9 @@ class FteOptions:
         Trials longer than this are fitted in overlapping windows of this many frames
         (:mod:`wildmotion.estimation.windows`), joined without seams, so that time and memory
         grow linearly with length and one solver serves every window; shorter trials are one
-        problem. The K-FTE uses the same windows.
+        problem. The K-FTE uses the same windows. 400: on a 1000-frame synthetic gallop the
+        FTE took 35.7 s in 3 windows against 43.5 s in 7 of 200 (11.9 and 14.0 times a
+        100-frame trial), the freeform K-FTE 332 against 356 s of CPU, at 1.4x the memory.
     window_overlap : int
         Frames that neighbouring windows share (at least; windows are spread evenly).
     uncertainty : bool
@@ -133,7 +135,7 @@ class FteOptions:
     gauss_newton_iterations: int = 5
     max_iter: int = 1000
     tol: float = 1e-6
-    window_frames: int = 200
+    window_frames: int = 400
     window_overlap: int = 50
     uncertainty: bool = True
 
