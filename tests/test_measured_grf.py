@@ -171,6 +171,24 @@ def test_fit_kfte_measured_needs_plates(shared_data: Path):
         wm.fit(trial, "kfte-measured", missing)
 
 
+def test_the_inputs_hash_reads_the_given_plate_table(tmp_path: Path, shared_data: Path):
+    """A batch rerun refits a kfte-measured trial whose given plate table changed."""
+    import wildmotion as wm
+    from wildmotion.api import inputs_hash
+
+    folder = shared_data / "kinetic" / "2009_09_07_arabia_trial06"
+    if not folder.is_dir():
+        pytest.skip(f"shared trial not found at {folder}")
+    trial = wm.load_trial(folder)
+    plates = load_force_plates(folder / "force_plates" / "grf.csv")
+    table = write_force_plates(plates, tmp_path / "plates.csv")
+    options = wm.KfteOptions(force_plates=str(table))
+    before = inputs_hash(trial, "kfte-measured", options)
+    assert inputs_hash(trial, "kfte-measured", options) == before
+    write_force_plates(plates * 1.01, table)
+    assert inputs_hash(trial, "kfte-measured", options) != before
+
+
 @pytest.mark.slow
 def test_cli_fits_a_kinetic_trial_on_its_plates(tmp_path: Path, shared_data: Path):
     """On the plates' frames the fit's forces are the plates'; its torques near the floor.

@@ -430,8 +430,9 @@ def inputs_hash(
 ) -> str:
     """A digest of everything a fit depends on: files, model, method, options, version.
 
-    The bytes of the trial's metadata, pose, calibration and force-plate files; the body
-    model; the method, the options (defaults filled in), the subject and wildmotion's version.
+    The bytes of the trial's metadata, pose, calibration and force-plate files and of the plate
+    table ``kfte-measured`` is given in its options; the body model; the method, the options
+    (defaults filled in), the subject and wildmotion's version.
     Two fits with the same digest give the same estimate, so :func:`fit_many` skips a trial
     whose estimate carries the digest it would compute.
     """
@@ -442,6 +443,9 @@ def inputs_hash(
         files += sorted(calib.iterdir()) if calib.is_dir() else [calib]
     if trial.force_plate_file is not None:
         files.append(trial.force_plate_file)
+    given = isinstance(options, KfteOptions) and options.force_plates  # kfte-measured's plates
+    if given and Path(given).is_file():
+        files.append(Path(given))
     for source in files:  # a folder (OpenPose-style JSON frames): each of its files
         source = Path(source)
         inside = sorted(p for p in source.rglob("*") if p.is_file()) if source.is_dir() else []
