@@ -193,3 +193,35 @@ def test_model_init_cli_on_a_shared_trial(shared_data: Path, tmp_path: Path) -> 
         )
 
     assert median_px(out) <= median_px("cheetah") + 0.1
+
+
+def test_a_static_trial_measures_the_lengths(tmp_path: Path) -> None:
+    """--static: a person standing still (one pose, 40 frames of detections) sets the lengths."""
+    from dataclasses import replace
+
+    from wildmotion.skeleton.kinematics import marker_positions
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import dlc_like_detections, make_synthetic_trial
+
+    factors = {"l_thigh": 1.08, "r_thigh": 1.08, "trunk": 0.94, "l_forearm": 1.1, "r_forearm": 1.1}
+    model_file, true_lengths = _altered("human", tmp_path, factors)
+    walk = make_synthetic_trial(n_frames=40, fps=100.0, seed=3, model=str(model_file))
+    skeleton = wm.load_model(model_file)
+    q = np.repeat(walk.q_true[20:21], 40, axis=0)  # mid-stride pose, held
+    positions = marker_positions(skeleton, q, skeleton.parameters())
+    detections, likelihood = dlc_like_detections(walk.rig, positions, seed=4)
+    standing = replace(
+        walk,
+        q_true=q,
+        positions_true=positions,
+        detections=detections,
+        likelihood=likelihood,
+        contacts={},
+    )
+    folder = write_synthetic_trial(standing, tmp_path / "standing")
+    made = wm.init_model("human", [], static=folder)
+    measured = {n: i for i, n in enumerate(made.skeleton.link_names)}
+    lengths = made.skeleton.parameters().length
+    for row in made.rows:
+        i = measured[row.links[0]]
+        assert lengths[i] == pytest.approx(true_lengths[i], rel=0.05), row.links
