@@ -47,7 +47,7 @@ from wildmotion.evaluation import torque_agreement
 from wildmotion.io.estimate import read_reference_npz
 from wildmotion.io.forceplates import write_force_plates
 from wildmotion.model.trial import Trial
-from wildmotion.skeleton.dynamics import inverse_dynamics
+from wildmotion.skeleton.dynamics import central_inverse_dynamics
 from wildmotion.skeleton.kinematics import coordinates_from_euler_angles
 
 #: The reference's leg motors (``tau_names`` of its solutions) by the cheetah model's joints.
@@ -84,13 +84,9 @@ def floor_torques(trial: Trial, path: Path) -> xr.DataArray:
         q = coordinates_from_euler_angles(skeleton, ref["q"], list(ref["q_names"]))
         grf_bw = np.asarray(ref["grf_bw"], dtype=float)
         frames = int(ref["start_frame"]) + np.arange(q.shape[0])
-    h = 1.0 / trial.fps
-    qd = (q[2:] - q[:-2]) / (2 * h)
-    qdd = (q[2:] - 2 * q[1:-1] + q[:-2]) / h**2
     weight = params.total_mass * skeleton.gravity
-    forces = np.transpose(grf_bw[1:-1], (0, 2, 1)) * weight
-    tau = inverse_dynamics(
-        skeleton, q[1:-1], qd, qdd, params.length, params.mass, params.radius, forces
+    tau = central_inverse_dynamics(
+        skeleton, q, grf_bw[1:-1] * weight, trial.fps, params.length, params.mass, params.radius
     )[:, 6:]
     names = skeleton.joint_angle_names
     torque = np.full((q.shape[0], len(names)), np.nan)

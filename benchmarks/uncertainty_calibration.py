@@ -43,6 +43,7 @@ from wildmotion.api import fit, load_trial
 from wildmotion.estimation.kfte import KfteOptions
 from wildmotion.io.forceplates import load_force_plates
 from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.trial import Trial
 from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
 from wildmotion.synthetic.gallop import dlc_like_detections
 from wildmotion.synthetic.kinetics import make_kinetic_synthetic_trial
@@ -102,19 +103,8 @@ def _synthetic(seeds: int, console: Console) -> tuple[Table, list[float]]:
             folder = write_kinetic_synthetic_trial(trial_truth, Path(tmp) / f"seed{seed}")
             trial = load_trial(folder, skeleton)
             for method in METHODS:
-                with console.status(f"seed {seed}: {method}"):
-                    t1 = time.perf_counter()
-                    estimate = fit(trial, method)
-                    wall = time.perf_counter() - t1
-                u_time = estimate.attrs["uncertainty"]["time_s"]
-                costs.append(u_time / (wall - u_time))
-                console.print(
-                    f"seed {seed} {method}: fit {wall - u_time:.1f} s, uncertainty "
-                    f"{u_time:.2f} s, noise scale "
-                    f"{estimate.attrs['uncertainty']['detection_noise_scale_median']:.2f}, prior "
-                    f"scales {estimate.attrs['uncertainty']['prior_scale']}, "
-                    f"load {os.getloadavg()[0]:.1f}"
-                )
+                estimate, cost = _timed_fit(trial, method, f"seed {seed} {method}", console)
+                costs.append(cost)
                 for group, values in _z_scores(estimate, truth, joint_idx).items():
                     z[method][group].append(values)
     table = Table(title=f"Synthetic truth, {seeds} detection-noise seeds: % inside +-1 sd / +-2 sd")
@@ -133,6 +123,22 @@ def _synthetic(seeds: int, console: Console) -> tuple[Table, list[float]]:
             cells.append(f"{one:.0f} / {two:.0f} (rms z {rms:.2f})")
         table.add_row(method, *cells)
     return table, costs
+
+
+def _timed_fit(trial: Trial, method: str, label: str, console: Console) -> tuple[xr.Dataset, float]:
+    """The estimate of ``method`` and its uncertainty's time over the fit's, with a line."""
+    with console.status(label):
+        t1 = time.perf_counter()
+        estimate = fit(trial, method)
+        wall = time.perf_counter() - t1
+    report = estimate.attrs["uncertainty"]
+    u_time = report["time_s"]
+    console.print(
+        f"{label}: fit {wall - u_time:.1f} s, uncertainty {u_time:.2f} s, noise scale "
+        f"{report['detection_noise_scale_median']:.2f}, prior scales {report['prior_scale']}, "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
+    return estimate, u_time / (wall - u_time)
 
 
 def best_coverage(error: np.ndarray, budget: float) -> float:
@@ -163,16 +169,8 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
         trial = load_trial(data / entry["dir"], skeleton)
         plates = load_force_plates(trial.force_plate_file)
         for method in METHODS[1:]:
-            with console.status(f"{trial.name}: {method}"):
-                t1 = time.perf_counter()
-                estimate = fit(trial, method)
-                wall = time.perf_counter() - t1
-            u_time = estimate.attrs["uncertainty"]["time_s"]
-            costs.append(u_time / (wall - u_time))
-            console.print(
-                f"{trial.name} {method}: fit {wall - u_time:.1f} s, uncertainty {u_time:.2f} s, "
-                f"load {os.getloadavg()[0]:.1f}"
-            )
+            estimate, cost = _timed_fit(trial, method, f"{trial.name} {method}", console)
+            costs.append(cost)
             frames = estimate["frame"].to_numpy()
             measured = plates.sel(space="z").reindex(frame=frames).transpose("frame", "foot")
             fz = estimate["grf"].sel(space="z").transpose("frame", "foot")

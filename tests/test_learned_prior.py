@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import xarray as xr
-from test_kfte_tiny import TINY, _camera  # noqa: E402
+from test_kfte_tiny import TINY, standing_still  # noqa: E402
 
 from wildmotion.errors import TrialError
 from wildmotion.estimation.contact import Stance
@@ -26,8 +26,6 @@ from wildmotion.estimation.learned_prior import (
 from wildmotion.estimation.priors import GRF_PRIORS
 from wildmotion.io.grf_prior import plate_stances, read_grf_prior, write_grf_prior
 from wildmotion.io.skeleton import load_skeleton, skeleton_from_dict
-from wildmotion.model.cameras import CameraRig
-from wildmotion.skeleton.kinematics import marker_positions
 
 
 def test_markov_precision_inverts_a_markov_covariance_exactly():
@@ -127,18 +125,7 @@ def _uniform_prior(tmp_path: Path, mean_bw: float, sd_bw: float) -> Path:
 def _standing_tiny():
     model = skeleton_from_dict(TINY, "tiny")
     params = model.parameters("s")
-    n = 12
-    q = np.zeros((n, model.n_dof))
-    q[:, 2] = 0.4
-    rig = CameraRig(
-        [
-            _camera("a", np.array([3.0, -3, 1])),
-            _camera("b", np.array([-3.0, -3, 1.5])),
-            _camera("c", np.array([0.0, 4, 1])),
-        ]
-    )
-    det = rig.project(marker_positions(model, q, params)).transpose(1, 0, 2, 3)
-    lik = np.ones(det.shape[:3])
+    _, rig, _, det, lik = standing_still(model, params, 12)
     kin = fit_fte(model, params, rig, det, lik, 100.0)
     return model, params, rig, det, lik, kin.q
 

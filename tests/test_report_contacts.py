@@ -17,7 +17,7 @@ import pytest
 import xarray as xr
 from matplotlib.collections import PolyCollection
 from matplotlib.patches import Rectangle
-from test_kfte_tiny import TINY, _camera
+from test_kfte_tiny import TINY, standing_still
 
 from wildmotion.estimation.contact import ContactSchedule, Stance
 from wildmotion.estimation.dataset import estimate_dataset
@@ -29,10 +29,8 @@ from wildmotion.evaluation import CONTACT_COLUMNS, contact_timing
 from wildmotion.io.estimate import read_estimate, write_estimate
 from wildmotion.io.grf_prior import read_grf_prior, write_grf_prior
 from wildmotion.io.skeleton import skeleton_from_dict
-from wildmotion.model.cameras import CameraRig
 from wildmotion.model.estimate import validate_estimate
 from wildmotion.model.trial import Trial
-from wildmotion.skeleton.kinematics import marker_positions
 from wildmotion.viz.estimate import plot_grf, plot_vertical_grf_bw, write_report
 
 FPS = 100.0
@@ -121,17 +119,7 @@ def fitted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     folder = tmp_path_factory.mktemp("learned")
     model = skeleton_from_dict(TINY, "tiny")
     params = model.parameters("s")
-    q = np.zeros((N, model.n_dof))
-    q[:, 2] = 0.4  # feet on the ground
-    rig = CameraRig(
-        [
-            _camera("a", np.array([3.0, -3, 1])),
-            _camera("b", np.array([-3.0, -3, 1.5])),
-            _camera("c", np.array([0.0, 4, 1])),
-        ]
-    )
-    det = rig.project(marker_positions(model, q, params)).transpose(1, 0, 2, 3)
-    lik = np.ones(det.shape[:3])
+    _, rig, _, det, lik = standing_still(model, params, N)  # feet on the ground
     frames = np.arange(FIRST, FIRST + N)
     dims = {"frame": frames, "view": rig.names, "keypoint": model.marker_names}
     trial = Trial(

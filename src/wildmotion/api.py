@@ -372,7 +372,7 @@ def _measured_contacts(
     options: KfteOptions,
 ) -> tuple[list[Stance], str]:
     """Contact windows of ``kfte-measured``: the plates' for their feet, the usual for others."""
-    stances = plate_stances(prior, trial.start_frame)
+    stances = plate_stances(prior)
     others = [f for f in trial.model.foot_names if f not in prior.feet]
     if not others:
         return stances, "force_plate"

@@ -146,15 +146,8 @@ def estimate_summary(estimate: xr.Dataset) -> dict[str, Any]:
         "total_time_s": float(estimate.attrs["total_time_s"]),
         "median_px": float(stats["median"]),
         "mean_px": float(stats["mean"]),
-        "camera_median_px": _attr_dict(estimate.attrs.get("camera_median_px")),
+        "camera_median_px": dict(estimate.attrs.get("camera_median_px") or {}),
     }
-
-
-def _attr_dict(value: Any) -> dict[str, Any]:
-    """A dict attribute of an estimate, read back (a file stores it as JSON text) or not."""
-    if isinstance(value, str):
-        value = json.loads(value)
-    return dict(value or {})
 
 
 def _grf_rmse(estimate: xr.Dataset, trial: Trial) -> float | None:
@@ -195,6 +188,7 @@ def _keep_existing(
     import xarray as xr
 
     from wildmotion.api import inputs_hash
+    from wildmotion.io.estimate import decode_attrs
 
     path = outcome.estimate_path
     try:
@@ -207,7 +201,7 @@ def _keep_existing(
                     "--force (force=True) to refit it"
                 )
             existing = opened[[v for v in _SUMMARY_VARIABLES if v in opened]].load()
-            existing.attrs = dict(opened.attrs)
+            existing.attrs = decode_attrs(opened.attrs, str(path))
     except (OSError, KeyError) as err:
         raise OutputError(f"{path}: is not a readable estimate ({err}); pass --force") from None
     outcome.skipped = True

@@ -35,6 +35,7 @@ import json
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -238,10 +239,11 @@ class LearnedPrior(GrfPrior):
 
     def check(self, skeleton: Skeleton) -> None:
         """Read the prior file now, so that a bad one fails before any solve."""
-        self.model()
+        self.model  # noqa: B018 (read and kept)
 
+    @cached_property
     def model(self) -> xr.Dataset:
-        """The prior's dataset, read from its file (the option is a path)."""
+        """The prior's dataset, read from its file once (the option is a path)."""
         from wildmotion.io.grf_prior import read_grf_prior
 
         return read_grf_prior(self.path)
@@ -249,17 +251,6 @@ class LearnedPrior(GrfPrior):
     def profile(self, schedule: ContactSchedule) -> np.ndarray:
         """The learned mean profile of every complete stance (body weights, track frame)."""
         return self._terms(schedule)[0]
-
-    def profile_sd(self, schedule: ContactSchedule) -> np.ndarray:
-        """The learned standard deviation of :meth:`profile` (body weights, track frame).
-
-        At each frame of a complete stance, the square root of the covariance's diagonal
-        interpolated to the stance's phases (the Markov chain of the cost keeps these marginal
-        variances; the cost's ``weight`` scales the cost, not this spread); NaN elsewhere and
-        for the components the prior does not model (the lateral force, a component of a limb
-        class without a learned mean).
-        """
-        return self._terms(schedule)[3]
 
     def bounds(self, schedule: ContactSchedule) -> GrfBounds:
         """Freeform bounds in the windows; the Mahalanobis cost of each complete stance."""
@@ -276,7 +267,7 @@ class LearnedPrior(GrfPrior):
         self, schedule: ContactSchedule
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Mean, precision diagonal, off-diagonal and sd ``(n_frames, n_feet, 3)`` of stances."""
-        prior = self.model()
+        prior = self.model
         skeleton, n = schedule.skeleton, schedule.n_frames
         limbs = {f.name: f.limb or "all" for f in skeleton.feet}
         known = [str(v) for v in prior["limb"].values]

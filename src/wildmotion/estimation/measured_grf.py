@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 import xarray as xr
 
-from wildmotion.estimation.contact import ContactSchedule, Stance
+from wildmotion.estimation.contact import ContactSchedule, Stance, stances_from_mask
 from wildmotion.estimation.priors import FreeformPrior, GrfBounds, GrfPrior, register_prior
 
 if TYPE_CHECKING:
@@ -178,16 +178,6 @@ class MeasuredPrior(GrfPrior):
         return value, fixed, bounded, bound
 
 
-def plate_stances(prior: MeasuredPrior, first_frame: int = 0) -> list[Stance]:
-    """Each plate foot's runs of loaded frames as contact windows (trial frame indices).
-
-    ``first_frame`` is only used in the log line (the camera-1 frame of index 0).
-    """
-    out = []
-    for i, foot in enumerate(prior.feet):
-        loaded = prior.measured[:, i].astype(int)
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], loaded, [0]])))
-        for a, b in zip(edges[::2], edges[1::2] - 1, strict=True):
-            out.append(Stance(foot, int(a), int(b)))
-            log.debug("%s plate stance: frames %d-%d", foot, a + first_frame, b + first_frame)
-    return out
+def plate_stances(prior: MeasuredPrior) -> list[Stance]:
+    """Each plate foot's runs of loaded frames as contact windows (trial frame indices)."""
+    return stances_from_mask(prior.measured, prior.feet)

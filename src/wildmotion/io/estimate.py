@@ -71,8 +71,11 @@ def _encode_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _decode_attrs(attrs: Mapping[str, Any], where: str) -> dict[str, Any]:
-    """Undo :func:`_encode_attrs`."""
+def decode_attrs(attrs: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """Attributes as a file stores them (:func:`_encode_attrs`) back as they were.
+
+    ``where`` names the file in the error of an attribute that is not valid JSON.
+    """
     out = dict(attrs)
     json_names = json.loads(out.pop(JSON_ATTRS_KEY, "[]"))
     bool_names = json.loads(out.pop(BOOL_ATTRS_KEY, "[]"))
@@ -158,11 +161,11 @@ def read_estimate(path: Path | str) -> xr.Dataset:
     except (OSError, ValueError) as err:
         raise ValueError(f"{path} is not a readable netCDF estimate file: {err}") from err
     validate_estimate(ds, str(path))
-    ds.attrs = _decode_attrs(ds.attrs, str(path))
+    ds.attrs = decode_attrs(ds.attrs, str(path))
     ds.attrs.pop(FORMAT_KEY, None)
     ds.attrs.pop(FORMAT_VERSION_KEY, None)
     for name in ds.variables:
-        ds.variables[name].attrs = _decode_attrs(ds.variables[name].attrs, f"{path}:{name}")
+        ds.variables[name].attrs = decode_attrs(ds.variables[name].attrs, f"{path}:{name}")
     return ds
 
 

@@ -279,8 +279,44 @@ def centre_of_mass(
     return _per_frame(fn, [q], shared)
 
 
+def central_inverse_dynamics(
+    skeleton: Skeleton,
+    q: np.ndarray,
+    grf: np.ndarray,
+    fps: float,
+    length: np.ndarray,
+    mass: np.ndarray,
+    radius: np.ndarray,
+) -> np.ndarray:
+    """:func:`inverse_dynamics` of a sampled trajectory, rates from central differences.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        The body model.
+    q : numpy.ndarray
+        ``(N, n_dof)`` coordinates.
+    grf : numpy.ndarray
+        ``(N - 2, n_feet, 3)`` world-frame forces on the feet (N) at frames ``1..N-2``.
+    fps : float
+        Frame rate of ``q`` (Hz).
+    length, mass, radius : numpy.ndarray
+        Link dimensions.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N - 2, n_dof)`` generalised forces at frames ``1..N-2``.
+    """
+    vel = (q[2:] - q[:-2]) * fps / 2
+    acc = (q[2:] - 2 * q[1:-1] + q[:-2]) * fps**2
+    forces = np.asarray(grf, dtype=float).transpose(0, 2, 1)  # (n, 3, n_feet)
+    return inverse_dynamics(skeleton, q[1:-1], vel, acc, length, mass, radius, forces)
+
+
 __all__ = [
     "DynamicsFunctions",
+    "central_inverse_dynamics",
     "centre_of_mass",
     "cylinder_inertia",
     "dynamics_functions",

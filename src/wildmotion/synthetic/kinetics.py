@@ -54,7 +54,10 @@ from wildmotion.estimation.fte import FteOptions
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.io.skeleton import load_skeleton
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
-from wildmotion.skeleton.dynamics import dynamics_functions, inverse_dynamics
+from wildmotion.skeleton.dynamics import (
+    central_inverse_dynamics,
+    dynamics_functions,
+)
 from wildmotion.skeleton.kinematics import link_frames, marker_positions
 from wildmotion.synthetic.gallop import (
     LIMIT_MARGIN,
@@ -648,7 +651,7 @@ def balanced_gallop(
         q = _wrap(q, shift)
     grf = design()[1]
     weight = params.total_mass * skeleton.gravity
-    tau = _central_dynamics(skeleton, params, q, grf, fps)
+    tau = central_inverse_dynamics(skeleton, q, grf, fps, params.length, params.mass, params.radius)
     return BalancedStride(
         q=q,
         stance=stance,
@@ -656,21 +659,6 @@ def balanced_gallop(
         fps=float(fps),
         stride_length=float(speed / stride_frequency),
         residual_bw=tau[:, :6] / weight,
-    )
-
-
-def _central_dynamics(
-    skeleton: Skeleton, params: SegmentParameters, q: np.ndarray, grf: np.ndarray, fps: float
-) -> np.ndarray:
-    """Generalised forces ``(N - 2, n_dof)`` at rows ``1..N-2`` from central differences.
-
-    ``grf`` is ``(N - 2, n_feet, 3)`` (N) at those rows.
-    """
-    vel = (q[2:] - q[:-2]) * fps / 2
-    acc = (q[2:] - 2 * q[1:-1] + q[:-2]) * fps**2
-    forces = np.asarray(grf, dtype=float).transpose(0, 2, 1)  # (n, 3, n_feet)
-    return inverse_dynamics(
-        skeleton, q[1:-1], vel, acc, params.length, params.mass, params.radius, forces
     )
 
 
@@ -873,7 +861,9 @@ def simulate_gallop(
     inner = slice(1, n_frames - 1)
     t1 = time.perf_counter()
     q = project_to_dynamics(skeleton, params, result.q, result.grf, fps)
-    tau = _central_dynamics(skeleton, params, q, result.grf[inner], fps)
+    tau = central_inverse_dynamics(
+        skeleton, q, result.grf[inner], fps, params.length, params.mass, params.radius
+    )
     project_s = time.perf_counter() - t1
     torque = np.full((n_frames, skeleton.n_dof - 6), np.nan)
     torque[inner] = tau[:, 6:]

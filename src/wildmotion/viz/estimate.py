@@ -117,10 +117,10 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def _contact_runs(ds: xr.Dataset, foot: str) -> list[tuple[int, int]]:
     """Contact windows of ``foot`` as frame numbers ``(first, last)``; empty if unknown."""
-    if "contact" not in ds.variables or foot not in ds["contact"].coords["foot"].values:
+    mask = _foot_contact(ds, foot)
+    if mask is None:
         return []
     frames = ds["frame"].to_numpy()
-    mask = ds["contact"].sel(foot=foot).transpose("frame").to_numpy()
     return [(int(frames[a]), int(frames[b])) for a, b in _runs(mask)]
 
 
