@@ -13,6 +13,11 @@ import pytest
 #: width by design. Messages and logs never wrap (tests/test_cli.py checks that at 40 columns).
 os.environ["COLUMNS"] = "200"
 
+#: The solvers' per-frame functions run on CasADi's virtual machine in the tests, whatever the
+#: machine's compiler and kernel cache: the same results everywhere, and no background compiler
+#: competing with the suite for the cores. tests/test_kernels.py compiles, in its own caches.
+os.environ["WILDMOTION_COMPILE"] = "off"
+
 #: The shared data set, next to the repository: <repo>/../shared/data/cheetah.
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "cheetah"
 

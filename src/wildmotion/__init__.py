@@ -31,6 +31,7 @@ _API = {
     "fit": "wildmotion.api",
     "fit_and_save": "wildmotion.api",
     "fit_many": "wildmotion.batch",
+    "compile_kernels": "wildmotion.api",
     "save_estimate": "wildmotion.api",
     "open_estimate": "wildmotion.api",
     "evaluate": "wildmotion.api",
@@ -71,6 +72,7 @@ __all__ = [
     "fit",
     "fit_and_save",
     "fit_many",
+    "compile_kernels",
     "save_estimate",
     "open_estimate",
     "evaluate",
@@ -108,6 +110,7 @@ if TYPE_CHECKING:
     from wildmotion import calibration
     from wildmotion.api import (
         METHODS,
+        compile_kernels,
         evaluate,
         export,
         fit,

@@ -380,6 +380,57 @@ def _measured_contacts(
     return stances + [s for s in found if s.foot in others], f"force_plate+{source}"
 
 
+@dataclass(frozen=True)
+class CompiledKernel:
+    """One per-frame function of a fit and whether it now runs compiled (see ``kernels``)."""
+
+    name: str
+    compiled: bool
+
+
+def compile_kernels(
+    trial: Trial, methods: Sequence[str] = METHODS, options: Options | None = None
+) -> list[CompiledKernel]:
+    """Compile the per-frame functions that fitting ``trial`` with ``methods`` evaluates.
+
+    Fits compile them in the background on their own (the first fits of a model and rig run
+    without them); this waits for the compiler instead, so that every fit after it runs at
+    full speed. The libraries are kept in the kernel cache (``WILDMOTION_KERNEL_CACHE``) and
+    serve every trial of the same model, lens models and robust-loss thresholds.
+
+    Parameters
+    ----------
+    trial : Trial
+        A trial (its model, and its cameras' lens models).
+    methods : sequence of str
+        Methods of :data:`METHODS` to prepare.
+    options : FteOptions or KfteOptions, optional
+        The options the fits will use (their robust-loss thresholds).
+
+    Returns
+    -------
+    list of CompiledKernel
+        Each function and whether it is compiled (False where there is no C compiler).
+    """
+    from wildmotion.estimation.fte import fte_kernels
+    from wildmotion.estimation.kernels import compiling
+    from wildmotion.estimation.kfte import kfte_kernels
+    from wildmotion.estimation.nlp import clear_solver_cache
+
+    if trial.model is None:
+        raise ValueError("the trial has no model: read it with wildmotion.load_trial")
+    skeleton = trial.model
+    fte = [method_options(m, options) for m in methods]
+    thresholds = {(o if isinstance(o, FteOptions) else o.fte).loss_thresholds for o in fte}
+    clear_solver_cache()  # what the caches hold may be uncompiled
+    with compiling("wait"):
+        models = trial.rig.models
+        kernels = [k for t in sorted(thresholds) for k in fte_kernels(skeleton, models, t)]
+        if any(m != "fte" for m in methods):
+            kernels += kfte_kernels(skeleton)
+    return [CompiledKernel(k.name(), k.is_a("External")) for k in kernels]
+
+
 def save_estimate(estimate: xr.Dataset, path: str | Path) -> Path:
     """Write an estimate to ``path`` (netCDF), atomically: a failed write leaves no file."""
     path = Path(path)

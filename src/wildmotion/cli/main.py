@@ -912,6 +912,48 @@ class _OverlayProgress(_CountProgress):
         self.show(at.done, at.total, f"{at.camera} frames")
 
 
+@app.command("compile")
+def compile_kernels(
+    trials: Annotated[list[Path], typer.Argument(help="Trial folders (their model and cameras).")],
+    model: Annotated[str, typer.Option(help="Body model: a preset name or a model file.")] = (
+        "cheetah"
+    ),
+    method: Annotated[
+        list[str] | None,
+        typer.Option(help="Methods to prepare (repeat; default: every method)."),
+    ] = None,
+) -> None:
+    """Compile the solvers' per-frame functions for these trials' model and cameras.
+
+    Fits compile them in the background by themselves (a minute or two of one core, once per
+    model and lens models), running slower until they are ready; this compiles them now and
+    waits. They are kept in the kernel cache (WILDMOTION_KERNEL_CACHE, default
+    ~/.cache/wildmotion/kernels) for every later fit. Needs a C compiler (CC, default cc).
+    """
+    setup_logging(False)
+    import wildmotion as wm
+    from wildmotion.estimation.kernels import cache_dir, compiler
+
+    if compiler() is None:
+        fail(ValueError("no C compiler found (set CC or install cc): fits run uncompiled"))
+    done: set[tuple] = set()
+    try:
+        for folder in trials:
+            trial = wm.load_trial(folder, model)
+            structure = (trial.rig.models, tuple(method or wm.METHODS))
+            if structure in done:
+                continue
+            done.add(structure)
+            with console.status(f"compiling for {escape(str(folder))}", spinner="dots"):
+                kernels = wm.compile_kernels(trial, method or wm.METHODS)
+            for kernel in kernels:
+                state = "compiled" if kernel.compiled else "not compiled (see the cache folder)"
+                console.print(f"{kernel.name}: {state}")
+    except (WildmotionError, ValueError, TypeError) as err:
+        fail(err)
+    console.print(f"kernel cache: {bold(cache_dir())}")
+
+
 @app.command()
 def synth(
     out: Annotated[Path, typer.Option("--out", "-o", help="Trial folder to write.")],

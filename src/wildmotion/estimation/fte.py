@@ -26,6 +26,7 @@ from wildmotion.estimation.hessian import (
     triu_hessian_function,
 )
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
+from wildmotion.estimation.kernels import compiled
 from wildmotion.estimation.nlp import (
     Block,
     SolveStats,
@@ -401,9 +402,34 @@ def cached_reprojection_hessian(
 ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """:func:`reprojection_hessian`, built once per model, lens models and thresholds."""
     key = ("reprojection_hessian", skeleton.name, models, thresholds, gauss_newton)
+
+    def build() -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        fn, rows, cols = reprojection_hessian(skeleton, models, thresholds, gauss_newton)
+        return compiled(fn), rows, cols
+
+    return cached_function(key, skeleton, build)
+
+
+def cached_reprojection_cost(
+    skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
+) -> ca.Function:
+    """:func:`reprojection_cost_function`, built (and :func:`compiled`) once per structure."""
+    key = ("reprojection_cost", skeleton.name, models, thresholds)
     return cached_function(
-        key, skeleton, lambda: reprojection_hessian(skeleton, models, thresholds, gauss_newton)
+        key,
+        skeleton,
+        lambda: compiled(reprojection_cost_function(skeleton, models, thresholds), reverse=True),
     )
+
+
+def fte_kernels(
+    skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
+) -> list[ca.Function]:
+    """The per-frame functions of the FTE's solves and uncertainty (see :mod:`.kernels`)."""
+    return [
+        cached_reprojection_cost(skeleton, models, thresholds),
+        *(cached_reprojection_hessian(skeleton, models, thresholds, gn)[0] for gn in (False, True)),
+    ]
 
 
 @dataclass
@@ -453,7 +479,7 @@ def reprojection_term(
     """
     n_frames = qmat.shape[1]
     symbols = reprojection_layout(skeleton, models, n_frames).symbols(params)
-    per_frame = frame_map(reprojection_cost_function(skeleton, models, thresholds), n_frames)
+    per_frame = frame_map(cached_reprojection_cost(skeleton, models, thresholds), n_frames)
     cost = ca.sum2(per_frame(qmat, *symbols.values()))
     return ReprojectionSymbols(symbols, cost)
 

@@ -49,6 +49,7 @@ from wildmotion.estimation.hessian import (
     sparse_dm,
     triu_hessian_function,
 )
+from wildmotion.estimation.kernels import compiled
 from wildmotion.estimation.nlp import (
     Block,
     CachedSolver,
@@ -375,13 +376,34 @@ def _dynamics_hessian(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.n
     qm, qc, qp = (ca.SX.sym(n, n_dof) for n in ("q_prev", "q", "q_next"))
     frame = in_u(qc, (qp - qm) * fps / 2, (qp - 2 * qc + qm) * fps**2, *symbols[3:], fps, w)
     inputs = [qm, qc, qp, f, length, mass, radius, fps, heading, w]
-    per_frame = ca.Function("dynamics_cost_hess_u", inputs, [frame])
+    per_frame = compiled(ca.Function("dynamics_cost_hess_u", inputs, [frame]))
     # the constant map of those entries onto the upper triangle in z: T^T H T, done as one
     # sparse product (in the SX graph it took a sixth of the operations)
     mapping, rows, cols = _congruence(to_u, *upper_u.sparsity().get_triplet())
     mx_in = per_frame.mx_in()
     fn = ca.Function("dynamics_cost_hess", mx_in, [ca.mtimes(mapping, per_frame(*mx_in))])
     return fn, rows, cols
+
+
+def _dynamics_kernels(
+    skeleton: Skeleton,
+) -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
+    """The per-frame dynamics cost and its Hessian (:func:`_dynamics_hessian`), built once."""
+    cost = cached_function(
+        ("dynamics_cost", skeleton.name),
+        skeleton,
+        lambda: compiled(_dynamics_cost_function(_frame_functions(skeleton)[0]), reverse=True),
+    )
+    hessian = cached_function(
+        ("dynamics_hessian", skeleton.name), skeleton, lambda: _dynamics_hessian(skeleton)
+    )
+    return cost, hessian
+
+
+def kfte_kernels(skeleton: Skeleton) -> list[ca.Function]:
+    """The per-frame functions of the K-FTE's equations of motion (see :mod:`.kernels`)."""
+    cost, (hessian, _, _) = _dynamics_kernels(skeleton)
+    return [cost, hessian]
 
 
 def _congruence(
@@ -574,8 +596,8 @@ def _kfte_solver(
     reproj = reprojection_term(skeleton, qmat, models, thresholds, p)
     grf_terms = [p[n] for n in ("grf_rate_weight", "grf_q_diag", "grf_q_off", "grf_q_lin")]
     priors = (p["motion_prior"], p["pose_prior"], p["fps"])
-    dyn, feet = _frame_functions(skeleton)
-    frame_cost = _dynamics_cost_function(dyn)
+    feet = kinematic_functions(skeleton).feet
+    frame_cost, (dyn_h, r, c) = _dynamics_kernels(skeleton)
     f_frames = ca.reshape(fmat, 3, n_feet * inner)
     dyn_inputs = (
         qmat[:, :-2],
@@ -600,9 +622,6 @@ def _kfte_solver(
     asm = BlockHessianAssembler(layout.variables.size)
     q_index, f_index = layout.variables.indices("q"), layout.variables.indices("grf")
 
-    dyn_h, r, c = cached_function(
-        ("dynamics_hessian", skeleton.name), skeleton, lambda: _dynamics_hessian(skeleton)
-    )
     idx = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
     asm.add(lam_f * frame_map(dyn_h, inner)(*dyn_inputs), *block_indices(r, c, idx))
 

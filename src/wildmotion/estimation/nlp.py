@@ -19,6 +19,7 @@ import threadpoolctl
 from threadpoolctl import OpenBLASController, threadpool_limits
 
 from wildmotion.errors import Interrupted
+from wildmotion.estimation.kernels import newly_ready
 from wildmotion.model.skeleton import Skeleton
 
 
@@ -432,6 +433,7 @@ def cached_solver(key: tuple, skeleton: Skeleton, build: Callable[[], ca.Functio
     Problems that differ only in numeric parameters (cameras, detections, weights, segment
     dimensions, frame rate) share a key, so a batch of trials builds each solver once.
     """
+    _forget_on_new_kernels()
     entry = _SOLVERS.get(key)
     if entry is None or entry[0] is not skeleton:
         t0 = time.perf_counter()
@@ -451,11 +453,18 @@ def cached_function(key: tuple, skeleton: Skeleton, build: Callable[[], Any]) ->
     and of the K-FTE, for every frame count): they depend on the model and the cameras' lens
     models only. :func:`clear_solver_cache` forgets them too, so a cold build is cold.
     """
+    _forget_on_new_kernels()
     entry = _FUNCTIONS.get(key)
     if entry is None or entry[0] is not skeleton:
         entry = (skeleton, build())
         _FUNCTIONS[key] = entry
     return entry[1]
+
+
+def _forget_on_new_kernels() -> None:
+    """Clear the caches once a library compiled in the background is ready (see kernels)."""
+    if newly_ready():
+        clear_solver_cache()
 
 
 def clear_solver_cache() -> None:

@@ -1,0 +1,147 @@
+"""Compiled per-frame functions: the cache, its background compiles, and fits that use them.
+
+The rest of the suite runs with ``WILDMOTION_COMPILE=off`` (conftest.py), so these tests are the
+ones that compile; each uses its own cache folder.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+from test_kfte_tiny import TINY, standing_still
+
+from wildmotion.estimation import kernels
+from wildmotion.estimation.contact import Stance
+from wildmotion.estimation.fte import fit_fte
+from wildmotion.estimation.kfte import KfteOptions, fit_kfte
+from wildmotion.estimation.nlp import clear_solver_cache
+from wildmotion.io.skeleton import skeleton_from_dict
+
+pytestmark = pytest.mark.skipif(kernels.compiler() is None, reason="no C compiler (cc)")
+
+
+@pytest.fixture
+def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An empty kernel cache, with compiles enabled (background unless a test says so)."""
+    folder = tmp_path / "kernels"
+    monkeypatch.setenv("WILDMOTION_KERNEL_CACHE", str(folder))
+    monkeypatch.setenv("WILDMOTION_COMPILE", "background")
+    monkeypatch.setattr(kernels, "_LOADED", {})
+    monkeypatch.setattr(kernels, "_PENDING", set())
+    clear_solver_cache()
+    yield folder
+    clear_solver_cache()
+
+
+def _function(scale: float = 1.0) -> ca.Function:
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 2)
+    out = scale * ca.sin(x[0]) * x[1] * p[0] + x[2] ** 2 * p[1]
+    return ca.Function("probe_cost", [x, p], [out])
+
+
+def _wait_for(path: Path, seconds: float = 120.0) -> None:
+    deadline = time.monotonic() + seconds
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path} was not compiled in {seconds:.0f} s"
+        time.sleep(0.1)
+
+
+def test_waiting_compile_gives_the_same_function_and_gradient(cache: Path):
+    fn = _function()
+    with kernels.compiling("wait"):
+        fast = kernels.compiled(fn, reverse=True)
+    assert fast.is_a("External")
+    assert list(cache.glob("*.so")) and not list(cache.glob("*.c"))  # the source is removed
+    x, p = ca.MX.sym("x", 3, 7), ca.MX.sym("p", 2)
+    grads = [
+        ca.Function("g", [x, p], [ca.gradient(ca.sum2(f.map(7, "thread", 2)(x, p)), x)])
+        for f in (fn, fast)
+    ]
+    xv, pv = np.random.default_rng(0).random((3, 7)), np.array([0.3, -1.2])
+    np.testing.assert_allclose(fast(xv[:, 0], pv), fn(xv[:, 0], pv), rtol=1e-14)
+    np.testing.assert_allclose(grads[1](xv, pv), grads[0](xv, pv), rtol=1e-14)
+
+
+def test_background_compile_is_picked_up_once_it_is_ready(cache: Path):
+    fn = _function()
+    assert kernels.compiled(fn) is fn  # a miss: the function as it is, compiling meanwhile
+    library = next(cache.glob("*.c")).with_suffix(".so")
+    _wait_for(library)
+    assert kernels.newly_ready() and not kernels.newly_ready()  # reported once
+    assert kernels.compiled(fn).is_a("External")
+
+
+def test_another_function_gets_another_library(cache: Path):
+    with kernels.compiling("wait"):
+        a, b = kernels.compiled(_function(1.0)), kernels.compiled(_function(2.0))
+    assert a.is_a("External") and b.is_a("External")
+    assert len(list(cache.glob("*.so"))) == 2
+    args = (np.array([0.5, 2.0, 1.0]), np.array([1.0, 0.0]))
+    assert float(b(*args)) == pytest.approx(2 * float(a(*args)), rel=1e-12)
+
+
+def test_a_damaged_library_is_not_used(cache: Path):
+    fn = _function()
+    with kernels.compiling("wait"):
+        kernels.compiled(fn)
+    library = next(cache.glob("*.so"))
+    library.unlink()  # a new file: rewriting a loaded library in place would crash the process
+    library.write_bytes(b"not a shared library")
+    kernels._LOADED.clear()
+    assert kernels.compiled(fn) is fn
+
+
+def test_a_failing_compiler_is_not_retried(cache: Path, monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    fn = _function()
+    with kernels.compiling("wait"):
+        assert kernels.compiled(fn) is fn
+    failed = list(cache.glob("*.failed"))
+    assert len(failed) == 1 and not list(cache.glob("*.so")) and not list(cache.glob("*.c"))
+    with kernels.compiling("wait"):
+        assert kernels.compiled(fn) is fn
+    assert not list(cache.glob("*.c"))  # no second attempt
+
+
+def test_off_and_bad_settings(cache: Path, monkeypatch: pytest.MonkeyPatch):
+    fn = _function()
+    monkeypatch.setenv("WILDMOTION_COMPILE", "off")
+    assert kernels.compiled(fn) is fn and not cache.exists()
+    monkeypatch.setenv("WILDMOTION_COMPILE", "sometimes")
+    with pytest.raises(ValueError, match="WILDMOTION_COMPILE must be one of background"):
+        kernels.compiled(fn)
+    with pytest.raises(ValueError, match="compile mode must be one of"):
+        with kernels.compiling("now"):
+            pass
+
+
+@pytest.mark.slow
+def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.MonkeyPatch):
+    """The tiny model's FTE and K-FTE, on the virtual machine and compiled: the same optimum."""
+    model = skeleton_from_dict(TINY, "tiny")
+    params = model.parameters("s")
+    q, rig, truth, det, lik = standing_still(model, params, 12)
+    stances = [Stance("L", 0, 11), Stance("R", 0, 11)]
+
+    def fits():
+        clear_solver_cache()
+        kin = fit_fte(model, params, rig, det, lik, 100.0)
+        options = KfteOptions()
+        kinetic = fit_kfte(
+            model, params, rig, det, lik, 100.0, kin.q, stances, 0.0, options, prior="freeform"
+        )
+        return kin, kinetic
+
+    monkeypatch.setenv("WILDMOTION_COMPILE", "off")
+    plain = fits()
+    monkeypatch.setenv("WILDMOTION_COMPILE", "wait")
+    fast = fits()
+    names = sorted(p.name.split("_")[0] for p in cache.glob("*.so"))
+    assert names == ["dynamics"] * 2 + ["reprojection"] * 3  # cost, Hessian; cost, 2 Hessians
+    np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
+    np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
+    np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)
