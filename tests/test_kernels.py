@@ -140,8 +140,10 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     plain = fits()
     monkeypatch.setenv("WILDMOTION_COMPILE", "wait")
     fast = fits()
-    names = sorted(p.name.split("_")[0] for p in cache.glob("*.so"))
-    assert names == ["dynamics"] * 2 + ["reprojection"] * 3  # cost, Hessian; cost, 2 Hessians
+    names = sorted(p.name.rsplit("_", 1)[0] for p in cache.glob("*.so"))
+    expected = ["dynamics_cost", "dynamics_cost_hess_u", "feet", "feet_lagrangian_hess"]
+    expected += ["reprojection_cost", "reprojection_gn_hess", "reprojection_hess"]
+    assert names == expected
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)

@@ -224,14 +224,14 @@ def test_assembled_dynamics_hessian_is_the_exact_one(name):
     from wildmotion.estimation.kfte import (
         _dynamics_cost_function,
         _dynamics_hessian,
-        _frame_functions,
+        _frame_dynamics,
     )
     from wildmotion.io.skeleton import load_skeleton
 
     model = skeleton_from_dict(TINY, "tiny") if name == "tiny" else load_skeleton(name)
     params = model.parameters(model.default_subject)
     symbolic, s_rows, s_cols = triu_hessian_function(
-        _dynamics_cost_function(_frame_functions(model)[0]), 4
+        _dynamics_cost_function(_frame_dynamics(model)), 4
     )
     fn, rows, cols = _dynamics_hessian(model)
     rng = np.random.default_rng(2)

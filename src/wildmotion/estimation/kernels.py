@@ -103,7 +103,7 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "").strip() or "cc")
 
 
-def compiled(fn: ca.Function, reverse: bool = False) -> ca.Function:
+def compiled(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> ca.Function:
     """``fn`` as a compiled library when the cache has it, else ``fn`` itself.
 
     Parameters
@@ -112,6 +112,8 @@ def compiled(fn: ca.Function, reverse: bool = False) -> ca.Function:
         An SX function (evaluated numerically or inside MX graphs, never differentiated twice).
     reverse : bool
         Compile its first reverse derivative too, for graphs whose gradient CasADi forms.
+    jacobian : bool
+        Compile its Jacobian too, for graphs whose Jacobian CasADi forms.
 
     Returns
     -------
@@ -123,12 +125,12 @@ def compiled(fn: ca.Function, reverse: bool = False) -> ca.Function:
     mode = compile_mode()
     if mode == "off" or not fn.is_a("SXFunction") or compiler() is None:
         return fn
-    key = fingerprint(fn, reverse)
+    key = fingerprint(fn, reverse, jacobian)
     if key in _LOADED:
         return _LOADED[key]
     library = cache_dir() / f"{key}.so"
     if not library.exists() and not library.with_suffix(".failed").exists():
-        _start_compile(fn, reverse, key, wait=mode == "wait")
+        _start_compile(fn, key, wait=mode == "wait", reverse=reverse, jacobian=jacobian)
     loaded = _load(fn, library) if library.exists() else None
     if loaded is None:
         if not library.exists():
@@ -138,7 +140,7 @@ def compiled(fn: ca.Function, reverse: bool = False) -> ca.Function:
     return loaded
 
 
-def fingerprint(fn: ca.Function, reverse: bool = False) -> str:
+def fingerprint(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> str:
     """A name for ``fn``'s library: its signature, size and values at fixed inputs, hashed.
 
     Generating the C source to hash it would take a second for the largest functions; two
@@ -146,7 +148,7 @@ def fingerprint(fn: ca.Function, reverse: bool = False) -> str:
     are the same function.
     """
     digest = hashlib.sha256()
-    digest.update(f"{ca.__version__}|{COMPILE_FLAGS}|{reverse}|{fn.name()}|".encode())
+    digest.update(f"{ca.__version__}|{COMPILE_FLAGS}|{reverse}|{jacobian}|{fn.name()}|".encode())
     digest.update(str(fn.n_instructions()).encode())
     for i in range(fn.n_in()):
         digest.update(fn.sparsity_in(i).serialize().encode())
@@ -180,7 +182,7 @@ def _load(fn: ca.Function, library: Path) -> ca.Function | None:
     return loaded
 
 
-def _start_compile(fn: ca.Function, reverse: bool, key: str, wait: bool) -> None:
+def _start_compile(fn: ca.Function, key: str, wait: bool, reverse: bool, jacobian: bool) -> None:
     """Write ``fn``'s C source to the cache and compile it (atomically) unless one is running."""
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
@@ -191,11 +193,13 @@ def _start_compile(fn: ca.Function, reverse: bool, key: str, wait: bool) -> None
         if time.time() - source.stat().st_mtime < STALE_COMPILE_S:
             return
         source.unlink(missing_ok=True)
-        return _start_compile(fn, reverse, key, wait)
+        return _start_compile(fn, key, wait, reverse, jacobian)
     generator = ca.CodeGenerator(f"{key}.c")
     generator.add(fn)
     if reverse:
         generator.add(fn.reverse(1))
+    if jacobian:
+        generator.add(fn.jacobian())
     with os.fdopen(fd, "w") as handle:
         handle.write(generator.dump())
     partial = tempfile.NamedTemporaryFile(dir=folder, suffix=".so.part", delete=False).name

@@ -392,7 +392,7 @@ def _dynamics_kernels(
     cost = cached_function(
         ("dynamics_cost", skeleton.name),
         skeleton,
-        lambda: compiled(_dynamics_cost_function(_frame_functions(skeleton)[0]), reverse=True),
+        lambda: compiled(_dynamics_cost_function(_frame_dynamics(skeleton)), reverse=True),
     )
     hessian = cached_function(
         ("dynamics_hessian", skeleton.name), skeleton, lambda: _dynamics_hessian(skeleton)
@@ -401,9 +401,10 @@ def _dynamics_kernels(
 
 
 def kfte_kernels(skeleton: Skeleton) -> list[ca.Function]:
-    """The per-frame functions of the K-FTE's equations of motion (see :mod:`.kernels`)."""
+    """The per-frame functions of the K-FTE's dynamics and contacts (see :mod:`.kernels`)."""
     cost, (hessian, _, _) = _dynamics_kernels(skeleton)
-    return [cost, hessian]
+    feet, (feet_hessian, _, _) = _contact_kernels(skeleton)
+    return [cost, hessian, feet, feet_hessian]
 
 
 def _congruence(
@@ -443,11 +444,10 @@ def _congruence(
     return mapping, (keys % n_z).astype(np.int64), (keys // n_z).astype(np.int64)
 
 
-def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
-    """Per-frame dynamics and the feet's kinematics.
+def _frame_dynamics(skeleton: Skeleton) -> ca.Function:
+    """Per-frame dynamics ``(q-, q, q+, f, length, mass, radius, fps, heading) -> (base, tau)``.
 
-    Dynamics: ``(q-, q, q+, f, length, mass, radius, fps, heading) -> (base, tau)``, with the
-    GRF ``f`` (body weights) in the track frame of :func:`track_rotation` and the base rows
+    The GRF ``f`` (body weights) is in the track frame of :func:`track_rotation` and the base rows
     and torques in body weights (metres).
     """
     n_dof, n_links, n_feet = skeleton.n_dof, len(skeleton.links), len(skeleton.feet)
@@ -463,15 +463,13 @@ def _frame_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
     tau = dynamics_functions(skeleton).inverse_dynamics(
         q, qd, qdd, length, mass, radius, f_world * weight
     )
-    dyn = ca.Function(
+    return ca.Function(
         "frame_dynamics",
         [qm, q, qp, f, length, mass, radius, fps, heading],
         [tau[:6] / weight, tau[6:] / weight],
         ["q_prev", "q", "q_next", "f", "length", "mass", "radius", "fps", "heading"],
         ["slack_bw", "torque_bwm"],
     )
-    feet = kinematic_functions(skeleton).feet
-    return dyn, feet
 
 
 def track_rotation(heading: Any) -> Any:
@@ -549,25 +547,49 @@ def _contact_constraints(
     }
 
 
+def _feet_lagrangian_hessian(
+    skeleton: Skeleton,
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """Upper-triangular Hessian in ``q`` of ``mu . feet(q)`` (``mu``: 3 x n_feet multipliers)."""
+    feet = kinematic_functions(skeleton).feet
+    n_links, n_feet = len(skeleton.links), len(skeleton.feet)
+    q1 = ca.SX.sym("q", skeleton.n_dof)
+    mu = ca.SX.sym("mu", 3, n_feet)
+    len_sx, rad_sx = ca.SX.sym("length", n_links), ca.SX.sym("radius", n_links)
+    feet_lag = ca.Function(
+        "feet_lagrangian", [q1, mu, len_sx, rad_sx], [ca.dot(mu, feet(q1, len_sx, rad_sx))]
+    )
+    feet_h, rows, cols = triu_hessian_function(feet_lag, 1)
+    return compiled(feet_h), rows, cols
+
+
+def _contact_kernels(
+    skeleton: Skeleton,
+) -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
+    """The feet's positions (with their Jacobian) and :func:`_feet_lagrangian_hessian`, once."""
+    feet = cached_function(
+        ("feet", skeleton.name),
+        skeleton,
+        lambda: compiled(kinematic_functions(skeleton).feet, jacobian=True),
+    )
+    hessian = cached_function(
+        ("feet_hessian", skeleton.name), skeleton, lambda: _feet_lagrangian_hessian(skeleton)
+    )
+    return feet, hessian
+
+
 def _add_constraint_hessian(
     asm: BlockHessianAssembler,
     layout: KfteLayout,
-    feet: ca.Function,
+    feet_hessian: tuple[ca.Function, np.ndarray, np.ndarray],
     x: Mapping[str, ca.MX],
     p: Mapping[str, ca.MX],
     lam_g: ca.MX,
 ) -> None:
     """Add the Hessian of ``lam_g . g`` (only the feet's kinematics are nonlinear in ``q``)."""
     qmat = x["q"]
-    (n_dof, n_frames), n_feet = qmat.shape, layout.constraints.shape("foot_height")[0]
-    n_links = p["length"].shape[0]
-    q1 = ca.SX.sym("q", n_dof)
-    mu = ca.SX.sym("mu", 3, n_feet)
-    len_sx, rad_sx = ca.SX.sym("length", n_links), ca.SX.sym("radius", n_links)
-    feet_lag = ca.Function(
-        "feet_lagrangian", [q1, mu, len_sx, rad_sx], [ca.dot(mu, feet(q1, len_sx, rad_sx))]
-    )
-    feet_h, r, c = triu_hessian_function(feet_lag, 1)
+    n_frames, n_feet = qmat.shape[1], layout.constraints.shape("foot_height")[0]
+    feet_h, r, c = feet_hessian
     lam = layout.constraints.split(lam_g)
     zero = ca.MX.zeros(n_feet, 1)
     # a foot velocity's multiplier acts on the foot position at both of its frames
@@ -596,7 +618,6 @@ def _kfte_solver(
     reproj = reprojection_term(skeleton, qmat, models, thresholds, p)
     grf_terms = [p[n] for n in ("grf_rate_weight", "grf_q_diag", "grf_q_off", "grf_q_lin")]
     priors = (p["motion_prior"], p["pose_prior"], p["fps"])
-    feet = kinematic_functions(skeleton).feet
     frame_cost, (dyn_h, r, c) = _dynamics_kernels(skeleton)
     f_frames = ca.reshape(fmat, 3, n_feet * inner)
     dyn_inputs = (
@@ -613,6 +634,7 @@ def _kfte_solver(
     )
     dyn_cost = frame_cost.map(inner, "serial")(*dyn_inputs)
     cost = reproj.cost + prior_cost(qmat, *priors) + ca.sum2(dyn_cost) + _grf_cost(fmat, *grf_terms)
+    feet, feet_hessian = _contact_kernels(skeleton)
     g = layout.constraints.stack(_contact_constraints(feet, x, p, n_feet))
     x_vec, p_vec = layout.variables.stack(x), layout.parameters.stack(p)
 
@@ -636,7 +658,7 @@ def _kfte_solver(
     n_q = layout.variables.slice("grf").start
     asm.add(lam_f * rate_h(fmat, *grf_terms), r + n_q, c + n_q)
 
-    _add_constraint_hessian(asm, layout, feet, x, p, lam_g)
+    _add_constraint_hessian(asm, layout, feet_hessian, x, p, lam_g)
 
     hess = ca.Function("nlp_hess_l", [x_vec, p_vec, lam_f, lam_g], [asm.assemble()])
     opts = dict(ipopt, hess_lag=hess)
@@ -1064,7 +1086,7 @@ class KfteSetup:
         """
         n_frames = q.shape[0]
         f_in = grf_bw[1:-1]
-        dyn, _ = _frame_functions(self.skeleton)
+        dyn = _frame_dynamics(self.skeleton)
         weight = self.body_weight
         grf, torque, slack = _loads(dyn, q, f_in, self.params, self.fps, self.heading, weight)
         inner = self.bounds.frames(slice(1, n_frames - 1))
@@ -1192,7 +1214,7 @@ def solve_kfte_frames(
     mask = setup.mask[frames]
     timings: dict[str, float] = {}
     solver = _solver(skeleton, n_frames, rig.models, options, verbose)
-    dyn, _ = _frame_functions(skeleton)
+    dyn = _frame_dynamics(skeleton)
     t0 = time.perf_counter()
     f0 = _initial_grf(dyn, q_start, params, setup.fps, setup.heading, bounds.lower, bounds.upper)
     timings["grf_init_s"] = time.perf_counter() - t0

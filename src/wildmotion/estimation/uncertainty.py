@@ -97,7 +97,7 @@ from wildmotion.estimation.kfte import (
     KfteLayout,
     KfteOptions,
     _fixed_parameters,
-    _frame_functions,
+    _frame_dynamics,
     frame_dynamics_inputs,
     kfte_layout,
     track_rotation,
@@ -437,7 +437,7 @@ def _dynamics_jacobian(skeleton: Skeleton) -> ca.Function:
     """
 
     def build() -> ca.Function:
-        dyn, _ = _frame_functions(skeleton)
+        dyn = _frame_dynamics(skeleton)
         sx = dyn.sx_in()
         slack, torque = dyn(*sx)
         tau = ca.vertcat(slack, torque)
