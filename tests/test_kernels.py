@@ -6,6 +6,7 @@ ones that compile; each uses its own cache folder.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -147,3 +148,17 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)
+
+
+def test_a_compile_under_way_elsewhere_is_not_repeated(cache: Path):
+    fn = _function()
+    key = kernels.fingerprint(fn)
+    cache.mkdir(parents=True)
+    lock = cache / f"{key}.c"
+    lock.write_text("/* another process is compiling this */")
+    assert kernels.compiled(fn) is fn
+    assert lock.read_text().startswith("/* another") and not list(cache.glob("*.so*"))
+    old = time.time() - 2 * kernels.STALE_COMPILE_S  # that process died long ago
+    os.utime(lock, (old, old))
+    with kernels.compiling("wait"):
+        assert kernels.compiled(fn).is_a("External")

@@ -413,7 +413,7 @@ def compile_kernels(
         Each function and whether it is compiled (False where there is no C compiler).
     """
     from wildmotion.estimation.fte import fte_kernels
-    from wildmotion.estimation.kernels import compiling
+    from wildmotion.estimation.kernels import compiling, is_compiled
     from wildmotion.estimation.kfte import kfte_kernels
     from wildmotion.estimation.nlp import clear_solver_cache
 
@@ -428,7 +428,7 @@ def compile_kernels(
         kernels = [k for t in sorted(thresholds) for k in fte_kernels(skeleton, models, t)]
         if any(m != "fte" for m in methods):
             kernels += kfte_kernels(skeleton)
-    return [CompiledKernel(k.name(), k.is_a("External")) for k in kernels]
+    return [CompiledKernel(k.name(), is_compiled(k)) for k in kernels]
 
 
 def save_estimate(estimate: xr.Dataset, path: str | Path) -> Path:

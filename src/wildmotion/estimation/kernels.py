@@ -43,7 +43,7 @@ import numpy as np
 COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
 
 #: A compile that started longer ago than this (seconds) and left no library has failed.
-STALE_COMPILE_S = 1800.0
+STALE_COMPILE_S = 600.0
 
 _MODES = ("background", "wait", "off")
 _LOADED: dict[str, ca.Function] = {}
@@ -140,6 +140,13 @@ def compiled(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> 
     return loaded
 
 
+def is_compiled(fn: ca.Function) -> bool:
+    """Whether ``fn`` is a compiled library, or a graph that calls one."""
+    if fn.is_a("External"):
+        return True
+    return fn.is_a("MXFunction") and any(f.is_a("External") for f in fn.find_functions())
+
+
 def fingerprint(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> str:
     """A name for ``fn``'s library: its signature, size and values at fixed inputs, hashed.
 
@@ -189,8 +196,14 @@ def _start_compile(fn: ca.Function, key: str, wait: bool, reverse: bool, jacobia
     source = folder / f"{key}.c"
     try:  # the source file doubles as the lock of the compile that writes the library
         fd = os.open(source, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-    except FileExistsError:
-        if time.time() - source.stat().st_mtime < STALE_COMPILE_S:
+    except FileExistsError:  # another process compiles it
+        try:
+            started = source.stat().st_mtime
+        except FileNotFoundError:  # finished meanwhile
+            return
+        while wait and source.exists() and time.time() - started < STALE_COMPILE_S:
+            time.sleep(0.2)
+        if time.time() - started < STALE_COMPILE_S:
             return
         source.unlink(missing_ok=True)
         return _start_compile(fn, key, wait, reverse, jacobian)
