@@ -143,6 +143,7 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     fast = fits()
     names = sorted(p.name.rsplit("_", 1)[0] for p in cache.glob("*.so"))
     expected = ["dynamics_cost", "dynamics_cost_hess_u", "feet", "feet_lagrangian_hess"]
+    expected += ["ik_cost", "ik_cost_hess"]
     expected += ["reprojection_cost", "reprojection_gn_hess", "reprojection_hess"]
     assert names == expected
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)

@@ -28,6 +28,7 @@ from wildmotion.estimation.hessian import (
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
 from wildmotion.estimation.kernels import compiled
 from wildmotion.estimation.nlp import (
+    BANDED_PIVOT_ORDER,
     Block,
     SolveStats,
     VectorLayout,
@@ -426,7 +427,10 @@ def fte_kernels(
     skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
 ) -> list[ca.Function]:
     """The per-frame functions of the FTE's solves and uncertainty (see :mod:`.kernels`)."""
+    ik_cost, (ik_hessian, _, _) = _ik_kernels(skeleton, thresholds)
     return [
+        ik_cost,
+        ik_hessian,
         cached_reprojection_cost(skeleton, models, thresholds),
         *(cached_reprojection_hessian(skeleton, models, thresholds, gn)[0] for gn in (False, True)),
     ]
@@ -582,9 +586,8 @@ def _trajectory_hessian(
     return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [asm.assemble()])
 
 
-def _ik_solver(
-    skeleton: Skeleton, n_frames: int, thresholds: tuple[float, float, float], ipopt: dict[str, Any]
-) -> ca.Function:
+def _ik_cost_function(skeleton: Skeleton, thresholds: tuple[float, float, float]) -> ca.Function:
+    """Per-frame robust distance of the markers to 3D targets ``(q, target, w, length, radius)``."""
     n_dof, n_links, n_mk = skeleton.n_dof, len(skeleton.links), len(skeleton.markers)
     fk = kinematic_functions(skeleton).markers
     q = ca.SX.sym("q", n_dof)
@@ -592,11 +595,30 @@ def _ik_solver(
     w = ca.SX.sym("w", 1, n_mk)
     length = ca.SX.sym("length", n_links)
     radius = ca.SX.sym("radius", n_links)
-    d = fk(q, length, radius) - target
-    e2 = ca.sum1(d**2) * w**2
-    per_frame = ca.Function(
+    e2 = ca.sum1((fk(q, length, radius) - target) ** 2) * w**2
+    return ca.Function(
         "ik_cost", [q, target, w, length, radius], [ca.sum2(robust_loss(e2, *thresholds))]
     )
+
+
+def _ik_kernels(
+    skeleton: Skeleton, thresholds: tuple[float, float, float]
+) -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
+    """The inverse kinematics' per-frame cost and its Hessian, built (and compiled) once."""
+
+    def build() -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
+        cost = _ik_cost_function(skeleton, thresholds)
+        hess, rows, cols = triu_hessian_function(cost, 1)
+        return compiled(cost, reverse=True), (compiled(hess), rows, cols)
+
+    return cached_function(("ik_kernels", skeleton.name, thresholds), skeleton, build)
+
+
+def _ik_solver(
+    skeleton: Skeleton, n_frames: int, thresholds: tuple[float, float, float], ipopt: dict[str, Any]
+) -> ca.Function:
+    n_dof, n_links, n_mk = skeleton.n_dof, len(skeleton.links), len(skeleton.markers)
+    per_frame, frame_hessian = _ik_kernels(skeleton, thresholds)
     qmat = ca.MX.sym("Q", n_dof, n_frames)
     p_t = ca.MX.sym("T", 3, n_mk * n_frames)
     p_w = ca.MX.sym("W", 1, n_mk * n_frames)
@@ -609,9 +631,7 @@ def _ik_solver(
     data = ca.sum2(frame_map(per_frame, n_frames)(qmat, *frame_params))
     f = data + prior_cost(qmat, p_prior, p_pose, p_fps)
     p = ca.vertcat(ca.vec(p_t), ca.vec(p_w), p_len, p_rad, p_prior, p_pose, p_fps)
-    hess = _trajectory_hessian(
-        qmat, p, triu_hessian_function(per_frame, 1), frame_params, (p_prior, p_pose, p_fps)
-    )
+    hess = _trajectory_hessian(qmat, p, frame_hessian, frame_params, (p_prior, p_pose, p_fps))
     nlp = {"x": ca.vec(qmat), "p": p, "f": f}
     return ipopt_solver("ik", nlp, dict(ipopt, hess_lag=hess))
 
@@ -705,7 +725,7 @@ def _inverse_kinematics(
     n_frames = points.shape[0]
     thresholds, max_iter, tol = options.loss_thresholds, options.max_iter, options.tol
     key = ("ik", skeleton.name, n_frames, thresholds, max_iter, tol, verbose)
-    ipopt = ipopt_options(max_iter, tol, verbose)
+    ipopt = ipopt_options(max_iter, tol, verbose, BANDED_PIVOT_ORDER)
     ik = cached_solver(key, skeleton, lambda: _ik_solver(skeleton, n_frames, thresholds, ipopt))
     finite = np.isfinite(points).all(axis=-1)
     target = np.where(finite[..., None], points, 0.0)
@@ -902,7 +922,7 @@ def fit_fte(
                 n_frames,
                 rig.models,
                 options.loss_thresholds,
-                ipopt_options(it, options.tol, verbose),
+                ipopt_options(it, options.tol, verbose, BANDED_PIVOT_ORDER),
                 gn,
             ),
         )

@@ -171,8 +171,22 @@ def combined_stats(stages: Sequence[SolveStats]) -> SolveStats:
     )
 
 
-def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
-    """The IPOPT settings of the project's NLPs (``nlpsol`` options): MUMPS, adaptive mu."""
+#: MUMPS's fill-reducing ordering for NLPs whose Hessian is banded in time and that have no
+#: constraints (the FTE and its inverse kinematics): quasi-dense approximate minimum degree.
+#: On the shared trials it halves the FTE's linear-algebra time against MUMPS's automatic
+#: choice; for the K-FTE (with the contact constraints' Jacobian) the automatic one is faster.
+BANDED_PIVOT_ORDER = 6
+
+
+def ipopt_options(
+    max_iter: int, tol: float, verbose: bool, pivot_order: int | None = None
+) -> dict[str, Any]:
+    """The IPOPT settings of the project's NLPs (``nlpsol`` options): MUMPS, adaptive mu.
+
+    ``pivot_order`` is MUMPS's ordering (IPOPT's ``mumps_pivot_order``; None: its automatic
+    choice), e.g. :data:`BANDED_PIVOT_ORDER`.
+    """
+    ordering = {} if pivot_order is None else {"mumps_pivot_order": pivot_order}
     return {
         "expand": False,
         "print_time": False,
@@ -185,6 +199,7 @@ def ipopt_options(max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
             "linear_solver": "mumps",
             "mu_strategy": "adaptive",
             "sb": "yes",
+            **ordering,
         },
     }
 
