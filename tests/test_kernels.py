@@ -18,6 +18,7 @@ from test_kfte_tiny import TINY, standing_still
 from wildmotion.estimation import kernels
 from wildmotion.estimation.contact import Stance
 from wildmotion.estimation.fte import fit_fte
+from wildmotion.estimation.hessian import triu_hessian_function
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.estimation.nlp import clear_solver_cache
 from wildmotion.io.skeleton import skeleton_from_dict
@@ -44,6 +45,10 @@ def _function(scale: float = 1.0) -> ca.Function:
     return ca.Function("probe_cost", [x, p], [out])
 
 
+def _kernel(scale: float = 1.0, reverse: bool = False) -> ca.Function:
+    return kernels.function_kernel("probe_cost", (scale,), lambda: _function(scale), reverse)
+
+
 def _wait_for(path: Path, seconds: float = 120.0) -> None:
     deadline = time.monotonic() + seconds
     while not path.exists():
@@ -54,7 +59,7 @@ def _wait_for(path: Path, seconds: float = 120.0) -> None:
 def test_waiting_compile_gives_the_same_function_and_gradient(cache: Path):
     fn = _function()
     with kernels.compiling("wait"):
-        fast = kernels.compiled(fn, reverse=True)
+        fast = _kernel(reverse=True)
     assert fast.is_a("External")
     assert list(cache.glob("*.so")) and not list(cache.glob("*.c"))  # the source is removed
     x, p = ca.MX.sym("x", 3, 7), ca.MX.sym("p", 2)
@@ -67,18 +72,39 @@ def test_waiting_compile_gives_the_same_function_and_gradient(cache: Path):
     np.testing.assert_allclose(grads[1](xv, pv), grads[0](xv, pv), rtol=1e-14)
 
 
+def test_a_cached_kernel_is_loaded_without_building_it(cache: Path):
+    with kernels.compiling("wait"):
+        _kernel()
+    kernels._LOADED.clear()  # as in a new process
+
+    def build():
+        raise AssertionError("built although the cache has it")
+
+    assert kernels.function_kernel("probe_cost", (1.0,), build).is_a("External")
+
+
+def test_a_hessian_kernel_keeps_its_rows_and_columns(cache: Path):
+    hess, rows, cols = triu_hessian_function(_function(), 1)
+    with kernels.compiling("wait"):
+        kernels.hessian_kernel("probe_cost_hess", (), lambda: (hess, rows, cols))
+    kernels._LOADED.clear()
+    fast, fast_rows, fast_cols = kernels.hessian_kernel("probe_cost_hess", (), None)
+    assert fast.is_a("External")
+    np.testing.assert_array_equal(fast_rows, rows)
+    np.testing.assert_array_equal(fast_cols, cols)
+
+
 def test_background_compile_is_picked_up_once_it_is_ready(cache: Path):
-    fn = _function()
-    assert kernels.compiled(fn) is fn  # a miss: the function as it is, compiling meanwhile
+    assert _kernel().is_a("SXFunction")  # a miss: the function as built, compiling meanwhile
     library = next(cache.glob("*.c")).with_suffix(".so")
     _wait_for(library)
     assert kernels.newly_ready() and not kernels.newly_ready()  # reported once
-    assert kernels.compiled(fn).is_a("External")
+    assert _kernel().is_a("External")
 
 
-def test_another_function_gets_another_library(cache: Path):
+def test_another_key_gets_another_library(cache: Path):
     with kernels.compiling("wait"):
-        a, b = kernels.compiled(_function(1.0)), kernels.compiled(_function(2.0))
+        a, b = _kernel(1.0), _kernel(2.0)
     assert a.is_a("External") and b.is_a("External")
     assert len(list(cache.glob("*.so"))) == 2
     args = (np.array([0.5, 2.0, 1.0]), np.array([1.0, 0.0]))
@@ -86,38 +112,48 @@ def test_another_function_gets_another_library(cache: Path):
 
 
 def test_a_damaged_library_is_not_used(cache: Path):
-    fn = _function()
     with kernels.compiling("wait"):
-        kernels.compiled(fn)
+        _kernel()
     library = next(cache.glob("*.so"))
     library.unlink()  # a new file: rewriting a loaded library in place would crash the process
     library.write_bytes(b"not a shared library")
     kernels._LOADED.clear()
-    assert kernels.compiled(fn) is fn
+    assert _kernel().is_a("SXFunction")
 
 
 def test_a_failing_compiler_is_not_retried(cache: Path, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
-    fn = _function()
     with kernels.compiling("wait"):
-        assert kernels.compiled(fn) is fn
+        assert _kernel().is_a("SXFunction")
     failed = list(cache.glob("*.failed"))
     assert len(failed) == 1 and not list(cache.glob("*.so")) and not list(cache.glob("*.c"))
     with kernels.compiling("wait"):
-        assert kernels.compiled(fn) is fn
+        assert _kernel().is_a("SXFunction")
     assert not list(cache.glob("*.c"))  # no second attempt
 
 
 def test_off_and_bad_settings(cache: Path, monkeypatch: pytest.MonkeyPatch):
-    fn = _function()
     monkeypatch.setenv("WILDMOTION_COMPILE", "off")
-    assert kernels.compiled(fn) is fn and not cache.exists()
+    assert _kernel().is_a("SXFunction") and not cache.exists()
     monkeypatch.setenv("WILDMOTION_COMPILE", "sometimes")
     with pytest.raises(ValueError, match="WILDMOTION_COMPILE must be one of background"):
-        kernels.compiled(fn)
+        _kernel()
     with pytest.raises(ValueError, match="compile mode must be one of"):
         with kernels.compiling("now"):
             pass
+
+
+def test_a_compile_under_way_elsewhere_is_not_repeated(cache: Path):
+    stem = f"probe_cost_{kernels._digest('probe_cost', (1.0,), False, False)}"
+    cache.mkdir(parents=True)
+    lock = cache / f"{stem}.c"
+    lock.write_text("/* another process is compiling this */")
+    assert _kernel().is_a("SXFunction")
+    assert lock.read_text().startswith("/* another") and not list(cache.glob("*.so*"))
+    old = time.time() - 2 * kernels.STALE_COMPILE_S  # that process died long ago
+    os.utime(lock, (old, old))
+    with kernels.compiling("wait"):
+        assert _kernel().is_a("External")
 
 
 @pytest.mark.slow
@@ -149,17 +185,3 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)
-
-
-def test_a_compile_under_way_elsewhere_is_not_repeated(cache: Path):
-    fn = _function()
-    key = kernels.fingerprint(fn)
-    cache.mkdir(parents=True)
-    lock = cache / f"{key}.c"
-    lock.write_text("/* another process is compiling this */")
-    assert kernels.compiled(fn) is fn
-    assert lock.read_text().startswith("/* another") and not list(cache.glob("*.so*"))
-    old = time.time() - 2 * kernels.STALE_COMPILE_S  # that process died long ago
-    os.utime(lock, (old, old))
-    with kernels.compiling("wait"):
-        assert kernels.compiled(fn).is_a("External")

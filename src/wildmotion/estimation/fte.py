@@ -26,7 +26,7 @@ from wildmotion.estimation.hessian import (
     triu_hessian_function,
 )
 from wildmotion.estimation.initialise import initial_coordinates, triangulate
-from wildmotion.estimation.kernels import compiled
+from wildmotion.estimation.kernels import function_kernel, hessian_kernel, skeleton_key
 from wildmotion.estimation.nlp import (
     BANDED_PIVOT_ORDER,
     Block,
@@ -403,23 +403,32 @@ def cached_reprojection_hessian(
 ) -> tuple[ca.Function, np.ndarray, np.ndarray]:
     """:func:`reprojection_hessian`, built once per model, lens models and thresholds."""
     key = ("reprojection_hessian", skeleton.name, models, thresholds, gauss_newton)
-
-    def build() -> tuple[ca.Function, np.ndarray, np.ndarray]:
-        fn, rows, cols = reprojection_hessian(skeleton, models, thresholds, gauss_newton)
-        return compiled(fn), rows, cols
-
-    return cached_function(key, skeleton, build)
+    name = "reprojection_gn_hess" if gauss_newton else "reprojection_hess"
+    return cached_function(
+        key,
+        skeleton,
+        lambda: hessian_kernel(
+            name,
+            (skeleton_key(skeleton), models, thresholds),
+            lambda: reprojection_hessian(skeleton, models, thresholds, gauss_newton),
+        ),
+    )
 
 
 def cached_reprojection_cost(
     skeleton: Skeleton, models: tuple[str, ...], thresholds: tuple[float, float, float]
 ) -> ca.Function:
-    """:func:`reprojection_cost_function`, built (and :func:`compiled`) once per structure."""
+    """:func:`reprojection_cost_function`, built (or loaded compiled) once per structure."""
     key = ("reprojection_cost", skeleton.name, models, thresholds)
     return cached_function(
         key,
         skeleton,
-        lambda: compiled(reprojection_cost_function(skeleton, models, thresholds), reverse=True),
+        lambda: function_kernel(
+            "reprojection_cost",
+            (skeleton_key(skeleton), models, thresholds),
+            lambda: reprojection_cost_function(skeleton, models, thresholds),
+            reverse=True,
+        ),
     )
 
 
@@ -605,11 +614,18 @@ def _ik_kernels(
     skeleton: Skeleton, thresholds: tuple[float, float, float]
 ) -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
     """The inverse kinematics' per-frame cost and its Hessian, built (and compiled) once."""
+    key = (skeleton_key(skeleton), thresholds)
 
     def build() -> tuple[ca.Function, tuple[ca.Function, np.ndarray, np.ndarray]]:
-        cost = _ik_cost_function(skeleton, thresholds)
-        hess, rows, cols = triu_hessian_function(cost, 1)
-        return compiled(cost, reverse=True), (compiled(hess), rows, cols)
+        cost = function_kernel(
+            "ik_cost", key, lambda: _ik_cost_function(skeleton, thresholds), reverse=True
+        )
+        hessian = hessian_kernel(
+            "ik_cost_hess",
+            key,
+            lambda: triu_hessian_function(_ik_cost_function(skeleton, thresholds), 1),
+        )
+        return cost, hessian
 
     return cached_function(("ik_kernels", skeleton.name, thresholds), skeleton, build)
 

@@ -3,11 +3,14 @@
 The trajectory NLPs spend most of every iteration evaluating a few per-frame SX functions (the
 equations of motion's Hessian above all) on CasADi's virtual machine. The same functions
 generated as C and compiled with ``-O1`` run about ten times faster. Compiling a large one takes
-about a minute, so it is done once per function and machine: :func:`compiled` looks the function
-up in the cache (a library named by a fingerprint of the function) and, on a miss, returns the
-function as it is and starts the compiler in the background, so a later fit (in this process or
-another) gets the compiled one. Nothing changes in the results: a loaded library is checked
-against the function at fixed inputs before it is used.
+about a minute, so it is done once per function and machine: :func:`cached_kernel` names each
+function by what determines it (its kind, the body model's definition, the lens models and
+thresholds, this package's source and CasADi's version) and looks that name up in the cache. On
+a hit the library is loaded without building the symbolic function at all (a second for the
+equations of motion); on a miss the function is built and returned as it is, and the compiler
+runs in the background, so that a later fit (in this process or another) gets the compiled one.
+Results do not change: a library is checked against the values its function gave at fixed
+inputs before it is used.
 
 Settings (environment variables):
 
@@ -30,9 +33,12 @@ import shutil
 import subprocess
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -46,16 +52,26 @@ COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
 STALE_COMPILE_S = 600.0
 
 _MODES = ("background", "wait", "off")
-_LOADED: dict[str, ca.Function] = {}
 #: Libraries compiling for functions this process was given uncompiled.
 _PENDING: set[Path] = set()
 #: A ``compile_mode`` set by :func:`compiling` (over the environment's).
 _MODE: list[str] = []
 
 
+@dataclass(frozen=True)
+class Kernel:
+    """A per-frame function, compiled or not, and the arrays that describe its output."""
+
+    function: ca.Function
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+_LOADED: dict[str, Kernel] = {}
+
+
 @contextmanager
 def compiling(mode: str = "wait") -> Iterator[None]:
-    """Within the block, :func:`compiled` works in ``mode`` whatever the environment says."""
+    """Within the block, :func:`cached_kernel` works in ``mode`` whatever the environment says."""
     if mode not in _MODES:
         raise ValueError(f"compile mode must be one of {', '.join(_MODES)}, got {mode!r}")
     _MODE.append(mode)
@@ -103,41 +119,61 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "").strip() or "cc")
 
 
-def compiled(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> ca.Function:
-    """``fn`` as a compiled library when the cache has it, else ``fn`` itself.
+def cached_kernel(
+    name: str,
+    key: tuple,
+    build: Callable[[], tuple[ca.Function, dict[str, np.ndarray]]],
+    reverse: bool = False,
+    jacobian: bool = False,
+) -> Kernel:
+    """The function ``build`` makes, from the compiled cache where it holds it.
 
     Parameters
     ----------
-    fn : casadi.Function
-        An SX function (evaluated numerically or inside MX graphs, never differentiated twice).
-    reverse : bool
-        Compile its first reverse derivative too, for graphs whose gradient CasADi forms.
-    jacobian : bool
-        Compile its Jacobian too, for graphs whose Jacobian CasADi forms.
+    name : str
+        The function's name (``build``'s function must have it).
+    key : tuple
+        Everything besides this package's source that determines the function, as values with
+        an exact ``repr`` (see :func:`skeleton_key`).
+    build : callable
+        Makes the SX function (evaluated numerically or inside MX graphs, never differentiated
+        twice) and the arrays that go with it (e.g. a Hessian's rows and columns).
+    reverse, jacobian : bool
+        Compile its first reverse derivative, its Jacobian, for graphs whose gradient or
+        Jacobian CasADi forms.
 
     Returns
     -------
-    casadi.Function
-        A function with ``fn``'s inputs and outputs. On a cache miss ``fn`` is returned and,
-        unless ``WILDMOTION_COMPILE=off``, the library is compiled in the background (or, with
-        ``wait``, before returning).
+    Kernel
+        The compiled library's function if the cache has it, else ``build``'s and, unless
+        ``WILDMOTION_COMPILE=off``, a compile started (waited for in ``wait`` mode).
     """
     mode = compile_mode()
-    if mode == "off" or not fn.is_a("SXFunction") or compiler() is None:
-        return fn
-    key = fingerprint(fn, reverse, jacobian)
-    if key in _LOADED:
-        return _LOADED[key]
-    library = cache_dir() / f"{key}.so"
-    if not library.exists() and not library.with_suffix(".failed").exists():
-        _start_compile(fn, key, wait=mode == "wait", reverse=reverse, jacobian=jacobian)
-    loaded = _load(fn, library) if library.exists() else None
+    if mode == "off" or compiler() is None:
+        return Kernel(*build())
+    stem = f"{name}_{_digest(name, key, reverse, jacobian)}"
+    if stem in _LOADED:
+        return _LOADED[stem]
+    library = cache_dir() / f"{stem}.so"
+    loaded = _load(name, library) if library.exists() else None
     if loaded is None:
-        if not library.exists():
-            _PENDING.add(library)
-        return fn
-    _LOADED[key] = loaded
+        fn, arrays = build()
+        if fn.name() != name:
+            raise ValueError(f"kernel {name!r}: build made a function named {fn.name()!r}")
+        if not library.exists() and not library.with_suffix(".failed").exists():
+            _start_compile(fn, arrays, stem, mode == "wait", reverse, jacobian)
+        loaded = _load(name, library) if library.exists() else None
+        if loaded is None:
+            if not library.exists():
+                _PENDING.add(library)
+            return Kernel(fn, arrays)
+    _LOADED[stem] = loaded
     return loaded
+
+
+def skeleton_key(skeleton: Any) -> str:
+    """What of a body model determines its kinematic and dynamic functions, as text."""
+    return repr((skeleton.links, skeleton.markers, skeleton.feet, skeleton.gravity))
 
 
 def is_compiled(fn: ca.Function) -> bool:
@@ -147,22 +183,20 @@ def is_compiled(fn: ca.Function) -> bool:
     return fn.is_a("MXFunction") and any(f.is_a("External") for f in fn.find_functions())
 
 
-def fingerprint(fn: ca.Function, reverse: bool = False, jacobian: bool = False) -> str:
-    """A name for ``fn``'s library: its signature, size and values at fixed inputs, hashed.
-
-    Generating the C source to hash it would take a second for the largest functions; two
-    functions with the same operations count, sparsity and outputs at two pseudo-random points
-    are the same function.
-    """
+@cache
+def _source_digest() -> str:
+    """A hash of this package's Python source (a change of code is a change of function)."""
     digest = hashlib.sha256()
-    digest.update(f"{ca.__version__}|{COMPILE_FLAGS}|{reverse}|{jacobian}|{fn.name()}|".encode())
-    digest.update(str(fn.n_instructions()).encode())
-    for i in range(fn.n_in()):
-        digest.update(fn.sparsity_in(i).serialize().encode())
-    for point in _probe_inputs(fn):
-        for out in fn.call(point):
-            digest.update(np.asarray(out, dtype=np.float64).tobytes())
-    return f"{fn.name()}_{digest.hexdigest()[:24]}"
+    package = Path(__file__).resolve().parents[1]
+    for path in sorted(package.rglob("*.py")):
+        digest.update(path.relative_to(package).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _digest(name: str, key: tuple, reverse: bool, jacobian: bool) -> str:
+    text = repr((name, key, reverse, jacobian, COMPILE_FLAGS, ca.__version__, _source_digest()))
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
 def _probe_inputs(fn: ca.Function) -> list[list[ca.DM]]:
@@ -174,22 +208,39 @@ def _probe_inputs(fn: ca.Function) -> list[list[ca.DM]]:
     ]
 
 
-def _load(fn: ca.Function, library: Path) -> ca.Function | None:
-    """The library's function, if it loads and equals ``fn`` at the probe inputs."""
+def _probe_outputs(fn: ca.Function) -> dict[str, np.ndarray]:
+    """``fn``'s outputs at :func:`_probe_inputs`, by ``probe<k>_<output>``."""
+    return {
+        f"probe{k}_{i}": np.asarray(out, dtype=np.float64)
+        for k, point in enumerate(_probe_inputs(fn))
+        for i, out in enumerate(fn.call(point))
+    }
+
+
+def _load(name: str, library: Path) -> Kernel | None:
+    """The library's kernel, if it loads and gives its function's values at the probe inputs."""
     try:
-        loaded = ca.external(fn.name(), str(library))
-        for point in _probe_inputs(fn):
-            for ours, theirs in zip(fn.call(point), loaded.call(point), strict=True):
-                a, b = np.asarray(ours), np.asarray(theirs)
-                close = np.allclose(a, b, rtol=1e-9, atol=1e-12, equal_nan=True)
-                if a.shape != b.shape or not close:
-                    return None
-    except RuntimeError:
+        with np.load(library.with_suffix(".npz")) as stored:
+            arrays = {k: stored[k] for k in stored.files}
+        loaded = ca.external(name, str(library))
+        for key, value in _probe_outputs(loaded).items():
+            expected = arrays.pop(key)
+            close = np.allclose(value, expected, rtol=1e-9, atol=1e-12, equal_nan=True)
+            if value.shape != expected.shape or not close:
+                return None
+    except (RuntimeError, OSError, KeyError, ValueError):
         return None
-    return loaded
+    return Kernel(loaded, arrays)
 
 
-def _start_compile(fn: ca.Function, key: str, wait: bool, reverse: bool, jacobian: bool) -> None:
+def _start_compile(
+    fn: ca.Function,
+    arrays: dict[str, np.ndarray],
+    key: str,
+    wait: bool,
+    reverse: bool,
+    jacobian: bool,
+) -> None:
     """Write ``fn``'s C source to the cache and compile it (atomically) unless one is running."""
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
@@ -206,7 +257,10 @@ def _start_compile(fn: ca.Function, key: str, wait: bool, reverse: bool, jacobia
         if time.time() - started < STALE_COMPILE_S:
             return
         source.unlink(missing_ok=True)
-        return _start_compile(fn, key, wait, reverse, jacobian)
+        return _start_compile(fn, arrays, key, wait, reverse, jacobian)
+    with tempfile.NamedTemporaryFile(dir=folder, suffix=".npz", delete=False) as handle:
+        np.savez(handle, **arrays, **_probe_outputs(fn))
+    os.replace(handle.name, folder / f"{key}.npz")  # before the library: never one without it
     generator = ca.CodeGenerator(f"{key}.c")
     generator.add(fn)
     if reverse:
@@ -233,3 +287,27 @@ def _start_compile(fn: ca.Function, key: str, wait: bool, reverse: bool, jacobia
     )
     if wait:
         process.wait()
+
+
+def function_kernel(
+    name: str,
+    key: tuple,
+    build: Callable[[], ca.Function],
+    reverse: bool = False,
+    jacobian: bool = False,
+) -> ca.Function:
+    """:func:`cached_kernel` of a function alone."""
+    return cached_kernel(name, key, lambda: (build(), {}), reverse, jacobian).function
+
+
+def hessian_kernel(
+    name: str, key: tuple, build: Callable[[], tuple[ca.Function, np.ndarray, np.ndarray]]
+) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """:func:`cached_kernel` of a Hessian's nonzeros function and their rows and columns."""
+
+    def with_arrays() -> tuple[ca.Function, dict[str, np.ndarray]]:
+        fn, rows, cols = build()
+        return fn, {"rows": np.asarray(rows), "cols": np.asarray(cols)}
+
+    kernel = cached_kernel(name, key, with_arrays)
+    return kernel.function, kernel.arrays["rows"], kernel.arrays["cols"]

@@ -49,7 +49,7 @@ from wildmotion.estimation.hessian import (
     sparse_dm,
     triu_hessian_function,
 )
-from wildmotion.estimation.kernels import compiled
+from wildmotion.estimation.kernels import function_kernel, hessian_kernel, skeleton_key
 from wildmotion.estimation.nlp import (
     Block,
     CachedSolver,
@@ -344,7 +344,35 @@ def _dynamics_hessian(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.n
     :func:`~wildmotion.estimation.hessian.triu_hessian_function` with respect to its first
     four inputs.
     """
-    n_dof, n_feet = skeleton.n_dof, len(skeleton.feet)
+    n_dof, n_f = skeleton.n_dof, 3 * len(skeleton.feet)
+    per_frame, rows_u, cols_u = hessian_kernel(
+        "dynamics_cost_hess_u", (skeleton_key(skeleton),), lambda: _dynamics_hessian_in_u(skeleton)
+    )
+    # u = diag(scale) T z, z = (q-, q, q+, vec(f)); the constant map of the entries in u onto
+    # the upper triangle in z, T^T H T, is one sparse product (in the SX graph it took a sixth
+    # of the operations)
+    eye, zero = np.eye(n_dof), np.zeros((n_dof, n_dof))
+    to_u = np.block(
+        [
+            [zero, eye, zero, np.zeros((n_dof, n_f))],
+            [-eye, zero, eye, np.zeros((n_dof, n_f))],
+            [eye, -2 * eye, eye, np.zeros((n_dof, n_f))],
+            [np.zeros((n_f, 3 * n_dof)), np.eye(n_f)],
+        ]
+    )
+    mapping, rows, cols = _congruence(to_u, rows_u.tolist(), cols_u.tolist())
+    mx_in = per_frame.mx_in()
+    fn = ca.Function("dynamics_cost_hess", mx_in, [ca.mtimes(mapping, per_frame(*mx_in))])
+    return fn, rows, cols
+
+
+def _dynamics_hessian_in_u(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """The upper triangle of :func:`_dynamics_hessian`'s cost in ``u = (q, qd, qdd, f)``.
+
+    Scaled to ``(q, q+ - q-, q+ - 2q + q-, f)``; the function has the cost's inputs. Returns it
+    and the entries' rows and columns.
+    """
+    n_dof, n_f = skeleton.n_dof, 3 * len(skeleton.feet)
     symbols, tau = _body_weight_dynamics(skeleton)
     q, qd, qdd, f, length, mass, radius, heading = symbols
     fps, w = ca.SX.sym("fps"), ca.SX.sym("w", 2)
@@ -357,17 +385,6 @@ def _dynamics_hessian(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.n
     jac = ca.jacobian(tau, u)
     hess_u = 2 * ca.mtimes(jac.T, jac * ca.repmat(weights, 1, u.numel()))
     hess_u += curvature(*symbols, 2 * weights * tau)
-    # u = diag(scale) T z, z = (q-, q, q+, vec(f))
-    eye, zero = np.eye(n_dof), np.zeros((n_dof, n_dof))
-    n_f = 3 * n_feet
-    to_u = np.block(
-        [
-            [zero, eye, zero, np.zeros((n_dof, n_f))],
-            [-eye, zero, eye, np.zeros((n_dof, n_f))],
-            [eye, -2 * eye, eye, np.zeros((n_dof, n_f))],
-            [np.zeros((n_f, 3 * n_dof)), np.eye(n_f)],
-        ]
-    )
     one = ca.DM.ones(n_dof)
     scale = ca.vertcat(one, ca.repmat(fps / 2, n_dof, 1), ca.repmat(fps**2, n_dof, 1))
     scale = ca.vertcat(scale, ca.DM.ones(n_f))
@@ -376,13 +393,9 @@ def _dynamics_hessian(skeleton: Skeleton) -> tuple[ca.Function, np.ndarray, np.n
     qm, qc, qp = (ca.SX.sym(n, n_dof) for n in ("q_prev", "q", "q_next"))
     frame = in_u(qc, (qp - qm) * fps / 2, (qp - 2 * qc + qm) * fps**2, *symbols[3:], fps, w)
     inputs = [qm, qc, qp, f, length, mass, radius, fps, heading, w]
-    per_frame = compiled(ca.Function("dynamics_cost_hess_u", inputs, [frame]))
-    # the constant map of those entries onto the upper triangle in z: T^T H T, done as one
-    # sparse product (in the SX graph it took a sixth of the operations)
-    mapping, rows, cols = _congruence(to_u, *upper_u.sparsity().get_triplet())
-    mx_in = per_frame.mx_in()
-    fn = ca.Function("dynamics_cost_hess", mx_in, [ca.mtimes(mapping, per_frame(*mx_in))])
-    return fn, rows, cols
+    rows, cols = upper_u.sparsity().get_triplet()
+    per_frame = ca.Function("dynamics_cost_hess_u", inputs, [frame])
+    return per_frame, np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
 
 
 def _dynamics_kernels(
@@ -392,7 +405,12 @@ def _dynamics_kernels(
     cost = cached_function(
         ("dynamics_cost", skeleton.name),
         skeleton,
-        lambda: compiled(_dynamics_cost_function(_frame_dynamics(skeleton)), reverse=True),
+        lambda: function_kernel(
+            "dynamics_cost",
+            (skeleton_key(skeleton),),
+            lambda: _dynamics_cost_function(_frame_dynamics(skeleton)),
+            reverse=True,
+        ),
     )
     hessian = cached_function(
         ("dynamics_hessian", skeleton.name), skeleton, lambda: _dynamics_hessian(skeleton)
@@ -559,8 +577,7 @@ def _feet_lagrangian_hessian(
     feet_lag = ca.Function(
         "feet_lagrangian", [q1, mu, len_sx, rad_sx], [ca.dot(mu, feet(q1, len_sx, rad_sx))]
     )
-    feet_h, rows, cols = triu_hessian_function(feet_lag, 1)
-    return compiled(feet_h), rows, cols
+    return triu_hessian_function(feet_lag, 1)
 
 
 def _contact_kernels(
@@ -570,10 +587,21 @@ def _contact_kernels(
     feet = cached_function(
         ("feet", skeleton.name),
         skeleton,
-        lambda: compiled(kinematic_functions(skeleton).feet, jacobian=True),
+        lambda: function_kernel(
+            "feet",
+            (skeleton_key(skeleton),),
+            lambda: kinematic_functions(skeleton).feet,
+            jacobian=True,
+        ),
     )
     hessian = cached_function(
-        ("feet_hessian", skeleton.name), skeleton, lambda: _feet_lagrangian_hessian(skeleton)
+        ("feet_hessian", skeleton.name),
+        skeleton,
+        lambda: hessian_kernel(
+            "feet_lagrangian_hess",
+            (skeleton_key(skeleton),),
+            lambda: _feet_lagrangian_hessian(skeleton),
+        ),
     )
     return feet, hessian
 
