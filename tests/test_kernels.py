@@ -185,3 +185,29 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_compile_command_prepares_a_trials_fits(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """``wildmotion compile TRIAL --method fte`` compiles what the FTE of that rig evaluates."""
+    from typer.testing import CliRunner
+
+    from wildmotion.cli.main import app
+    from wildmotion.synthetic.folder import write_synthetic_trial
+    from wildmotion.synthetic.gallop import make_synthetic_trial
+
+    monkeypatch.setenv("WILDMOTION_KERNEL_CACHE", str(tmp_path / "kernels"))
+    monkeypatch.setattr(kernels, "_LOADED", {})
+    clear_solver_cache()
+    trial = make_synthetic_trial(n_frames=10, n_cameras=2, model="human")
+    folder = write_synthetic_trial(trial, tmp_path / "trial")
+    args = ["compile", str(folder), "--model", "human", "--method", "fte"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    for name in ("ik_cost", "ik_cost_hess", "reprojection_cost", "reprojection_hess"):
+        assert f"{name}: compiled" in lines
+    assert "reprojection_gn_hess: compiled" in lines
+    assert not any("dynamics" in line for line in lines)  # no K-FTE asked for
+    assert len(list((tmp_path / "kernels").glob("*.so"))) == 5
+    clear_solver_cache()
