@@ -702,7 +702,10 @@ def _solver(
 ) -> CachedSolver:
     """The K-FTE solver of this problem structure, built once (:func:`cached_solver`)."""
     max_iter, tol, thresholds = options.fte.max_iter, options.fte.tol, options.fte.loss_thresholds
-    ipopt = ipopt_options(max_iter, tol, verbose)
+    # MUMPS's scaling of the KKT matrix costs a fifth of the K-FTE's time on the shared kinetic
+    # trials and changes neither the iterations nor the optimum there (the variables are in
+    # body weights and radians): off
+    ipopt = ipopt_options(max_iter, tol, verbose, mumps_scaling=False)
     key = ("kfte", skeleton.name, n_frames, models, thresholds, max_iter, tol, verbose)
     return cached_solver(
         key, skeleton, lambda: _kfte_solver(skeleton, n_frames, models, thresholds, ipopt)

@@ -179,14 +179,21 @@ BANDED_PIVOT_ORDER = 6
 
 
 def ipopt_options(
-    max_iter: int, tol: float, verbose: bool, pivot_order: int | None = None
+    max_iter: int,
+    tol: float,
+    verbose: bool,
+    pivot_order: int | None = None,
+    mumps_scaling: bool = True,
 ) -> dict[str, Any]:
     """The IPOPT settings of the project's NLPs (``nlpsol`` options): MUMPS, adaptive mu.
 
     ``pivot_order`` is MUMPS's ordering (IPOPT's ``mumps_pivot_order``; None: its automatic
-    choice), e.g. :data:`BANDED_PIVOT_ORDER`.
+    choice), e.g. :data:`BANDED_PIVOT_ORDER`; ``mumps_scaling`` False turns MUMPS's scaling
+    of the KKT matrix off (its ``mumps_permuting_scaling`` and ``mumps_scaling`` 0).
     """
     ordering = {} if pivot_order is None else {"mumps_pivot_order": pivot_order}
+    if not mumps_scaling:
+        ordering.update(mumps_permuting_scaling=0, mumps_scaling=0)
     return {
         "expand": False,
         "print_time": False,
