@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -50,3 +51,16 @@ def median_residuals(estimate: xr.Dataset, reference: Any) -> tuple[float, float
     likelihood = estimate["likelihood"].to_numpy()
     ours = median_px(estimate["reprojection_residual"].to_numpy(), likelihood)
     return ours, median_px(reference["residual_px"], likelihood)
+
+
+def machine_speed() -> float:
+    """Seconds a fixed pure-Python loop takes (20 million additions): this hour's CPU speed.
+
+    The 2-core VM's speed moves by up to 2x between hours with the host's load, at the same
+    load average inside it; printed beside timings so that runs can be compared.
+    """
+    start = time.perf_counter()
+    total = 0
+    for i in range(20_000_000):
+        total += i
+    return time.perf_counter() - start

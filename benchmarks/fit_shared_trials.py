@@ -30,7 +30,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _common import benchmark_parser, median_residuals, shared_trials  # noqa: E402
+from _common import benchmark_parser, machine_speed, median_residuals, shared_trials  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
@@ -90,6 +90,7 @@ def main() -> None:
     if entries is None:
         return
     skeleton = load_skeleton("cheetah")
+    speed_before = machine_speed()
     rows = []
     for method in args.methods.split(","):
         for entry in entries:
@@ -160,6 +161,12 @@ def main() -> None:
             mean += [f"{np.mean(grf):.1f}" if grf else "-", "", "", ""]
         table.add_row(*mean)
         console.print(table)
+    speed_after = machine_speed()
+    console.print(
+        f"machine speed: a fixed pure-Python loop (20 million additions) took "
+        f"{speed_before:.2f} s before and {speed_after:.2f} s after the fits; load average "
+        f"{os.getloadavg()[0]:.2f}"
+    )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
 
