@@ -211,3 +211,19 @@ def test_compile_command_prepares_a_trials_fits(tmp_path: Path, monkeypatch: pyt
     assert not any("dynamics" in line for line in lines)  # no K-FTE asked for
     assert len(list((tmp_path / "kernels").glob("*.so"))) == 5
     clear_solver_cache()
+
+
+def test_an_unwritable_cache_runs_uncompiled(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+):
+    """A cache folder that cannot be made (here: under a file) is reported once, not fatal."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("WILDMOTION_KERNEL_CACHE", str(blocker / "kernels"))
+    monkeypatch.setattr(kernels, "_LOADED", {})
+    monkeypatch.setattr(kernels, "_WARNED", set())
+    with kernels.compiling("background"):
+        assert _kernel().is_a("SXFunction")
+        assert _kernel().is_a("SXFunction")
+    warnings = [r for r in caplog.records if "not writable" in r.getMessage()]
+    assert len(warnings) == 1 and "fits run uncompiled" in warnings[0].getMessage()

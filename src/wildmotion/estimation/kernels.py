@@ -27,6 +27,7 @@ Settings (environment variables):
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shlex
 import shutil
@@ -67,6 +68,8 @@ class Kernel:
 
 
 _LOADED: dict[str, Kernel] = {}
+_WARNED: set[str] = set()
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -161,7 +164,11 @@ def cached_kernel(
         if fn.name() != name:
             raise ValueError(f"kernel {name!r}: build made a function named {fn.name()!r}")
         if not library.exists() and not library.with_suffix(".failed").exists():
-            _start_compile(fn, arrays, stem, mode == "wait", reverse, jacobian)
+            try:
+                _start_compile(fn, arrays, stem, mode == "wait", reverse, jacobian)
+            except OSError as err:  # e.g. a read-only home: run uncompiled
+                _warn_once(f"kernel cache {cache_dir()} not writable ({err}): fits run uncompiled")
+                return Kernel(fn, arrays)
         loaded = _load(name, library) if library.exists() else None
         if loaded is None:
             if not library.exists():
@@ -169,6 +176,12 @@ def cached_kernel(
             return Kernel(fn, arrays)
     _LOADED[stem] = loaded
     return loaded
+
+
+def _warn_once(message: str) -> None:
+    if message not in _WARNED:
+        _WARNED.add(message)
+        log.warning(message)
 
 
 def skeleton_key(skeleton: Any) -> str:
