@@ -291,8 +291,10 @@ def _start_compile(
         f"{{ {shlex.join(argv)} && mv -f {partial_q} {shlex.quote(str(library))}; }}"
         f" || touch {shlex.quote(str(failed))}; rm -f {partial_q} {source_q}"
     )
+    # in the background at the lowest priority: the fits that go on meanwhile keep the cores
+    polite = [] if wait or shutil.which("nice") is None else ["nice", "-n", "19"]
     process = subprocess.Popen(
-        ["sh", "-c", command],
+        [*polite, "sh", "-c", command],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
