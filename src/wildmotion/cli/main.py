@@ -925,10 +925,11 @@ def compile_kernels(
 ) -> None:
     """Compile the solvers' per-frame functions for these trials' model and cameras.
 
-    Fits compile them in the background by themselves (a minute or two of one core, once per
-    model and lens models), running slower until they are ready; this compiles them now and
-    waits. They are kept in the kernel cache (WILDMOTION_KERNEL_CACHE, default
-    ~/.cache/wildmotion/kernels) for every later fit. Needs a C compiler (CC, default cc).
+    Fits compile them in the background by themselves (two to three minutes of one core for
+    the cheetah and one camera set, once per machine and version), running uncompiled until
+    they are ready; this compiles them now and waits. They are kept in the kernel cache
+    (WILDMOTION_KERNEL_CACHE, default ~/.cache/wildmotion/kernels) for every later fit.
+    Needs a C compiler (CC, default cc).
     """
     setup_logging(False)
     import wildmotion as wm
