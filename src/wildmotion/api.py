@@ -120,6 +120,11 @@ def method_options(method: str, options: Options | None) -> Options:
     return options
 
 
+def kinematic_options(options: Options) -> FteOptions:
+    """The kinematic settings of a method's options (a K-FTE's nested :class:`FteOptions`)."""
+    return options.fte if isinstance(options, KfteOptions) else options
+
+
 def pose_source_defaults(trial: Trial | str | Path) -> tuple[str, SourceDefaults]:
     """The kind of a trial's detections and the fit's defaults for it.
 
@@ -163,9 +168,10 @@ def with_source_defaults(
     """
     _, defaults = pose_source_defaults(trial)
     options = method_options(method, options)
-    fte = options.fte if isinstance(options, KfteOptions) else options
     fte = replace(
-        fte, likelihood_threshold=defaults.likelihood_threshold, sigma_scale=defaults.sigma_scale
+        kinematic_options(options),
+        likelihood_threshold=defaults.likelihood_threshold,
+        sigma_scale=defaults.sigma_scale,
     )
     return replace(options, fte=fte) if isinstance(options, KfteOptions) else fte
 
@@ -238,11 +244,10 @@ def fit(
     TrialError, ModelError, ValueError, TypeError
         If the trial, the model or the options cannot be used (checked before any solve).
     """
-    if trial.model is None:
-        raise ValueError("the trial has no body model: read it with wildmotion.load_trial")
+    trial.body_model()
     options = method_options(method, options) if options is not None else None
     options = source_options(trial, method) if options is None else options
-    fte_options = options.fte if isinstance(options, KfteOptions) else options
+    fte_options = kinematic_options(options)
     check_detections(trial, fte_options.likelihood_threshold)
     unknown = sorted(set(fte_options.camera_weights or {}) - set(trial.camera_names))
     if unknown:
@@ -293,7 +298,7 @@ def _fit(
     prior: str | GrfPrior,
 ) -> xr.Dataset:
     """The solves of :func:`fit`, its checks done: FTE, then the K-FTE where asked for."""
-    fte_options = options.fte if isinstance(options, KfteOptions) else options
+    fte_options = kinematic_options(options)
     t0 = time.perf_counter()
     detections, likelihood = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
     result = fit_fte_windowed(
@@ -417,11 +422,8 @@ def compile_kernels(
     from wildmotion.estimation.kfte import kfte_kernels
     from wildmotion.estimation.nlp import clear_solver_cache
 
-    if trial.model is None:
-        raise ValueError("the trial has no model: read it with wildmotion.load_trial")
-    skeleton = trial.model
-    fte = [method_options(m, options) for m in methods]
-    thresholds = {(o if isinstance(o, FteOptions) else o.fte).loss_thresholds for o in fte}
+    skeleton = trial.body_model()
+    thresholds = {kinematic_options(method_options(m, options)).loss_thresholds for m in methods}
     clear_solver_cache()  # what the caches hold may be uncompiled
     with compiling("wait"):
         models = trial.rig.models

@@ -309,9 +309,7 @@ def kfte_contacts(
     """
     from wildmotion.estimation.kfte import running_speed
 
-    skeleton = trial.model
-    if skeleton is None:
-        raise ValueError("the trial has no body model: read it with wildmotion.load_trial")
+    skeleton = trial.body_model()
     heights = kinematic_foot_heights(trial, skeleton, params, q)
     xyz = foot_positions(skeleton, q, params)
     speed = running_speed(skeleton, params, q, trial.fps)[0]

@@ -120,6 +120,12 @@ class Trial:
     force_plates: xr.DataArray | None = None
     model: Skeleton | None = None
 
+    def body_model(self) -> Skeleton:
+        """:attr:`model`, which a fit needs; ValueError where the trial was read without one."""
+        if self.model is None:
+            raise ValueError("the trial has no body model: read it with wildmotion.load_trial")
+        return self.model
+
     @property
     def n_frames(self) -> int:
         """Number of frames."""
