@@ -40,7 +40,7 @@ from wildmotion.estimation.kfte import (
 from wildmotion.estimation.measured_grf import MeasuredPrior, plate_stances
 from wildmotion.estimation.nlp import SolveProgress, one_blas_thread, report_progress
 from wildmotion.estimation.priors import GRF_PRIORS, GrfPrior, check_peak_grf
-from wildmotion.estimation.rig_checks import check_rig
+from wildmotion.estimation.rig_checks import check_rig, trial_points
 from wildmotion.estimation.windows import fit_fte_windowed, fit_kfte_windowed
 from wildmotion.io.estimate import read_estimate, write_estimate
 from wildmotion.io.files import check_output_file, output_lock
@@ -255,11 +255,13 @@ def fit(
             f"camera weights name unknown cameras {unknown}; the trial's cameras are "
             f"{trial.camera_names}"
         )
+    points = trial_points(trial, fte_options.likelihood_threshold, fte_options.inlier_px)
     warnings = check_rig(
         trial,
         fte_options.likelihood_threshold,
         inlier_px=fte_options.inlier_px,
         camera_weights=fte_options.camera_weights,
+        points=points,
     )
     for message in warnings:
         log.warning(message)
@@ -277,7 +279,7 @@ def fit(
     if prior == MeasuredPrior.name:
         prior = measured_prior(trial, params, options)
     with report_progress(progress), one_blas_thread():
-        estimate = _fit(trial, skeleton, params, method, options, verbose, prior)
+        estimate = _fit(trial, skeleton, params, method, options, verbose, prior, points)
     source, defaults = pose_source_defaults(trial)
     estimate.attrs["pose_source"] = source
     estimate.attrs["pose_source_defaults"] = defaults.to_dict()
@@ -296,13 +298,25 @@ def _fit(
     options: Options,
     verbose: bool,
     prior: str | GrfPrior,
+    points: np.ndarray,
 ) -> xr.Dataset:
-    """The solves of :func:`fit`, its checks done: FTE, then the K-FTE where asked for."""
+    """The solves of :func:`fit`, its checks done: FTE, then the K-FTE where asked for.
+
+    ``points`` is the triangulation of the checks (:func:`trial_points`), the FTE's start.
+    """
     fte_options = kinematic_options(options)
     t0 = time.perf_counter()
     detections, likelihood = trial.keypoints.to_numpy(), trial.likelihood.to_numpy()
     result = fit_fte_windowed(
-        skeleton, params, trial.rig, detections, likelihood, trial.fps, fte_options, verbose
+        skeleton,
+        params,
+        trial.rig,
+        detections,
+        likelihood,
+        trial.fps,
+        fte_options,
+        verbose,
+        points=points,
     )
     kinetics = source = None
     if isinstance(options, KfteOptions):

@@ -336,18 +336,26 @@ def _stop(signum: int, frame: object) -> None:
     raise Interrupted(signum)
 
 
-def worker_setup(parent: int | None = None) -> None:
+def worker_setup(parent: int | None = None, forked: bool = False) -> None:
     """Prepare a worker process: one thread per fit (:data:`WORKER_ENVIRONMENT`).
 
-    Must run before :mod:`wildmotion.estimation.nlp` is imported in the process (it reads
-    ``WILDMOTION_THREADS`` once). With ``parent`` (the process id of the run that started
-    this pool worker), the worker leaves as soon as that process is gone, so that a killed
-    run leaves no fit running, and SIGTERM (the run stopping its workers) stops the fit as
-    in the command: nothing unfinished is written and the output's lock is released.
+    In a spawned worker this runs before anything of the package is imported; a ``forked``
+    one (:func:`_pool_context`), which has the run's modules, is set to one thread here and
+    leaves the run's log handlers (its console) to the run, as a spawned one has none. With
+    ``parent`` (the process id of the run that started this pool worker), the worker leaves
+    as soon as that process is gone, so that a killed run leaves no fit running, and SIGTERM
+    (the run stopping its workers) stops the fit as in the command: nothing unfinished is
+    written and the output's lock is released.
     """
     os.environ.update(WORKER_ENVIRONMENT)
-    if "wildmotion.estimation.nlp" in sys.modules:
-        log.debug("worker %d: solvers loaded before the thread count was set", os.getpid())
+    nlp = sys.modules.get("wildmotion.estimation.nlp")
+    if nlp is not None:
+        nlp.use_threads(int(WORKER_ENVIRONMENT["WILDMOTION_THREADS"]))
+    if forked:
+        root = logging.getLogger()
+        for handler in list(root.handlers):
+            root.removeHandler(handler)
+        root.setLevel(logging.WARNING)
     if parent is not None:
         signal.signal(signal.SIGTERM, _stop)
         threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
@@ -483,21 +491,22 @@ def _run_in_pool(
     done: Callable[[int, Any], None],
     task: Callable[[Any], Any] = run_task,
 ) -> None:
-    """Run ``task(payload)`` in ``workers`` spawned processes; ``done(index, result or error)``.
+    """Run ``task(payload)`` in ``workers`` processes; ``done(index, result or error)``.
 
     ``task`` is :func:`run_task` (a trial); another picklable callable serves the tests.
     """
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    context = multiprocessing.get_context("spawn")
-    # The workers are spawned by the submits and inherit the environment: their thread count
-    # is set before anything of the package is imported there (even the parent's __main__).
+    context = _pool_context()
+    # The workers are started by the first submit and inherit the environment: a spawned
+    # one's thread count is set before anything of the package is imported there (even the
+    # parent's __main__), a forked one's by worker_setup.
     with _environment(WORKER_ENVIRONMENT):
         pool = ProcessPoolExecutor(
             max_workers=min(workers, len(payloads)),
             mp_context=context,
             initializer=worker_setup,
-            initargs=(os.getpid(),),
+            initargs=(os.getpid(), context.get_start_method() == "fork"),
         )
         futures = {pool.submit(task, data): index for index, data in payloads}
     try:
@@ -513,6 +522,17 @@ def _run_in_pool(
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """How worker processes start: forked on Linux, spawned elsewhere.
+
+    A forked worker starts with this process's modules loaded; a spawned one imports the
+    package again (about 1.5 s, half a one-second FTE fit on two cores). Forking is unsafe on
+    macOS (its system libraries) and absent on Windows, where workers are spawned.
+    """
+    method = "fork" if sys.platform.startswith("linux") else "spawn"
+    return multiprocessing.get_context(method)
 
 
 def dask_client(scheduler: str, workers: int = 1) -> Any:
@@ -642,16 +662,16 @@ def fit_many(
         trials run in this process (``workers=1`` and no ``scheduler``), ignored otherwise.
     workers : int
         Trials fitted at once: 1 fits them here, one after another; more fits them in as many
-        spawned processes, each with one thread for the per-frame work. With
-        ``scheduler="local"``, the local cluster's worker count.
+        processes (forked on Linux, else spawned), each with one thread for the per-frame
+        work. With ``scheduler="local"``, the local cluster's worker count.
     scheduler : str, optional
         A Dask distributed scheduler's address (``"tcp://host:8786"``) to run the trials on
         that cluster, or ``"local"`` to start a local cluster of ``workers`` processes.
         Needs ``pip install "wildmotion[dask]"``; the trial folders and ``out`` must be
         reachable at the same paths from the workers. Run the workers with one thread each
         (``dask worker ADDRESS --nthreads 1``): a worker process fits one trial at a time.
-        Worker processes are spawned and import the caller's script: in a script, call
-        ``fit_many`` with ``workers > 1`` under ``if __name__ == "__main__":``.
+        Spawned worker processes (macOS, Windows, Dask's) import the caller's script: in a
+        script, call ``fit_many`` with ``workers > 1`` under ``if __name__ == "__main__":``.
     source_defaults : bool
         Give each trial the likelihood threshold and keypoint-noise scale of its own kind of
         detections (:func:`~wildmotion.api.with_source_defaults`), the rest of ``options`` as

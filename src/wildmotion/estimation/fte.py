@@ -771,10 +771,12 @@ def kinematic_start(
     options: FteOptions,
     verbose: bool = False,
     held: np.ndarray | None = None,
+    points: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, SolveStats, dict[str, float]]:
     """The FTE's start: robust triangulation, then inverse kinematics of the points.
 
-    ``held`` ``(k, n_dof)`` holds the first ``k`` frames (see :func:`fit_fte`'s ``hold``).
+    ``held`` ``(k, n_dof)`` holds the first ``k`` frames (see :func:`fit_fte`'s ``hold``);
+    ``points`` is the triangulation where it is already made (see :func:`fit_fte`).
     Returns the coordinates ``(N, n_dof)``, the triangulated points ``(N, M, 3)``, the inverse
     kinematics' statistics and the timings (``triangulation_s``, ``ik_build_s``,
     ``ik_solve_s``).
@@ -782,9 +784,7 @@ def kinematic_start(
     n_frames = detections.shape[0]
     held = np.zeros((0, skeleton.n_dof)) if held is None else held
     t0 = time.perf_counter()
-    points = triangulate(
-        rig, detections, likelihood, options.likelihood_threshold, options.inlier_px
-    )
+    points = _triangulated(rig, detections, likelihood, options, points)
     timings = {"triangulation_s": time.perf_counter() - t0}
     lbx, ubx = coordinate_bounds(skeleton, n_frames)
     lbx[: held.size] = ubx[: held.size] = held.ravel()
@@ -817,6 +817,26 @@ def kinematic_start(
     return q_ik, points, ik_stats, timings
 
 
+def _triangulated(
+    rig: CameraRig,
+    detections: np.ndarray,
+    likelihood: np.ndarray,
+    options: FteOptions,
+    points: np.ndarray | None,
+) -> np.ndarray:
+    """``points`` where given (checked for shape), else the detections' triangulation."""
+    if points is None:
+        return triangulate(
+            rig, detections, likelihood, options.likelihood_threshold, options.inlier_px
+        )
+    expected = (detections.shape[0], detections.shape[2], 3)
+    if points.shape != expected:
+        raise ValueError(
+            f"points must be {expected} (frames x markers x 3), got shape {points.shape}"
+        )
+    return points
+
+
 def _median_marker_distance(
     skeleton: Skeleton, params: SegmentParameters, q: np.ndarray, points: np.ndarray
 ) -> float:
@@ -836,6 +856,7 @@ def fit_fte(
     verbose: bool = False,
     initial_q: np.ndarray | None = None,
     hold: np.ndarray | None = None,
+    points: np.ndarray | None = None,
 ) -> FteResult:
     """Kinematic FTE of one trial.
 
@@ -866,6 +887,10 @@ def fit_fte(
         solved for (the end of the previous window of
         :func:`~wildmotion.estimation.windows.fit_fte_windowed`). Unbounded angles of the
         start of the other frames are moved by whole turns to continue from them.
+    points : numpy.ndarray, optional
+        ``(N, M, 3)`` the detections' triangulation with ``options``' likelihood threshold
+        and inlier distance, where it is already made
+        (:func:`~wildmotion.estimation.initialise.triangulate`); by default it is made here.
 
     Returns
     -------
@@ -894,15 +919,13 @@ def fit_fte(
     lbx[: held.size] = ubx[: held.size] = held.ravel()  # fixed variables: IPOPT drops them
     if initial_q is None:
         x_ik, points, ik_stats, timings = kinematic_start(
-            skeleton, params, rig, detections, likelihood, fps, options, verbose, held
+            skeleton, params, rig, detections, likelihood, fps, options, verbose, held, points
         )
         x_ik = x_ik.ravel()
     else:
         timings = {}
         t0 = time.perf_counter()
-        points = triangulate(
-            rig, detections, likelihood, options.likelihood_threshold, options.inlier_px
-        )
+        points = _triangulated(rig, detections, likelihood, options, points)
         timings["triangulation_s"] = time.perf_counter() - t0
         x_ik = _continue_from(_clip_to_bounds(initial_q, skeleton), held, skeleton).ravel()
         ik_stats = SolveStats("skipped (initial_q given)", True, 0, float("nan"), 0.0, 0.0)

@@ -39,7 +39,7 @@ def triangulate_linear(projections: np.ndarray, xy: np.ndarray, weights: np.ndar
         )
         * np.concatenate([weights, weights], axis=1)[..., None]
     )
-    _, _, vt = np.linalg.svd(rows)
+    _, _, vt = np.linalg.svd(rows, full_matrices=False)
     x = vt[:, -1]
     finite = np.abs(x[:, 3]) > 1e-12
     out = np.full((x.shape[0], 3), np.nan)
@@ -118,9 +118,9 @@ def triangulate(
         if not pair.any():
             continue
         rows = np.flatnonzero(pair)
-        weights = np.zeros((rows.size, n_views))
-        weights[:, [a, b]] = conf[rows][:, [a, b]]
-        ok, score = inliers(triangulate_linear(proj, normalised[rows], weights), rows)
+        views = [a, b]  # the pair's equations only: the other views' would be rows of zeros
+        seed = triangulate_linear(proj[views], normalised[rows][:, views], conf[rows][:, views])
+        ok, score = inliers(seed, rows)
         count = ok.sum(axis=1)
         # the first pair with the most agreeing views, then the smallest capped error, wins
         old_count, old_score = best_count[rows], best_score[rows]

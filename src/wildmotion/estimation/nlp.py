@@ -233,6 +233,19 @@ def _thread_count() -> int:
 N_THREADS = _thread_count()
 
 
+def use_threads(count: int) -> None:
+    """Evaluate per-frame functions on ``count`` threads from now on (see :data:`N_THREADS`).
+
+    For a process that loaded this module before its thread count was known (a worker forked
+    from a run): the solvers built so far are forgotten where the count changes.
+    """
+    global N_THREADS
+    count = max(1, int(count))
+    if count != N_THREADS:
+        N_THREADS = count
+        clear_solver_cache()
+
+
 def frame_map(fn: ca.Function, n_frames: int) -> ca.Function:
     """``fn`` mapped over ``n_frames`` columns, evaluated on :data:`N_THREADS` threads.
 

@@ -153,6 +153,7 @@ def check_rig(
     *,
     inlier_px: float = 15.0,
     camera_weights: Mapping[str, float] | None = None,
+    points: np.ndarray | None = None,
 ) -> list[str]:
     """Run every check of the trial's cameras; raise on errors, return the warnings.
 
@@ -168,6 +169,9 @@ def check_rig(
     camera_weights : mapping of str to float, optional
         The fit's camera weights; a camera of weight 0 is left out of the fit, and its errors
         are warnings.
+    points : numpy.ndarray, optional
+        The detections' triangulation with ``threshold`` and ``inlier_px``
+        (:func:`trial_points`), where it is already made.
 
     Returns
     -------
@@ -179,7 +183,9 @@ def check_rig(
     TrialError
         With every error's message, one per line, where a check finds an error.
     """
-    findings = rig_findings(trial, threshold, inlier_px=inlier_px, camera_weights=camera_weights)
+    findings = rig_findings(
+        trial, threshold, inlier_px=inlier_px, camera_weights=camera_weights, points=points
+    )
     errors = [f.message for f in findings if f.level == "error"]
     if errors:
         head = (
@@ -197,6 +203,7 @@ def rig_findings(
     *,
     inlier_px: float = 15.0,
     camera_weights: Mapping[str, float] | None = None,
+    points: np.ndarray | None = None,
 ) -> list[RigFinding]:
     """Every check's findings (errors and warnings), in the order of the module's list.
 
@@ -210,15 +217,17 @@ def rig_findings(
         Triangulation inlier threshold (px).
     camera_weights : mapping of str to float, optional
         The fit's camera weights (weight 0: errors of that camera become warnings).
+    points : numpy.ndarray, optional
+        The detections' triangulation with ``threshold`` and ``inlier_px``
+        (:func:`trial_points`), where it is already made.
 
     Returns
     -------
     list of RigFinding
         The findings; empty where everything looks right.
     """
-    detections, likelihood = _arrays(trial)
-    with np.errstate(all="ignore"):  # points behind a wrong camera divide by zero depths
-        points = triangulate(trial.rig, detections, likelihood, threshold, inlier_px)
+    if points is None:
+        points = trial_points(trial, threshold, inlier_px)
     findings = detections_outside_image(trial, threshold)
     findings += identical_poses(trial, points)
     scale = calibration_scale(trial, points)
@@ -227,6 +236,29 @@ def rig_findings(
     findings += [f for f in far_cameras(trial, points) if not (units_named and f.level == "error")]
     findings += camera_disagreement(trial, points, threshold)
     return _weighted(findings, camera_weights)
+
+
+def trial_points(trial: Trial, threshold: float = 0.5, inlier_px: float = 15.0) -> np.ndarray:
+    """The trial's detections triangulated, ``(N, M, 3)`` (see ``initialise.triangulate``).
+
+    Parameters
+    ----------
+    trial : Trial
+        A loaded trial.
+    threshold : float
+        Likelihood threshold of a used detection (strict).
+    inlier_px : float
+        Triangulation inlier threshold (px).
+
+    Returns
+    -------
+    numpy.ndarray
+        World points (m), NaN where no consistent point exists; quietly also for a wrong
+        calibration (the checks judge it).
+    """
+    detections, likelihood = _arrays(trial)
+    with np.errstate(all="ignore"):  # points behind a wrong camera divide by zero depths
+        return triangulate(trial.rig, detections, likelihood, threshold, inlier_px)
 
 
 def detections_outside_image(trial: Trial, threshold: float = 0.5) -> list[RigFinding]:

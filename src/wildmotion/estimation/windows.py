@@ -135,6 +135,7 @@ def fit_fte_windowed(
     fps: float,
     options: FteOptions | None = None,
     verbose: bool = False,
+    points: np.ndarray | None = None,
 ) -> FteResult:
     """:func:`~wildmotion.estimation.fte.fit_fte` of a long trial in overlapping windows.
 
@@ -157,9 +158,11 @@ def fit_fte_windowed(
     options = options or FteOptions()
     plan = plan_windows(detections.shape[0], options.window_frames, options.window_overlap)
     if len(plan.starts) == 1:
-        return fit_fte(skeleton, params, rig, detections, likelihood, fps, options, verbose)
+        return fit_fte(
+            skeleton, params, rig, detections, likelihood, fps, options, verbose, points=points
+        )
     start, points, ik_stats, timings = kinematic_start(
-        skeleton, params, rig, detections, likelihood, fps, options, verbose
+        skeleton, params, rig, detections, likelihood, fps, options, verbose, points=points
     )
     q = np.empty_like(start)
     stages = []
@@ -178,6 +181,7 @@ def fit_fte_windowed(
                 verbose,
                 initial_q=start[frames],
                 hold=hold,
+                points=points[frames],
             )
         except SolverError as error:
             raise _window_error(error, plan, i) from error

@@ -18,6 +18,7 @@ Body parts are always selected by name, never by column position.
 
 from __future__ import annotations
 
+import csv
 import logging
 from collections.abc import Sequence
 from pathlib import Path
@@ -401,12 +402,28 @@ def _csv_with_three_header_rows(path: Path) -> pd.DataFrame:
 
     ``pandas.read_csv(header=[0, 1, 2], index_col=0)`` reads a first data row without values
     (a frame with no detection: ``0,,,``) as the row of index names and drops that frame, so
-    the three header rows are taken apart here instead.
+    the three header rows are read apart here, and the rest as numbers (empty and ``NaN``
+    cells missing; a cell that is not a number leaves its column as text).
     """
-    raw = pd.read_csv(path, header=None, index_col=0, dtype=str, keep_default_na=False)
-    levels = [raw.iloc[i].tolist() for i in range(3)]
-    data = raw.iloc[3:].replace("", np.nan)
-    data.columns = pd.MultiIndex.from_arrays(levels, names=[str(n) for n in raw.index[:3]])
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        reader = csv.reader(f)
+        header = [next(reader, []) for _ in range(3)]
+    width = len(header[0])
+    if width < 2 or any(len(row) != width for row in header):
+        raise ValueError(f"header rows of {[len(row) for row in header]} cells, expected equal")
+    data = pd.read_csv(
+        path,
+        header=None,
+        skiprows=3,
+        index_col=0,
+        names=range(width),
+        keep_default_na=False,
+        na_values=["", "NaN", "nan"],
+        encoding_errors="replace",
+    )
+    data.columns = pd.MultiIndex.from_arrays(
+        [row[1:] for row in header], names=[row[0] for row in header]
+    )
     try:
         data = data.astype(float)  # (all at once where every column is numbers: faster)
     except ValueError:
