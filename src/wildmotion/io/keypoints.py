@@ -417,6 +417,7 @@ def _csv_with_three_header_rows(path: Path) -> pd.DataFrame:
         skiprows=3,
         index_col=0,
         names=range(width),
+        dtype={0: str},  # frame numbers (or image paths) as written, checked by the caller
         keep_default_na=False,
         na_values=["", "NaN", "nan"],
         encoding_errors="replace",
