@@ -145,9 +145,12 @@ def test_workers_fit_with_one_thread_and_the_batch_module_loads_no_solver():
     got: dict[int, object] = {}
     expr = "__import__('wildmotion.estimation.nlp', fromlist=['N_THREADS']).N_THREADS"
     env = "__import__('os').environ['OMP_NUM_THREADS']"
+    pools = "max(i['num_threads'] for i in __import__('threadpoolctl').threadpool_info())"
     before = dict(os.environ)
-    _run_in_pool([(0, expr), (1, env)], 2, got.__setitem__, task=eval)
-    assert got == {0: 1, 1: "1"}  # one thread for the per-frame work and for OpenMP
+    __import__("numpy")  # a forked worker has this process's BLAS, started before the pool
+    _run_in_pool([(0, expr), (1, env), (2, pools)], 2, got.__setitem__, task=eval)
+    # one thread for the per-frame work, for OpenMP, and in every BLAS or OpenMP pool loaded
+    assert got == {0: 1, 1: "1", 2: 1}
     assert dict(os.environ) == before  # this process's environment is left as it was
 
 

@@ -352,6 +352,12 @@ def worker_setup(parent: int | None = None, forked: bool = False) -> None:
     if nlp is not None:
         nlp.use_threads(int(WORKER_ENVIRONMENT["WILDMOTION_THREADS"]))
     if forked:
+        from threadpoolctl import threadpool_limits
+
+        # The run's numerical libraries started their thread pools before the environment
+        # above was set; the limit holds for the process's life (fit's own limit defers to the
+        # environment, so it would not step in)
+        threadpool_limits(limits=1)
         root = logging.getLogger()
         for handler in list(root.handlers):
             root.removeHandler(handler)
