@@ -14,7 +14,9 @@ For the K-FTE methods, MPE is against the project's own FTE (the initialisation)
 columns compare with the force plates where the trial has them; for the sinusoidal prior, the
 last column is the share of stance frames whose vertical GRF lies on the floor / ceiling of the
 prior's +-20 % band (there the prior, not the motion, set it). Times include the kinematic FTE
-that initialises the K-FTE.
+that initialises the K-FTE, the reading of the trial and the uncertainty, not the process's
+one-time imports: the first trial is read once before the clock starts (xarray imports Dask's
+array module at its first array where Dask is installed, about 0.5 s once per process).
 """
 
 from __future__ import annotations
@@ -90,6 +92,7 @@ def main() -> None:
     if entries is None:
         return
     skeleton = load_skeleton("cheetah")
+    load_trial(args.data / entries[0]["dir"], skeleton)  # the one-time imports, off the clock
     speed_before = machine_speed()
     rows = []
     for method in args.methods.split(","):
