@@ -112,14 +112,14 @@ class FteOptions:
     tol : float
         IPOPT convergence tolerance.
     window_frames : int
-        Trials longer than this are fitted in overlapping windows of at most this many frames
+        Trials longer than this are fitted in overlapping windows of this many frames
         (:mod:`wildmotion.estimation.windows`), joined without seams, so that time and memory
-        grow linearly with length and one solver serves a trial's windows; shorter trials are one
+        grow linearly with length and one solver serves every window; shorter trials are one
         problem. The K-FTE uses the same windows. 400: on a 1000-frame synthetic gallop the
         FTE took 35.7 s in 3 windows against 43.5 s in 7 of 200 (11.9 and 14.0 times a
         100-frame trial), the freeform K-FTE 332 against 356 s of CPU, at 1.4x the memory.
     window_overlap : int
-        Frames that neighbouring windows share (the windows are as short as that allows).
+        Frames that neighbouring windows share (at least; windows are spread evenly).
     uncertainty : bool
         Compute the per-frame standard deviations of the estimate (``<variable>_sd``, see
         :mod:`wildmotion.estimation.uncertainty`) after the fit.

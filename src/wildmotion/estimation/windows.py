@@ -2,11 +2,9 @@
 
 One sparse NLP over the whole trial costs time and memory in proportion to its frames
 (``benchmarks/trial_length.py``), so a long recording can be fitted in one piece. Windows
-bound the memory of a fit, and a trial's windows share one solver: the trial is cut into
-windows of one length, at most ``window`` frames, that overlap by ``overlap`` frames (the
-shortest windows that allows, so that no frame is solved more often than needed), solved in
-order, each window holding its first :data:`HELD_FRAMES` frames fixed at the previous
-window's solution.
+bound the memory of a fit and build one solver for any length: the trial is cut into windows
+of ``window`` frames that overlap by ``overlap`` frames, solved in order, each window holding
+its first :data:`HELD_FRAMES` frames fixed at the previous window's solution.
 
 Why there is no seam: the motion prior's third differences and the K-FTE's central
 differences span at most four consecutive frames. Window ``i`` contributes its frames from
@@ -86,9 +84,8 @@ class WindowPlan:
 def plan_windows(n_frames: int, window: int, overlap: int) -> WindowPlan:
     """Windows of ``window`` frames overlapping by at least ``overlap`` frames.
 
-    As few windows as that allows, each as short as their number allows (at most ``window``
-    frames, all of one length, so one solver serves them), spread evenly from the trial's
-    first frame to its last. A trial of at most ``window`` frames is one window.
+    As few windows as that allows, spread evenly from the trial's first frame to its last (so
+    neighbours may overlap by more). A trial of at most ``window`` frames is one window.
 
     Raises
     ------
@@ -104,13 +101,8 @@ def plan_windows(n_frames: int, window: int, overlap: int) -> WindowPlan:
     if n_frames <= window:
         return WindowPlan(n_frames, n_frames, (0,))
     count = -(-(n_frames - overlap) // (window - overlap))  # windows needed, rounded up
-    length = -(-(n_frames + (count - 1) * overlap) // count)  # the shortest that overlap
-    while True:  # (a frame longer where rounding the starts would cut an overlap short)
-        starts = np.round(np.linspace(0, n_frames - length, count)).astype(int)
-        if length >= window or (length - np.diff(starts) >= overlap).all():
-            break
-        length += 1
-    return WindowPlan(n_frames, length, tuple(int(v) for v in starts))
+    starts = np.round(np.linspace(0, n_frames - window, count)).astype(int)
+    return WindowPlan(n_frames, window, tuple(int(v) for v in starts))
 
 
 def _joined_stats(stages: list[SolveStats], plan: WindowPlan) -> SolveStats:
