@@ -534,8 +534,9 @@ def _pool_context() -> multiprocessing.context.BaseContext:
     """How worker processes start: forked on Linux, spawned elsewhere.
 
     A forked worker starts with this process's modules loaded; a spawned one imports the
-    package again (about 1.5 s, half a one-second FTE fit on two cores). Forking is unsafe on
-    macOS (its system libraries) and absent on Windows, where workers are spawned.
+    package again (about 1.5 s on a 2-core machine, as long as a one-second FTE fit). Forking
+    is unsafe on macOS (its system libraries) and absent on Windows, where workers are
+    spawned.
     """
     method = "fork" if sys.platform.startswith("linux") else "spawn"
     return multiprocessing.get_context(method)
