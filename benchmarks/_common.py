@@ -56,7 +56,7 @@ def median_residuals(estimate: xr.Dataset, reference: Any) -> tuple[float, float
 def machine_speed() -> float:
     """Seconds a fixed pure-Python loop takes (20 million additions): this hour's CPU speed.
 
-    The 2-core VM's speed moves by up to 2x between hours with the host's load, at the same
+    The 2-core VM's speed moves by up to 4x between hours with the host's load, at the same
     load average inside it; printed beside timings so that runs can be compared.
     """
     start = time.perf_counter()

@@ -379,8 +379,9 @@ def _read_hdf(path: Path) -> pd.DataFrame:
 
 
 def _read_csv(path: Path) -> pd.DataFrame:
-    with path.open(encoding="utf-8", errors="replace") as f:
-        head = [f.readline().split(",", 1)[0].strip().lower() for _ in range(3)]
+    with path.open(newline="", encoding="utf-8", errors="replace") as f:
+        lines = [f.readline() for _ in range(3)]
+    head = [line.split(",", 1)[0].strip().lower() for line in lines]
     if head[1] == "individuals":
         raise TrialError(
             f"{path}: multi-animal DeepLabCut file (an 'individuals' header row); "
@@ -392,22 +393,20 @@ def _read_csv(path: Path) -> pd.DataFrame:
             f"found {head}"
         )
     try:
-        return _csv_with_three_header_rows(path)
+        return _csv_with_three_header_rows(path, list(csv.reader(lines)))
     except Exception as err:  # pandas raises ParserError, ValueError, UnicodeDecodeError...
         raise TrialError(f"{path}: cannot parse as a DeepLabCut CSV file: {err}") from err
 
 
-def _csv_with_three_header_rows(path: Path) -> pd.DataFrame:
+def _csv_with_three_header_rows(path: Path, header: list[list[str]]) -> pd.DataFrame:
     """A DeepLabCut CSV as a frame with (scorer, bodyparts, coords) columns, every row kept.
 
-    ``pandas.read_csv(header=[0, 1, 2], index_col=0)`` reads a first data row without values
-    (a frame with no detection: ``0,,,``) as the row of index names and drops that frame, so
-    the three header rows are read apart here, and the rest as numbers (empty and ``NaN``
-    cells missing; a cell that is not a number leaves its column as text).
+    ``header`` is the file's three header rows, as cells. ``pandas.read_csv(header=[0, 1, 2],
+    index_col=0)`` reads a first data row without values (a frame with no detection:
+    ``0,,,``) as the row of index names and drops that frame, so the header rows are read
+    apart, and the rest here as numbers (empty and ``NaN`` cells missing; a cell that is not
+    a number leaves its column as text).
     """
-    with path.open(newline="", encoding="utf-8", errors="replace") as f:
-        reader = csv.reader(f)
-        header = [next(reader, []) for _ in range(3)]
     width = len(header[0])
     if width < 2 or any(len(row) != width for row in header):
         raise ValueError(f"header rows of {[len(row) for row in header]} cells, expected equal")
