@@ -21,7 +21,9 @@ from wildmotion.estimation.fte import fit_fte
 from wildmotion.estimation.hessian import triu_hessian_function
 from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.estimation.nlp import clear_solver_cache
+from wildmotion.estimation.scaling import TrialData, fit_segment_lengths
 from wildmotion.io.skeleton import skeleton_from_dict
+from wildmotion.model.skeleton import SegmentParameters
 
 pytestmark = pytest.mark.skipif(kernels.compiler() is None, reason="no C compiler (cc)")
 
@@ -185,6 +187,27 @@ def test_compiled_fits_equal_uncompiled_ones(cache: Path, monkeypatch: pytest.Mo
     np.testing.assert_allclose(fast[0].q, plain[0].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].q, plain[1].q, atol=1e-8)
     np.testing.assert_allclose(fast[1].grf, plain[1].grf, atol=1e-6)
+
+
+def test_the_length_fit_runs_with_compiled_kernels(cache: Path):
+    """``model init``'s length fit (CasADi's own Hessian) once the cache has the FTE's kernels.
+
+    A compiled kernel has first derivatives only; the length fit differentiates its cost
+    twice, so it must not be given one (it failed so after any fit had filled the cache).
+    """
+    model = skeleton_from_dict(TINY, "tiny")
+    params = model.parameters("s")
+    q, rig, _, det, lik = standing_still(model, params, 8)
+    with kernels.compiling("wait"):
+        fit_fte(model, params, rig, det, lik, 100.0)  # fills the cache, as a user's fits do
+        assert list(cache.glob("reprojection_cost_*.so"))
+        short = SegmentParameters(params.subject, 0.9 * params.length, params.mass, params.radius)
+        fitted = fit_segment_lengths(
+            model, short, params.radius / params.length, [TrialData(rig, det, lik, 100.0, q)]
+        )
+    measured = fitted.measured[[g[0] for g in fitted.groups].index(0)]
+    assert measured
+    np.testing.assert_allclose(fitted.length[0], params.length[0], rtol=0.02)
 
 
 @pytest.mark.slow

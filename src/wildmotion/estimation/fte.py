@@ -483,16 +483,23 @@ def reprojection_term(
     models: tuple[str, ...],
     thresholds: tuple[float, float, float],
     params: dict[str, ca.MX] | None = None,
+    twice_differentiable: bool = False,
 ) -> ReprojectionSymbols:
     """Sum of the per-frame reprojection costs over the frames (columns) of ``qmat``.
 
     Its parameters are the blocks of :func:`reprojection_layout`, taken from ``params`` (the
     symbols of a larger layout that contains them) or new symbols; their numeric values are
-    :func:`reprojection_parameters`.
+    :func:`reprojection_parameters`. The per-frame cost is the cached kernel, compiled where
+    the cache has it, with first derivatives only (the NLPs given their Hessian); an NLP left
+    to CasADi's own Hessian asks for ``twice_differentiable``: the symbolic function.
     """
     n_frames = qmat.shape[1]
     symbols = reprojection_layout(skeleton, models, n_frames).symbols(params)
-    per_frame = frame_map(cached_reprojection_cost(skeleton, models, thresholds), n_frames)
+    if twice_differentiable:
+        cost_function = reprojection_cost_function(skeleton, models, thresholds)
+    else:
+        cost_function = cached_reprojection_cost(skeleton, models, thresholds)
+    per_frame = frame_map(cost_function, n_frames)
     cost = ca.sum2(per_frame(qmat, *symbols.values()))
     return ReprojectionSymbols(symbols, cost)
 

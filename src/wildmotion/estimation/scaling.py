@@ -230,7 +230,9 @@ def fit_segment_lengths(
             for name in ("cameras", "detections", "detection_weights")
         }
         given.update(length=lengths, radius=radii)
-        cost += reprojection_term(skeleton, qk, trial.rig.models, thresholds, given).cost
+        cost += reprojection_term(
+            skeleton, qk, trial.rig.models, thresholds, given, twice_differentiable=True
+        ).cost
         cost += prior_cost(qk, motion, pose, trial.fps)
         q_syms.append(qk)
         x0.append(np.clip(trial.q_start, lower, upper).ravel())
