@@ -98,6 +98,11 @@ class FteOptions:
         Triangulation: reprojection error under which a camera agrees with a point (px).
     ik_sigma_m : float
         Inverse kinematics: 3D point uncertainty (m).
+    ik_max_iter : int
+        Inverse kinematics: IPOPT iterations at most. The inverse kinematics is only the FTE's
+        start, and the FTE converges to its own optimum: on the 11 shared trials, stopping it
+        after 12 iterations (where it took 18-27 to converge) leaves every FTE position as it
+        was (to a micrometre) and halves its iterations, for 3 more FTE iterations in all.
     gauss_newton_iterations : int
         IPOPT iterations with the positive semidefinite Gauss-Newton Hessian of the
         reprojection cost (:func:`reprojection_gauss_newton_hessian`) before the solve with the
@@ -134,6 +139,7 @@ class FteOptions:
     pose_prior_weight: float = 1.0
     inlier_px: float = 15.0
     ik_sigma_m: float = 0.03
+    ik_max_iter: int = 12
     gauss_newton_iterations: int = 5
     max_iter: int = 1000
     tol: float = 1e-6
@@ -152,6 +158,7 @@ class FteOptions:
                 "pose_prior_weight": NON_NEGATIVE,
                 "inlier_px": POSITIVE,
                 "ik_sigma_m": POSITIVE,
+                "ik_max_iter": AT_LEAST_ONE,
                 "gauss_newton_iterations": COUNT,
                 "max_iter": AT_LEAST_ONE,
                 "tol": POSITIVE,
@@ -746,7 +753,8 @@ def _inverse_kinematics(
 ) -> tuple[np.ndarray, SolveStats]:
     """Coordinates fitted to triangulated points ``(N, M, 3)``, from ``q0``, under the priors."""
     n_frames = points.shape[0]
-    thresholds, max_iter, tol = options.loss_thresholds, options.max_iter, options.tol
+    thresholds, tol = options.loss_thresholds, options.tol
+    max_iter = min(options.ik_max_iter, options.max_iter)
     key = ("ik", skeleton.name, n_frames, thresholds, max_iter, tol, verbose)
     ipopt = ipopt_options(max_iter, tol, verbose, BANDED_PIVOT_ORDER)
     ik = cached_solver(key, skeleton, lambda: _ik_solver(skeleton, n_frames, thresholds, ipopt))
@@ -764,7 +772,10 @@ def _inverse_kinematics(
         ]
     )
     x, stats = ik.solve(q0.ravel(), p_ik, lbx, ubx)
-    log.info("inverse kinematics: %s in %d iterations", stats.status, stats.iterations)
+    if stats.status == "Maximum_Iterations_Exceeded":  # by design: it is the FTE's start
+        log.info("inverse kinematics: stopped after %d iterations (ik_max_iter)", max_iter)
+    else:
+        log.info("inverse kinematics: %s in %d iterations", stats.status, stats.iterations)
     return x, stats
 
 
