@@ -205,8 +205,8 @@ def test_the_length_fit_runs_with_compiled_kernels(cache: Path):
         fitted = fit_segment_lengths(
             model, short, params.radius / params.length, [TrialData(rig, det, lik, 100.0, q)]
         )
-    measured = fitted.measured[[g[0] for g in fitted.groups].index(0)]
-    assert measured
+    group = next(g for g, links in enumerate(fitted.groups) if 0 in links)  # link 0's
+    assert fitted.measured[group]
     np.testing.assert_allclose(fitted.length[0], params.length[0], rtol=0.02)
 
 
