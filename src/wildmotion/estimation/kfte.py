@@ -418,11 +418,33 @@ def _dynamics_kernels(
     return cost, hessian
 
 
+def dynamics_jacobian_kernel(skeleton: Skeleton) -> ca.Function:
+    """Per-frame ``(inputs of the K-FTE dynamics) -> (tau, d tau / d(q-, q, q+, vec f))``.
+
+    ``tau`` stacks the base rows (slack) and the joint torques, in body weights (metres), as
+    :func:`_frame_dynamics`; for the uncertainty's Gauss-Newton precision and delta method.
+    """
+
+    def build() -> ca.Function:
+        dyn = _frame_dynamics(skeleton)
+        sx = dyn.sx_in()
+        slack, torque = dyn(*sx)
+        tau = ca.vertcat(slack, torque)
+        z = ca.vertcat(sx[0], sx[1], sx[2], ca.vec(sx[3]))
+        return ca.Function("dynamics_jacobian", sx, [tau, ca.jacobian(tau, z)])
+
+    return cached_function(
+        ("dynamics_jacobian", skeleton.name),
+        skeleton,
+        lambda: function_kernel("dynamics_jacobian", (skeleton_key(skeleton),), build),
+    )
+
+
 def kfte_kernels(skeleton: Skeleton) -> list[ca.Function]:
     """The per-frame functions of the K-FTE's dynamics and contacts (see :mod:`.kernels`)."""
     cost, (hessian, _, _) = _dynamics_kernels(skeleton)
     feet, (feet_hessian, _, _) = _contact_kernels(skeleton)
-    return [cost, hessian, feet, feet_hessian]
+    return [cost, hessian, feet, feet_hessian, dynamics_jacobian_kernel(skeleton)]
 
 
 def _congruence(

@@ -72,6 +72,7 @@ Calibration of the scale
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, replace
 from typing import Any
@@ -79,10 +80,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import solve_triangular
+from scipy.linalg import lapack
 from scipy.sparse.linalg import spsolve
 from scipy.special import erfcx
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from wildmotion.estimation.fte import (
     FteOptions,
@@ -97,7 +98,7 @@ from wildmotion.estimation.kfte import (
     KfteLayout,
     KfteOptions,
     _fixed_parameters,
-    _frame_dynamics,
+    dynamics_jacobian_kernel,
     frame_dynamics_inputs,
     kfte_layout,
     track_rotation,
@@ -115,6 +116,17 @@ FRAMES_PER_GROUP = 3
 
 #: Detections of a keypoint below which its noise scale is the trial's (all keypoints).
 MIN_KEYPOINT_DETECTIONS = 20
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    """The process's thread pools, found once (a search costs milliseconds)."""
+    return ThreadpoolController()
+
+
+def _one_blas_thread() -> Any:
+    """A context in which BLAS runs on one thread: its blocks are small, threads only contend."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 
 
 @dataclass
@@ -208,6 +220,10 @@ def truncated_second_moment(x: np.ndarray) -> np.ndarray:
 _QUADRATURE_POINTS = 801
 _QUADRATURE_REACH = 40.0
 
+#: Distance (in sd) of both bounds from the tilted Gaussian's mean beyond which
+#: :func:`truncated_moment` is the Gaussian's own (the mass cut off is below 1e-15).
+_UNCUT_SD = 8.0
+
 
 def truncated_moment(lam: np.ndarray, s2: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Second moment about 0 of ``exp(lam t - t^2 / (2 s2))`` on ``lo <= t <= hi``.
@@ -219,16 +235,30 @@ def truncated_moment(lam: np.ndarray, s2: np.ndarray, lo: np.ndarray, hi: np.nda
     constraint lets it go. Gaussian (``s2``) far from both bounds, half-normal at a bound
     without force, exponential at a bound that holds it firmly, uniform between two close
     bounds. Computed by quadrature over the part of the interval within
-    ``_QUADRATURE_REACH`` of the log density's maximum (vectorised over the arguments).
+    ``_QUADRATURE_REACH`` of the log density's maximum (vectorised over the arguments);
+    ``s2 + mu^2`` (``mu = lam s2``) where both bounds are ``_UNCUT_SD`` sd or more from
+    ``mu``.
 
     Returns
     -------
     numpy.ndarray
         ``E[t^2]``.
     """
-    lam, s2, lo, hi = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (lam, s2, lo, hi)))
+    arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (lam, s2, lo, hi)))
+    lam, s2, lo, hi = (a.ravel() for a in arrays)
     s2 = np.maximum(s2, 1e-300)
     mu = lam * s2
+    out = s2 + mu**2
+    cut = np.minimum(mu - lo, hi - mu) < _UNCUT_SD * np.sqrt(s2)
+    if np.any(cut):
+        out[cut] = _quadrature_moment(mu[cut], s2[cut], lo[cut], hi[cut])
+    return out.reshape(arrays[0].shape)
+
+
+def _quadrature_moment(
+    mu: np.ndarray, s2: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """:func:`truncated_moment` by Simpson's rule, for 1-D arrays (``mu = lam s2``)."""
     top = np.clip(mu, lo, hi)  # the density's highest point in the interval
     slope = np.abs(mu - top) / s2
     reach = 2 * _QUADRATURE_REACH / (slope + np.sqrt(slope**2 + 2 * _QUADRATURE_REACH / s2))
@@ -265,88 +295,102 @@ class BandedCovariance:
 
     def __init__(self, precision: sp.spmatrix, group: np.ndarray, free: np.ndarray) -> None:
         group = np.asarray(group, dtype=np.int64)
-        n = group.size
         free_index = np.flatnonzero(free)
         order = free_index[np.argsort(group[free_index], kind="stable")]
-        labels, starts = np.unique(group[order], return_index=True)
-        bounds = [*starts.tolist(), order.size]
-        self.groups = [order[bounds[i] : bounds[i + 1]] for i in range(labels.size)]
-        self.slot = np.full(n, -1, dtype=np.int64)  # group number of each free variable
-        self.place = np.full(n, -1, dtype=np.int64)  # its position within the group
-        for g, members in enumerate(self.groups):
-            self.slot[members] = g
-            self.place[members] = np.arange(members.size)
-        h = sp.csr_matrix(precision)[order][:, order].tocoo()
-        gr, gc = self.slot[order][h.row], self.slot[order][h.col]
-        if h.nnz and np.abs(gr - gc).max() > 1:
+        _, starts, sizes = np.unique(group[order], return_index=True, return_counts=True)
+        self.slot = np.full(group.size, -1, dtype=np.int64)  # group number of each free variable
+        self.place = np.full(group.size, -1, dtype=np.int64)  # its position within the group
+        self.slot[order] = np.repeat(np.arange(sizes.size), sizes)
+        self.place[order] = np.arange(order.size) - np.repeat(starts, sizes)
+        h = sp.csr_matrix(precision)
+        h.sum_duplicates()  # a no-op on the sums of sparse matrices that build it
+        h = h.tocoo()
+        sr, sc = self.slot[h.row], self.slot[h.col]
+        keep = (sr >= 0) & (sc >= 0)
+        if np.any(np.abs(sr - sc)[keep] > 1):
             raise ValueError("the precision couples variables of groups more than one apart")
-        hc = h.tocsr()
-        offsets = np.asarray(bounds)
-        blocks = [slice(offsets[i], offsets[i + 1]) for i in range(len(self.groups))]
-        self._order, self._blocks = order, blocks
-        diag = [hc[b, b].toarray() for b in blocks]
-        low = [hc[blocks[i + 1], blocks[i]].toarray() for i in range(len(blocks) - 1)]
-        self.diag, self.low = _selected_inverse(diag, low)
+        sr, sc, values = sr[keep], sc[keep], h.data[keep]
+        pr, pc = self.place[h.row[keep]], self.place[h.col[keep]]
+        # the blocks, each in the corner of a block of the largest size (zeros elsewhere), the
+        # diagonal ones then those below them in one array (and a last zero for fixed ones)
+        self._width = width = int(sizes.max(initial=0))
+        self._groups = n_groups = sizes.size
+        store = np.zeros(max(2 * n_groups - 1, 0) * width * width + 1)
+        store[self._flat(sr, sc, pr, pc)] = values
+        blocks = store[:-1].reshape(-1, width, width)
+        diag, low = blocks[:n_groups], blocks[n_groups:]
+        inv_diag, inv_low = _selected_inverse(
+            [diag[g, :m, :m] for g, m in enumerate(sizes)],
+            [low[g, : sizes[g + 1], : sizes[g]] for g in range(n_groups - 1)],
+        )
+        for g, block in enumerate(inv_diag):
+            diag[g, : sizes[g], : sizes[g]] = block
+        for g, block in enumerate(inv_low):
+            low[g, : sizes[g + 1], : sizes[g]] = block
+        self._store, self.diag, self.low = store, diag, low
+        self._zero = store.size - 1
 
-    def trace_product(self, matrix: sp.spmatrix) -> float:
-        """``tr(Sigma M)`` for a symmetric ``M`` coupling only neighbouring groups."""
-        m = sp.csr_matrix(matrix)[self._order][:, self._order].tocsr()
-        total = 0.0
-        for g, b in enumerate(self._blocks):
-            total += float(np.sum(self.diag[g] * m[b, b].toarray()))
-            if g + 1 < len(self._blocks):
-                below = m[self._blocks[g + 1], b].toarray()
-                total += 2.0 * float(np.sum(self.low[g] * below))
-        return total
+    def _flat(self, sr: np.ndarray, sc: np.ndarray, pr: np.ndarray, pc: np.ndarray) -> np.ndarray:
+        """Where entry (row group ``sr``, place ``pr``; column ``sc``, ``pc``) is stored.
 
-    def variance(self) -> np.ndarray:
-        """``(n,)`` marginal variances (0 for fixed variables)."""
-        out = np.zeros(self.slot.size)
-        for members, block in zip(self.groups, self.diag, strict=True):
-            out[members] = np.diag(block)
-        return out
+        Groups at most one apart: the diagonal block, the block below it (the upper one as
+        its transpose).
+        """
+        w, n_groups = self._width, self._groups
+        diag = (sr * w + pr) * w + pc
+        below = (n_groups + sc) * w * w + pr * w + pc
+        above = (n_groups + sr) * w * w + pc * w + pr
+        return np.where(sr == sc, diag, np.where(sr > sc, below, above))
+
+    def entries(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """``Sigma[rows, cols]`` element by element (variables at most one group apart).
+
+        ``rows`` and ``cols`` broadcast together; fixed variables give 0.
+        """
+        rows, cols = np.asarray(rows, np.int64), np.asarray(cols, np.int64)
+        sr, sc = self.slot[rows], self.slot[cols]
+        ok = (sr >= 0) & (sc >= 0)
+        if np.any(np.abs(sr - sc)[ok] > 1):
+            raise ValueError("covariance asked of variables more than one group apart")
+        flat = self._flat(sr, sc, self.place[rows], self.place[cols])
+        return self._store[np.where(ok, flat, self._zero)]
+
+    def blocks(self, index: np.ndarray) -> np.ndarray:
+        """``(K, m, m)`` covariances of the variables ``index[:, k]`` (``index`` ``(m, K)``)."""
+        columns = np.asarray(index, dtype=np.int64).T
+        return self.entries(columns[:, :, None], columns[:, None, :])
 
     def block(self, index: np.ndarray) -> np.ndarray:
         """Covariance of the variables ``index`` (within two neighbouring groups; fixed: 0)."""
-        index = np.asarray(index, dtype=np.int64).ravel()
-        out = np.zeros((index.size, index.size))
-        keep = np.flatnonzero(self.slot[index] >= 0)
-        if keep.size == 0:
-            return out
-        slots, places = self.slot[index[keep]], self.place[index[keep]]
-        first = slots.min()
-        if slots.max() - first > 1:
-            raise ValueError("covariance asked of variables more than one group apart")
-        for ga in np.unique(slots):
-            for gb in np.unique(slots):
-                rows, cols = keep[slots == ga], keep[slots == gb]
-                pa, pb = places[slots == ga], places[slots == gb]
-                if ga == gb:
-                    sub = self.diag[ga][np.ix_(pa, pb)]
-                elif ga > gb:
-                    sub = self.low[gb][np.ix_(pa, pb)]
-                else:
-                    sub = self.low[ga][np.ix_(pb, pa)].T
-                out[np.ix_(rows, cols)] = sub
-        return out
+        return self.blocks(np.asarray(index).ravel()[:, None])[0]
+
+    def trace_product(self, matrix: sp.spmatrix) -> float:
+        """``tr(Sigma M)`` for a symmetric ``M`` coupling only neighbouring groups."""
+        m = sp.coo_matrix(matrix)
+        m.sum_duplicates()
+        return float(np.sum(m.data * self.entries(m.row, m.col)))
+
+    def variance(self) -> np.ndarray:
+        """``(n,)`` marginal variances (0 for fixed variables)."""
+        index = np.arange(self.slot.size)
+        return self.entries(index, index)
 
 
 def _inverse_psd(matrix: np.ndarray) -> np.ndarray:
     """Inverse of a symmetric matrix, eigenvalues below ``1e-12`` of the largest clipped.
 
-    By Cholesky where the matrix is well conditioned (the usual case), else through its
-    eigenvalues.
+    By Cholesky where the matrix is well conditioned (the usual case; its lower triangle
+    read), else through the eigenvalues of its symmetric part.
     """
-    sym = (matrix + matrix.T) / 2
-    try:
-        factor = np.linalg.cholesky(sym)
-        inv_factor = solve_triangular(factor, np.eye(sym.shape[0]), lower=True)
-        diag = np.abs(np.diag(factor))
-        if diag.min(initial=1.0) > 1e-6 * diag.max(initial=1.0):
-            return inv_factor.T @ inv_factor
-    except np.linalg.LinAlgError:
-        pass
-    vals, vecs = np.linalg.eigh(sym)
+    factor, info = lapack.dpotrf(matrix, lower=True, clean=True)
+    diag = np.abs(np.diag(factor))
+    if info == 0 and diag.min(initial=1.0) > 1e-6 * diag.max(initial=1.0):
+        lower, info = lapack.dpotri(factor, lower=True)  # the upper triangle stays zero
+        if info == 0:
+            inverse = lower + lower.T
+            np.fill_diagonal(inverse, np.diag(lower))
+            return inverse
+    vals, vecs = np.linalg.eigh((matrix + matrix.T) / 2)
     floor = max(float(vals.max(initial=0.0)), 1e-300) * 1e-12
     return (vecs / np.maximum(vals, floor)) @ vecs.T
 
@@ -357,24 +401,28 @@ def _selected_inverse(
     """Diagonal and first sub-diagonal blocks of the inverse of a block tridiagonal matrix.
 
     ``diag[i]`` are the diagonal blocks, ``low[i]`` the block below ``diag[i]``
-    (``A[i+1, i]``). Forward: ``S_0 = D_0``, ``S_i = D_i - L_{i-1} S_{i-1}^-1 L_{i-1}^T``;
-    backward: ``X_{i+1,i} = -X_{i+1,i+1} L_i S_i^-1``, ``X_ii = S_i^-1 - S_i^-1 L_i^T
+    (``A[i+1, i]``). Forward: ``S_0 = D_0``, ``S_i = D_i - G_{i-1} L_{i-1}^T`` with ``G_i =
+    L_i S_i^-1``; backward: ``X_{i+1,i} = -X_{i+1,i+1} G_i``, ``X_ii = S_i^-1 - G_i^T
     X_{i+1,i}``.
     """
     n = len(diag)
+    if n == 0:
+        return [], []
     s_inv: list[np.ndarray] = []
+    gain: list[np.ndarray] = []
     schur = diag[0]
     for i in range(n):
         s_inv.append(_inverse_psd(schur))
         if i + 1 < n:
-            schur = diag[i + 1] - low[i] @ s_inv[i] @ low[i].T
+            gain.append(low[i] @ s_inv[i])
+            schur = diag[i + 1] - gain[i] @ low[i].T
     out_diag: list[np.ndarray] = [np.empty(0)] * n
-    out_low: list[np.ndarray] = [np.empty(0)] * max(n - 1, 0)
+    out_low: list[np.ndarray] = [np.empty(0)] * (n - 1)
     out_diag[-1] = s_inv[-1]
     for i in range(n - 2, -1, -1):
-        below = -out_diag[i + 1] @ low[i] @ s_inv[i]
+        below = -out_diag[i + 1] @ gain[i]
         out_low[i] = below
-        block = s_inv[i] - s_inv[i] @ low[i].T @ below
+        block = s_inv[i] - gain[i].T @ below
         out_diag[i] = (block + block.T) / 2
     return out_diag, out_low
 
@@ -430,37 +478,36 @@ def _jacobian_functions(skeleton: Skeleton) -> tuple[ca.Function, ca.Function]:
     return cached_function(("uncertainty_jacobians", skeleton.name), skeleton, build)
 
 
-def _dynamics_jacobian(skeleton: Skeleton) -> ca.Function:
-    """Per-frame ``(inputs of the K-FTE dynamics) -> (tau, d tau / d(q-, q, q+, vec f))``.
-
-    ``tau`` stacks the base rows (slack) and the joint torques, in body weights (metres).
-    """
-
-    def build() -> ca.Function:
-        dyn = _frame_dynamics(skeleton)
-        sx = dyn.sx_in()
-        slack, torque = dyn(*sx)
-        tau = ca.vertcat(slack, torque)
-        z = ca.vertcat(sx[0], sx[1], sx[2], ca.vec(sx[3]))
-        return ca.Function("dynamics_jacobian", sx, [tau, ca.jacobian(tau, z)])
-
-    return cached_function(("uncertainty_dynamics_jacobian", skeleton.name), skeleton, build)
-
-
 @dataclass(frozen=True)
-class Constraint:
-    """One bound or constraint of the NLP, linearised at the solution (see :func:`_truncation`).
+class Constraints:
+    """``K`` bounds or constraints of the NLP on ``m`` variables each, linearised at the solution.
 
-    ``index`` the variables it involves, ``gradient`` its derivative in them, ``lam`` its
-    multiplier (IPOPT's sign), ``lo`` and ``hi`` how far the constrained value may move down
-    and up (``lo <= 0 <= hi``; infinite where unbounded).
+    ``index`` ``(m, K)`` the variables each involves, ``gradient`` ``(K, m)`` its derivative
+    in them, ``lam`` ``(K,)`` its multiplier (IPOPT's sign), ``lo`` and ``hi`` ``(K,)`` how
+    far the constrained value may move down and up (``lo <= 0 <= hi``; infinite where
+    unbounded). See :func:`_truncation`.
     """
 
     index: np.ndarray
     gradient: np.ndarray
-    lam: float
-    lo: float
-    hi: float
+    lam: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def from_bounds(
+        cls, index: np.ndarray, gradient: np.ndarray, lam: np.ndarray, value, lower, upper
+    ) -> Constraints:
+        """Those of the constrained ``value`` ``(K,)`` with bounds ``lower``, ``upper``.
+
+        Bounds at or beyond ``1e19`` in size are none; constraints with neither are left out.
+        """
+        value, lower, upper = (np.asarray(v, dtype=float).ravel() for v in (value, lower, upper))
+        lo = np.where(lower > -1e19, np.minimum(lower - value, 0.0), -np.inf)
+        hi = np.where(upper < 1e19, np.maximum(upper - value, 0.0), np.inf)
+        keep = np.isfinite(lo) | np.isfinite(hi)
+        lam = np.asarray(lam, dtype=float).ravel()
+        return cls(index[:, keep], gradient[keep], lam[keep], lo[keep], hi[keep])
 
 
 @dataclass
@@ -482,7 +529,7 @@ class _Problem:
     group: np.ndarray
     free: np.ndarray
     rest: sp.csr_matrix  # the dynamics and GRF penalties (K-FTE): neither data nor priors
-    constraints: list[Constraint]
+    constraints: list[Constraints]
     priors: list[_Prior]
 
 
@@ -495,12 +542,9 @@ def _reprojection_precision(
     n: int,
     thresholds: tuple[float, float, float],
     scale: np.ndarray,
-) -> tuple[sp.csr_matrix, list[np.ndarray]]:
-    """Gauss-Newton precision of the detections, weights divided by ``sqrt(scale)`` per marker.
-
-    Returns the ``(n, n)`` matrix and its per-frame ``(n_dof, n_dof)`` blocks.
-    """
-    n_frames, n_dof = q.shape
+) -> sp.csr_matrix:
+    """Gauss-Newton precision ``(n, n)`` of the detections, weights over ``sqrt(scale)``."""
+    n_frames = q.shape[0]
     n_mk = len(skeleton.markers)
     fn, r, c = cached_reprojection_hessian(skeleton, rig.models, thresholds, gauss_newton=True)
     weights = values["detection_weights"].reshape(n_frames, len(rig), n_mk)
@@ -517,13 +561,7 @@ def _reprojection_precision(
     )  # (nnz, N)
     acc = _Triplets(n)
     acc.add_upper(hess, q_index[r, :], q_index[c, :])
-    per_frame = []
-    for k in range(n_frames):
-        local = np.zeros((n_dof, n_dof))
-        local[r, c] = hess[:, k]
-        local[c, r] = hess[:, k]
-        per_frame.append(local)
-    return acc.matrix(), per_frame
+    return acc.matrix()
 
 
 def _residuals(
@@ -594,16 +632,8 @@ def _prior_scale(cov: BandedCovariance, priors: list[_Prior]) -> dict[str, float
     return out
 
 
-def _effective_parameters(cov: BandedCovariance, blocks: list[np.ndarray], q_index) -> float:
-    """``tr(Sigma H_data)`` over the per-frame data blocks."""
-    total = 0.0
-    for k, block in enumerate(blocks):
-        total += float(np.sum(cov.block(q_index[:, k]) * block))
-    return total
-
-
 def _truncation(
-    cov: BandedCovariance, constraints: list[Constraint], n: int
+    cov: BandedCovariance, constraints: list[Constraints], n: int
 ) -> tuple[sp.csr_matrix, int]:
     """The rank-one precisions ``delta a a^T`` of the bounds and constraints.
 
@@ -615,44 +645,38 @@ def _truncation(
     (``m >= s^2``) are left out. Returns the matrix and how many entered it.
     """
     acc = _Triplets(n)
-    if not constraints:
-        return acc.matrix(), 0
-    variance = cov.variance()
-    s2 = np.array(
-        [
-            variance[c.index[0]] * c.gradient[0] ** 2
-            if c.index.size == 1
-            else float(c.gradient @ cov.block(c.index) @ c.gradient)
-            for c in constraints
-        ]
-    )
-    lam, lo, hi = (np.array([getattr(c, k) for c in constraints]) for k in ("lam", "lo", "hi"))
-    ok = s2 > 0
-    s2_ok = np.where(ok, s2, 1.0)
-    moment = truncated_moment(lam, s2_ok, lo, hi)
-    delta = np.where(ok & (moment > 0), 1.0 / np.maximum(moment, 1e-300) - 1.0 / s2_ok, 0.0)
     count = 0
-    for c, d, var in zip(constraints, delta, s2_ok, strict=True):
-        if not d > 1e-6 / var:
-            continue
-        acc.add_dense((d * np.outer(c.gradient, c.gradient))[None], c.index[:, None])
-        count += 1
+    for batch in constraints:
+        gradient = batch.gradient
+        s2 = np.einsum("ki,kij,kj->k", gradient, cov.blocks(batch.index), gradient)
+        ok = s2 > 0
+        s2_ok = np.where(ok, s2, 1.0)
+        moment = truncated_moment(batch.lam, s2_ok, batch.lo, batch.hi)
+        delta = np.where(ok & (moment > 0), 1.0 / np.maximum(moment, 1e-300) - 1.0 / s2_ok, 0.0)
+        cut = delta > 1e-6 / s2_ok
+        outer = gradient[cut, :, None] * gradient[cut, None, :]
+        acc.add_dense(delta[cut, None, None] * outer, batch.index[:, cut])
+        count += int(cut.sum())
     return acc.matrix(), count
 
 
 def _bound_constraints(
     optimum: Optimum | None, free: np.ndarray, x: np.ndarray
-) -> list[Constraint]:
+) -> list[Constraints]:
     """The free variables' finite bounds (``1e20`` and beyond: none) as constraints."""
     if optimum is None:
         return []
-    lbx, ubx = np.asarray(optimum.lbx, dtype=float), np.asarray(optimum.ubx, dtype=float)
-    lo = np.where(lbx > -1e19, np.minimum(lbx - x, 0.0), -np.inf)
-    hi = np.where(ubx < 1e19, np.maximum(ubx - x, 0.0), np.inf)
-    lam = np.asarray(optimum.lam_x, dtype=float)
-    bounded = np.flatnonzero(free & (np.isfinite(lo) | np.isfinite(hi)))
-    one = np.ones(1)
-    return [Constraint(np.array([i]), one, float(lam[i]), lo[i], hi[i]) for i in bounded]
+    index = np.flatnonzero(free)
+    return [
+        Constraints.from_bounds(
+            index[None, :],
+            np.ones((index.size, 1)),
+            optimum.lam_x[index],
+            x[index],
+            optimum.lbx[index],
+            optimum.ubx[index],
+        )
+    ]
 
 
 def _solve(
@@ -671,20 +695,18 @@ def _solve(
     e2 = _residuals(rig, positions, detections, weights)
     ones = np.ones(n_mk)
     args = (skeleton, rig, values, q, problem.q_index, problem.n, thresholds)
-    data, blocks = _reprojection_precision(*args, ones)
+    data = _reprojection_precision(*args, ones)
     cov = _covariance(problem, data, {})
-    effective = _effective_parameters(cov, blocks, problem.q_index)
-    scale = _noise_scale(e2, effective, thresholds[2])
-    data, blocks = _reprojection_precision(*args, scale)
+    scale = _noise_scale(e2, cov.trace_product(data), thresholds[2])
+    data = _reprojection_precision(*args, scale)
     cov = _covariance(problem, data, {})
     prior_scale = _prior_scale(cov, problem.priors)
-    cov = _covariance(problem, data, prior_scale)
-    effective = _effective_parameters(cov, blocks, problem.q_index)
+    if any(v != 1.0 for v in prior_scale.values()):  # else the covariance is the same
+        cov = _covariance(problem, data, prior_scale)
     truncation, count = _truncation(cov, problem.constraints, problem.n)
     if count:
         cov = _covariance(problem, data, prior_scale, truncation)
-        effective = _effective_parameters(cov, blocks, problem.q_index)
-    return cov, scale, prior_scale, effective, count
+    return cov, scale, prior_scale, cov.trace_product(data), count
 
 
 def _point_sd(
@@ -695,10 +717,7 @@ def _point_sd(
     jac = np.asarray(jac_fn.map(n_frames)(q.T, params.length, params.radius))
     rows = jac.shape[0]
     jac = jac.reshape(rows, n_dof, n_frames, order="F").transpose(2, 0, 1)
-    out = np.empty((n_frames, rows))
-    for k in range(n_frames):
-        sigma = cov.block(q_index[:, k])
-        out[k] = np.einsum("ij,jk,ik->i", jac[k], sigma, jac[k])
+    out = np.sum((jac @ cov.blocks(q_index)) * jac, axis=-1)
     return np.sqrt(np.maximum(out, 0.0)).reshape(n_frames, -1, 3)
 
 
@@ -735,7 +754,7 @@ def fte_uncertainty(
     """
     t0 = time.perf_counter()
     options = options or FteOptions()
-    with threadpool_limits(limits=1, user_api="blas"):  # small blocks: threads only contend
+    with _one_blas_thread():
         out = _fte_uncertainty(
             skeleton, params, rig, detections, likelihood, fps, q, positions, options, optimum
         )
@@ -887,7 +906,7 @@ def _contact_constraint_terms(
     params: SegmentParameters,
     fps: float,
     friction: float,
-) -> list[Constraint]:
+) -> list[Constraints]:
     """The K-FTE's constraints (:func:`kfte_layout`), linearised at the solution.
 
     The foot heights (a foot's z at one frame) and horizontal speeds (two frames) with their
@@ -905,50 +924,47 @@ def _contact_constraint_terms(
     )
     q_index, f_index = layout.variables.indices("q"), layout.variables.indices("grf")
     feet = foot_positions(skeleton, q, params)  # (N, n_feet, 3)
+    n_feet = feet.shape[1]
     jac = np.asarray(
         _jacobian_functions(skeleton)[1].map(n_frames)(q.T, params.length, params.radius)
     )
-    jac = jac.reshape(jac.shape[0], n_dof, n_frames, order="F").transpose(2, 0, 1)
-    out: list[Constraint] = []
-
-    def add(index, grad, multiplier, value, lower, upper) -> None:
-        lo = lower - value if lower > -1e19 else -np.inf
-        hi = upper - value if upper < 1e19 else np.inf
-        if np.isfinite(lo) or np.isfinite(hi):
-            out.append(Constraint(index, grad, float(multiplier), min(lo, 0.0), max(hi, 0.0)))
-
-    for j in range(feet.shape[1]):
-        for k in range(n_frames):
-            add(
-                q_index[:, k],
-                jac[k, 3 * j + 2],
-                lam["foot_height"][j, k],
-                feet[k, j, 2],
-                lbg["foot_height"][j, k],
-                ubg["foot_height"][j, k],
+    jac = jac.reshape(3, n_feet, n_dof, n_frames, order="F")  # (axis, foot, dof, frame)
+    out = [
+        Constraints.from_bounds(
+            np.tile(q_index, n_feet),
+            jac[2].transpose(0, 2, 1).reshape(-1, n_dof),
+            lam["foot_height"],
+            feet[:, :, 2].T,
+            lbg["foot_height"],
+            ubg["foot_height"],
+        )
+    ]
+    pairs = np.tile(np.vstack([q_index[:, :-1], q_index[:, 1:]]), n_feet)  # frames k, k + 1
+    for axis, name in enumerate(("foot_speed_x", "foot_speed_y")):
+        along = jac[axis].transpose(0, 2, 1)  # (foot, frame, dof)
+        gradient = fps * np.concatenate([-along[:, :-1], along[:, 1:]], axis=2)
+        speed = fps * np.diff(feet[:, :, axis], axis=0).T
+        out.append(
+            Constraints.from_bounds(
+                pairs, gradient.reshape(-1, 2 * n_dof), lam[name], speed, lbg[name], ubg[name]
             )
-        for axis, name in enumerate(("foot_speed_x", "foot_speed_y")):
-            for k in range(n_frames - 1):
-                add(
-                    np.r_[q_index[:, k], q_index[:, k + 1]],
-                    fps * np.r_[-jac[k, 3 * j + axis], jac[k + 1, 3 * j + axis]],
-                    lam[name][j, k],
-                    fps * (feet[k + 1, j, axis] - feet[k, j, axis]),
-                    lbg[name][j, k],
-                    ubg[name][j, k],
-                )
-    n_feet = feet.shape[1]
-    one = np.ones(1)
-    for col in range(lam["friction"].shape[1]):
-        k, j = divmod(col, n_feet)
-        f = grf_bw[k + 1, j]
-        faces = lam["friction"][:, col]  # mu fz - fx, mu fz + fx, mu fz - fy, mu fz + fy
-        for axis in (0, 1):
-            # faces mu fz - f >= 0 (an upper bound of f) and mu fz + f >= 0 (a lower one)
-            multiplier = faces[2 * axis + 1] - faces[2 * axis]
-            index = f_index[3 * j + axis : 3 * j + axis + 1, k]
-            bound = friction * f[2]
-            out.append(Constraint(index, one, float(multiplier), -bound - f[axis], bound - f[axis]))
+        )
+    faces = lam["friction"]  # (4, frames x feet): mu fz - fx, mu fz + fx, mu fz - fy, mu fz + fy
+    frame, foot = np.divmod(np.arange(faces.shape[1]), n_feet)
+    force = grf_bw[frame + 1, foot]  # (K, 3)
+    for axis in (0, 1):
+        # faces mu fz - f >= 0 (an upper bound of f) and mu fz + f >= 0 (a lower one)
+        bound = friction * force[:, 2]
+        out.append(
+            Constraints.from_bounds(
+                f_index[3 * foot + axis, frame][None, :],
+                np.ones((frame.size, 1)),
+                faces[2 * axis + 1] - faces[2 * axis],
+                force[:, axis],
+                -bound,
+                bound,
+            )
+        )
     return out
 
 
@@ -998,7 +1014,7 @@ def kfte_uncertainty(
     """
     t0 = time.perf_counter()
     options = options or KfteOptions()
-    with threadpool_limits(limits=1, user_api="blas"):  # small blocks: threads only contend
+    with _one_blas_thread():
         out = _kfte_uncertainty(
             skeleton,
             params,
@@ -1040,14 +1056,14 @@ def _kfte_uncertainty(
         free = optimum.lbx < optimum.ubx
     priors = _priors(fixed, fps, q, n)
     f_in = grf_bw[1:-1]
-    dyn_jac = _dynamics_jacobian(skeleton)
+    dyn_jac = dynamics_jacobian_kernel(skeleton)
     tau, jac = dyn_jac.map(inner)(*frame_dynamics_inputs(q, f_in, params, fps, heading))
     nz = 3 * n_dof + 3 * n_feet
     jac = np.asarray(jac).reshape(n_dof, nz, inner, order="F").transpose(2, 0, 1)
     weights = np.r_[np.full(6, options.slack_weight), np.full(n_dof - 6, options.torque_weight)]
     z_index = np.vstack([q_index[:, :-2], q_index[:, 1:-1], q_index[:, 2:], f_index])
     acc = _Triplets(n)
-    acc.add_dense(2 * np.einsum("kij,i,kil->kjl", jac, weights, jac), z_index)
+    acc.add_dense(2 * (jac.transpose(0, 2, 1) * weights) @ jac, z_index)
     _add_rate_precision(acc, f_index, float(fixed["grf_rate_weight"]))
     if grf_quadratic is not None:
         priors.append(_grf_prior(grf_quadratic, f_index, f_in.reshape(inner, -1).T, n))
@@ -1075,15 +1091,15 @@ def _kfte_uncertainty(
     total_sd = np.full((n_frames, 3), np.nan)
     rot = track_rotation(np.asarray(heading, dtype=float))
     summed = np.tile(rot, (1, n_feet))  # world sum of the feet's track-frame forces
-    for k in range(inner):
-        sigma = cov.block(z_index[:, k])
-        j_tau = jac[k, 6:]
-        torque_sd[k + 1] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", j_tau, sigma, j_tau), 0))
-        s_all = cov.block(f_index[:, k])
-        for j in range(n_feet):
-            s_f = s_all[3 * j : 3 * j + 3, 3 * j : 3 * j + 3]
-            grf_sd[k + 1, j] = np.sqrt(np.maximum(np.diag(rot @ s_f @ rot.T), 0))
-        total_sd[k + 1] = np.sqrt(np.maximum(np.diag(summed @ s_all @ summed.T), 0))
+    j_tau = jac[:, 6:]
+    torque_var = np.sum((j_tau @ cov.blocks(z_index)) * j_tau, axis=-1)
+    torque_sd[1:-1] = np.sqrt(np.maximum(torque_var, 0))
+    s_all = cov.blocks(f_index)  # (inner, 3 n_feet, 3 n_feet)
+    for j in range(n_feet):
+        s_f = s_all[:, 3 * j : 3 * j + 3, 3 * j : 3 * j + 3]
+        grf_sd[1:-1, j] = np.sqrt(np.maximum(np.einsum("ab,kbc,ac->ka", rot, s_f, rot), 0))
+    total_var = np.einsum("ab,kbc,ac->ka", summed, s_all, summed, optimize=True)
+    total_sd[1:-1] = np.sqrt(np.maximum(total_var, 0))
     return Uncertainty(
         q_sd=np.sqrt(variance[q_index.T]),
         position_sd=_point_sd(markers, cov, q, q_index, params),
