@@ -2,19 +2,23 @@
 
 Usage::
 
-    python benchmarks/uncertainty_calibration.py [--seeds 10] [--quick] [--no-plates]
+    python benchmarks/uncertainty_calibration.py [--seeds 10] [--quick] [--noise-px 3]
+        [--no-plates] [--no-synthetic]
 
 1. Synthetic truth: the kinetic demo's gallop (:func:`wildmotion.synthetic.kinetics.
    make_kinetic_synthetic_trial`, arabia, simulated once) seen by its 4 virtual cameras, with
    DeepLabCut-like detections drawn again for every seed (3 px noise, 5 % confident outliers,
-   10 % missing: :func:`wildmotion.synthetic.gallop.dlc_like_detections`), fitted by the FTE
+   10 % missing: :func:`wildmotion.synthetic.gallop.dlc_like_detections`; ``--noise-px``
+   sets the noise, e.g. 9 px, about the shared DeepLabCut detections' scatter), fitted by the FTE
    and both K-FTE methods. Per variable group (marker positions, joint angles, joint torques,
    GRF components in stance), the fraction of true values inside the estimate +-1 sd and
    +-2 sd (nominal 68 % and 95 %), pooled over the seeds.
 2. The 3 shared kinetic trials: the fraction of stance frames whose measured vertical force
    lies within the K-FTE's +-2 sd, and the mean 2 sd over the plate's peak, per method; with
-   the floor of the check: the frames whose error is within 40 % of the peak, and the most
-   frames any band of mean 2 sd = 40 % of the peak could contain (:func:`best_coverage`), and
+   the floor of the check: the median error over the peak, the frames whose error is within
+   40 % of the peak (what a band of constant 2 sd = 40 % holds), what our bands hold when
+   scaled to a mean 2 sd of 40 % (their shape, not their size), and the most frames any band
+   of mean 2 sd = 40 % of the peak could contain, knowing the errors (:func:`best_coverage`), and
    for the sinusoidal method the stance frames whose measured force lies inside the prior's
    own band (``KfteOptions.sinusoidal_band`` around its profile): the method's GRF cannot leave
    that band (a constraint of its NLP), so its posterior gives the plates outside it no
@@ -85,7 +89,7 @@ def _z_scores(estimate: xr.Dataset, truth, joint_idx: list[int]) -> dict[str, np
     return out
 
 
-def _synthetic(seeds: int, console: Console) -> tuple[Table, list[float]]:
+def _synthetic(seeds: int, noise_px: float, console: Console) -> tuple[Table, list[float]]:
     skeleton = load_skeleton("cheetah")
     joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
     t0 = time.perf_counter()
@@ -98,7 +102,9 @@ def _synthetic(seeds: int, console: Console) -> tuple[Table, list[float]]:
     costs: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(seeds):
-            det, lik = dlc_like_detections(truth.rig, truth.positions_true, seed=1000 + seed)
+            det, lik = dlc_like_detections(
+                truth.rig, truth.positions_true, noise_px=noise_px, seed=1000 + seed
+            )
             trial_truth = replace(truth, detections=det, likelihood=lik)
             folder = write_kinetic_synthetic_trial(trial_truth, Path(tmp) / f"seed{seed}")
             trial = load_trial(folder, skeleton)
@@ -107,7 +113,8 @@ def _synthetic(seeds: int, console: Console) -> tuple[Table, list[float]]:
                 costs.append(cost)
                 for group, values in _z_scores(estimate, truth, joint_idx).items():
                     z[method][group].append(values)
-    table = Table(title=f"Synthetic truth, {seeds} detection-noise seeds: % inside +-1 sd / +-2 sd")
+    title = f"Synthetic truth, {seeds} seeds of {noise_px:g} px noise: % inside +-1 sd / +-2 sd"
+    table = Table(title=title)
     table.add_column("method")
     for group in GROUPS:
         table.add_column(f"{group} (68 / 95)", justify="right")
@@ -160,7 +167,8 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
     kinetic = [t for t in trials if t.get("has_force_plates")]
     table = Table(title="Shared kinetic trials: measured Fz inside the K-FTE's +-2 sd")
     columns = ("trial", "method", "stance frames", "inside %", "mean 2 sd / peak %")
-    columns += ("error <= 40 % peak, %", "best inside % at 40 %", "inside the prior's band %")
+    columns += ("median error / peak %", "error <= 40 % peak, %", "ours at 40 %: inside %")
+    columns += ("best inside % at 40 %", "inside the prior's band %")
     for column in columns:
         table.add_column(column, justify="right")
     costs: list[float] = []
@@ -197,14 +205,17 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
                 n += int(ok.sum())
             if not inside:
                 continue
-            error = np.concatenate(errors)
+            error, width = np.concatenate(errors), np.concatenate(widths)
+            rescaled = width * 0.4 / np.mean(width)  # our sd's shape, mean 2 sd = 40 % of peak
             table.add_row(
                 trial.name,
                 method,
                 str(n),
                 f"{100 * np.mean(np.concatenate(inside)):.0f}",
-                f"{100 * np.mean(np.concatenate(widths)):.0f}",
+                f"{100 * np.mean(width):.0f}",
+                f"{100 * np.median(error):.0f}",
                 f"{100 * np.mean(error <= 0.4):.0f}",
+                f"{100 * np.mean(error <= rescaled):.0f}",
                 f"{100 * best_coverage(error, 0.4):.0f}",
                 f"{100 * np.mean(np.concatenate(in_band)):.0f}" if in_band else "",
             )
@@ -215,6 +226,7 @@ def main() -> None:
     parser = benchmark_parser(__doc__)
     parser.add_argument("--seeds", type=int, default=10, help="detection-noise seeds")
     parser.add_argument("--quick", action="store_true", help="3 seeds")
+    parser.add_argument("--noise-px", type=float, default=3.0, help="synthetic detection noise")
     parser.add_argument("--no-synthetic", action="store_true", help="only the force plates")
     parser.add_argument("--no-plates", action="store_true", help="only the synthetic truth")
     args = parser.parse_args()
@@ -223,7 +235,7 @@ def main() -> None:
     t0 = time.perf_counter()
     tables, costs = [], []
     if not args.no_synthetic:
-        table, c = _synthetic(seeds, console)
+        table, c = _synthetic(seeds, args.noise_px, console)
         tables.append(table)
         costs += c
     if not args.no_plates:
