@@ -15,7 +15,12 @@ and seed; ``wildmotion demo`` shows arabia:0. Each is fitted three ways:
   right about the peaks, so that what is left is the shape of its half-sine and Fx spline;
 - ``freeform``: no GRF profile;
 - ``learned``: ``kfte-learned`` with the package's prior (learned from the shared cheetah
-  force plates, none of which these truths come from).
+  force plates, none of which these truths come from);
+- ``learned-held-out``: ``kfte-learned`` with a prior learned
+  (:func:`~wildmotion.estimation.learned_prior.learn_grf_prior`) from the true GRF of the
+  *other* truths, as force plates: the method where the prior comes from the animals it is
+  used on, as for a lab with its own plates (the shared plates' test, learned on two kinetic
+  trials and tested on the third, for these truths).
 
 Errors as the demo prints them (:func:`wildmotion.synthetic.demo.kinetic_errors`): vertical
 GRF RMSE in % of the true peak, joint torque RMSE in % of each group's true peak, MPE in mm.
@@ -29,16 +34,20 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import xarray as xr
 from rich.console import Console
 from rich.table import Table
 
 from wildmotion.api import fit, load_trial
 from wildmotion.estimation.kfte import KfteOptions
+from wildmotion.estimation.learned_prior import StanceSample, learn_grf_prior, plate_stance_samples
+from wildmotion.io.grf_prior import write_grf_prior
 from wildmotion.io.skeleton import load_skeleton
+from wildmotion.model.skeleton import Skeleton
 from wildmotion.synthetic.demo import kinetic_errors
 from wildmotion.synthetic.folder import write_kinetic_synthetic_trial
-from wildmotion.synthetic.kinetics import make_kinetic_synthetic_trial
+from wildmotion.synthetic.kinetics import KineticSyntheticTrial, make_kinetic_synthetic_trial
 
 
 def _floor_counts(estimate: xr.Dataset, fore: list[str]) -> str:
@@ -52,6 +61,19 @@ def _floor_counts(estimate: xr.Dataset, fore: list[str]) -> str:
         totals[k] += c["floor"]
         totals[k + 1] += c["stance"]
     return f"{totals[0]}/{totals[1]}, {totals[2]}/{totals[3]}"
+
+
+def _true_stances(
+    truth: KineticSyntheticTrial, skeleton: Skeleton, source: str
+) -> list[StanceSample]:
+    """The complete stances of a truth's GRF, as if they were force plates."""
+    frames = truth.start_frame + np.arange(truth.grf_true.shape[0])
+    plates = xr.DataArray(
+        truth.grf_true,
+        dims=("frame", "foot", "space"),
+        coords={"frame": frames, "foot": list(truth.foot_names), "space": ["x", "y", "z"]},
+    )
+    return plate_stance_samples(plates, truth.body_weight_N, skeleton, source)
 
 
 def main() -> None:
@@ -75,22 +97,37 @@ def main() -> None:
     columns += ("shoulder/hip %", "knee %", "ankle %", "MPE mm", "floor fore, hind")
     for column in columns:
         table.add_column(column, justify="right", no_wrap=True)
+    truths = {}
     for item in args.truths.split(","):
         subject, seed = item.split(":")
         with console.status(f"simulating {subject} seed {seed}"):
-            truth = make_kinetic_synthetic_trial(seed=int(seed), subject=subject)
+            truths[item] = make_kinetic_synthetic_trial(seed=int(seed), subject=subject)
+    stances = {item: _true_stances(truth, skeleton, item) for item, truth in truths.items()}
+    for item, truth in truths.items():
+        subject, seed = item.split(":")
         grf_bw = truth.grf_true[..., 2] / truth.body_weight_N
         true_peaks = {foot: float(grf_bw[:, j].max()) for j, foot in enumerate(truth.foot_names)}
         with tempfile.TemporaryDirectory() as tmp:
             folder = write_kinetic_synthetic_trial(truth, Path(tmp) / "trial")
             trial = load_trial(folder, skeleton)
+            others = [s for other, samples in stances.items() if other != item for s in samples]
+            held_out = Path(tmp) / "held_out_prior.nc"
+            if len(truths) > 1:
+                write_grf_prior(learn_grf_prior(others), held_out)
             runs = (
                 ("sinusoidal", "kfte-sinusoidal", KfteOptions()),
                 ("sinusoidal, true peaks", "kfte-sinusoidal", KfteOptions(peak_grf_bw=true_peaks)),
                 ("freeform", "kfte-freeform", KfteOptions()),
                 ("learned", "kfte-learned", KfteOptions(grf_prior_weight=args.learned_weight)),
+                (
+                    "learned-held-out",
+                    "kfte-learned",
+                    KfteOptions(grf_prior_file=str(held_out), grf_prior_weight=args.learned_weight),
+                ),
             )
             wanted = args.methods.split(",") if args.methods else [r[0] for r in runs]
+            if not held_out.exists():
+                wanted = [w for w in wanted if w != "learned-held-out"]
             for label, method, options in (r for r in runs if r[0] in wanted):
                 with console.status(f"{subject} seed {seed}: {label}"):
                     estimate = fit(trial, method, options)

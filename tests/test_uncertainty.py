@@ -18,6 +18,7 @@ from wildmotion.estimation.kfte import KfteOptions, fit_kfte
 from wildmotion.estimation.priors import GrfQuadratic
 from wildmotion.estimation.uncertainty import (
     BandedCovariance,
+    _quadrature_moment,
     fte_uncertainty,
     kfte_uncertainty,
     truncated_moment,
@@ -83,6 +84,17 @@ def test_truncated_moment_limits_and_closed_form():
     assert truncated_moment(0.7, 0.8, -0.4, 1.5) == pytest.approx(
         np.sum(p * t**2) / np.sum(p), rel=1e-4
     )
+
+
+def test_truncated_moment_far_from_its_bounds_is_the_gaussians_closed_form():
+    """Bounds 8 sd or more from the mean: ``s2 + mu^2``, as the quadrature gives (1e-9)."""
+    s2, lam = np.full(4, 2.0), np.array([0.0, 0.3, -0.2, 0.1])
+    mu, sd = lam * s2, np.sqrt(s2)
+    lo = mu - np.array([8.0, 9.0, 20.0, np.inf]) * sd
+    hi = mu + np.array([8.5, 12.0, 8.0, 30.0]) * sd
+    got = truncated_moment(lam, s2, lo, hi)
+    np.testing.assert_allclose(got, s2 + mu**2, rtol=1e-12)
+    np.testing.assert_allclose(got, _quadrature_moment(mu, s2, lo, hi), rtol=1e-9)
 
 
 def _tiny_setup(n: int = 12):

@@ -315,9 +315,10 @@ class BandedCovariance:
         # diagonal ones then those below them in one array (and a last zero for fixed ones)
         self._width = width = int(sizes.max(initial=0))
         self._groups = n_groups = sizes.size
-        store = np.zeros(max(2 * n_groups - 1, 0) * width * width + 1)
+        n_blocks = max(2 * n_groups - 1, 0)
+        store = np.zeros(n_blocks * width * width + 1)
         store[self._flat(sr, sc, pr, pc)] = values
-        blocks = store[:-1].reshape(-1, width, width)
+        blocks = store[:-1].reshape(n_blocks, width, width)
         diag, low = blocks[:n_groups], blocks[n_groups:]
         inv_diag, inv_low = _selected_inverse(
             [diag[g, :m, :m] for g, m in enumerate(sizes)],
@@ -327,8 +328,7 @@ class BandedCovariance:
             diag[g, : sizes[g], : sizes[g]] = block
         for g, block in enumerate(inv_low):
             low[g, : sizes[g + 1], : sizes[g]] = block
-        self._store, self.diag, self.low = store, diag, low
-        self._zero = store.size - 1
+        self._store, self._zero = store, store.size - 1  # diag and low are views of it
 
     def _flat(self, sr: np.ndarray, sc: np.ndarray, pr: np.ndarray, pc: np.ndarray) -> np.ndarray:
         """Where entry (row group ``sr``, place ``pr``; column ``sc``, ``pc``) is stored.
