@@ -89,6 +89,17 @@ def _z_scores(estimate: xr.Dataset, truth, joint_idx: list[int]) -> dict[str, np
     return out
 
 
+def _true_fz_in_band(estimate: xr.Dataset, truth) -> np.ndarray:
+    """Stance frames whose true vertical GRF lies inside the sinusoidal prior's own band."""
+    index = np.asarray(estimate["frame"].values) - truth.start_frame
+    contact = estimate["contact"].transpose("frame", "foot").to_numpy().astype(bool)
+    prior = estimate["grf_prior"].sel(space="z").transpose("frame", "foot").to_numpy()
+    true = truth.grf_true[index][..., 2]
+    band = KfteOptions().sinusoidal_band
+    ok = contact & np.isfinite(prior)
+    return (true[ok] >= (1 - band) * prior[ok]) & (true[ok] <= (1 + band) * prior[ok])
+
+
 def _synthetic(seeds: int, noise_px: float, console: Console) -> tuple[Table, list[float]]:
     skeleton = load_skeleton("cheetah")
     joint_idx = [skeleton.dof_names.index(n) for n in skeleton.joint_angle_names]
@@ -100,6 +111,7 @@ def _synthetic(seeds: int, noise_px: float, console: Console) -> tuple[Table, li
     )
     z: dict[str, dict[str, list[np.ndarray]]] = {m: {g: [] for g in GROUPS} for m in METHODS}
     costs: list[float] = []
+    in_band: list[np.ndarray] = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(seeds):
             det, lik = dlc_like_detections(
@@ -113,8 +125,17 @@ def _synthetic(seeds: int, noise_px: float, console: Console) -> tuple[Table, li
                 costs.append(cost)
                 for group, values in _z_scores(estimate, truth, joint_idx).items():
                     z[method][group].append(values)
+                if method == "kfte-sinusoidal":
+                    in_band.append(_true_fz_in_band(estimate, truth))
     title = f"Synthetic truth, {seeds} seeds of {noise_px:g} px noise: % inside +-1 sd / +-2 sd"
-    table = Table(title=title)
+    caption = None
+    if in_band:
+        share = 100 * np.mean(np.concatenate(in_band))
+        caption = (
+            f"kfte-sinusoidal: the true Fz lies inside the prior's own band on {share:.0f} % of "
+            "stance frames (its GRF cannot leave the band: the floor of its GRF column)"
+        )
+    table = Table(title=title, caption=caption)
     table.add_column("method")
     for group in GROUPS:
         table.add_column(f"{group} (68 / 95)", justify="right")
