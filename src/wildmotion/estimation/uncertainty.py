@@ -496,7 +496,13 @@ class Constraints:
 
     @classmethod
     def from_bounds(
-        cls, index: np.ndarray, gradient: np.ndarray, lam: np.ndarray, value, lower, upper
+        cls,
+        index: np.ndarray,
+        gradient: np.ndarray,
+        lam: np.ndarray,
+        value: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
     ) -> Constraints:
         """Those of the constrained ``value`` ``(K,)`` with bounds ``lower``, ``upper``.
 
