@@ -17,6 +17,7 @@ from wildmotion.left_out import (
     left_out_keypoint_errors,
     left_out_record,
     left_out_table,
+    with_measured_lengths,
     without_cameras,
 )
 from wildmotion.synthetic.folder import synthesise_trial
@@ -146,3 +147,19 @@ def test_check_cameras_refuses_an_unknown_camera(synthetic_trial: Path) -> None:
     result = runner.invoke(app, ["check-cameras", str(synthetic_trial), "--camera", "nope"])
     assert result.exit_code != 0
     assert "no camera ['nope']" in result.output
+
+
+def test_measured_lengths_come_from_the_cameras_fitted(synthetic_trial: Path) -> None:
+    """Lengths measured without one camera: near the truth (the model's own), used by the fit."""
+    trial = wm.load_trial(synthetic_trial)
+    cam = trial.camera_names[0]
+    fewer = with_measured_lengths(without_cameras(trial, [cam]))
+    subject = trial.subject or trial.body_model().default_subject
+    true = trial.body_model().parameters(subject)
+    measured = fewer.body_model().parameters(subject)
+    assert not np.allclose(measured.length, true.length)  # measured, not copied
+    np.testing.assert_allclose(measured.length, true.length, rtol=0.15)  # 30 frames, 3 views
+    np.testing.assert_allclose(measured.mass, true.mass)  # masses kept
+    np.testing.assert_allclose(measured.radius / measured.length, true.radius / true.length)
+    table = wm.left_out_camera(trial, cameras=[cam], measure_lengths=True)
+    assert list(table.index) == [cam] and table.loc[cam, "median_px"] < 8.0

@@ -169,6 +169,27 @@ def test_model_from_synthetic_detections_fits_the_truth(
 
 
 @pytest.mark.slow
+def test_lengths_measured_on_a_trial_without_one_camera_fit_the_truth(tmp_path: Path) -> None:
+    """measure_lengths on a read trial, one camera left out: the altered lengths within 5 %."""
+    factors = {"l_thigh": 1.08, "r_thigh": 1.08, "trunk": 0.94, "l_forearm": 1.1, "r_forearm": 1.1}
+    model_file, true_lengths = _altered("human", tmp_path, factors)
+    made_trial = synthesise_trial(
+        tmp_path / "trial", 120, 4, seed=3, fps=100.0, model=str(model_file)
+    )
+    trial = wm.load_trial(made_trial.folder, model="human")  # the template's own lengths
+    fewer = wm.without_cameras(trial, [trial.camera_names[0]])
+    fit = wm.measure_lengths(fewer)
+    template = trial.body_model().parameters().length
+    changed = [i for i, n in enumerate(trial.body_model().link_names) if n in factors]
+    assert np.max(np.abs(template[changed] / true_lengths[changed] - 1)) > 0.05  # a real change
+    for i, link in enumerate(trial.body_model().link_names):
+        group = next(g for g, links in enumerate(fit.groups) if i in links)
+        assert fit.measured[group] or i not in changed, link  # the altered links are measured
+        if fit.measured[group]:
+            assert fit.length[i] == pytest.approx(true_lengths[i], rel=0.05), link
+
+
+@pytest.mark.slow
 def test_model_init_cli_on_a_shared_trial(shared_data: Path, tmp_path: Path) -> None:
     """On a shared cheetah trial the measured model fits the detections at least as well."""
     folder = shared_data / "acinoset" / "2017_08_29_top_jules_run1_1"

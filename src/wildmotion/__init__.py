@@ -40,6 +40,7 @@ _API = {
     "overlay": "wildmotion.api",
     "init_model": "wildmotion.api",
     "write_model": "wildmotion.api",
+    "measure_lengths": "wildmotion.model_init",
     "view": "wildmotion.api",
     "fitted_trial_data": "wildmotion.api",
     "source_options": "wildmotion.api",
@@ -81,6 +82,7 @@ __all__ = [
     "overlay",
     "init_model",
     "write_model",
+    "measure_lengths",
     "view",
     "fitted_trial_data",
     "source_options",
@@ -143,6 +145,7 @@ if TYPE_CHECKING:
     from wildmotion.model.cameras import Camera, CameraRig
     from wildmotion.model.skeleton import Skeleton
     from wildmotion.model.trial import ContactWindow, Trial
+    from wildmotion.model_init import measure_lengths
 
 
 def __getattr__(name: str) -> Any:

@@ -205,6 +205,7 @@ def left_out_camera(
     cameras: Sequence[str] | None = None,
     subject: str | None = None,
     progress: Callable[[LeftOutProgress], None] | None = None,
+    measure_lengths: bool = False,
 ) -> pd.DataFrame:
     """Leave each camera out in turn, fit the others, and compare with the one left out.
 
@@ -225,6 +226,10 @@ def left_out_camera(
         Subject whose segment dimensions to use; default the trial's.
     progress : callable, optional
         Called with a :class:`LeftOutProgress` before each camera's fit and after the last.
+    measure_lengths : bool
+        Fit the other cameras with the links' lengths measured on them
+        (:func:`wildmotion.model_init.measure_lengths`, the camera left out not seen) in place
+        of the subject's: how well this trial's own lengths predict the camera.
 
     Returns
     -------
@@ -257,6 +262,8 @@ def left_out_camera(
         if progress is not None:
             progress(LeftOutProgress(camera, done, len(chosen)))
         others = without_cameras(trial, [camera])
+        if measure_lengths:
+            others = with_measured_lengths(others, subject, threshold)
         estimate = fit(others, method, _options_without(options, camera), subject)
         view = trial.camera_names.index(camera)
         per_keypoint.append(
@@ -275,6 +282,30 @@ def left_out_camera(
     if per_keypoint:
         table.attrs["keypoint_median_px"] = keypoint_medians(per_keypoint, trial.keypoint_names)
     return table
+
+
+def with_measured_lengths(
+    trial: Trial, subject: str | None = None, likelihood_threshold: float = 0.5
+) -> Trial:
+    """The trial with its subject's link lengths (and radii) measured on its own detections.
+
+    :func:`wildmotion.model_init.measure_lengths`; the masses are kept. ``subject`` as for
+    :func:`wildmotion.fit` (default the trial's, else the model's default).
+    """
+    from wildmotion.model_init import measure_lengths
+
+    model = trial.body_model()
+    key = subject or trial.subject or model.default_subject
+    key = model.default_subject if key == "default" else key
+    params = model.parameters(key)
+    length = measure_lengths(trial, likelihood_threshold).length
+    radius = params.radius * length / params.length
+    table = {
+        link: (float(length[i]), float(params.mass[i]), float(radius[i]))
+        for i, link in enumerate(model.link_names)
+    }
+    model = dataclasses.replace(model, subjects={**model.subjects, key: table})
+    return dataclasses.replace(trial, model=model)
 
 
 def _fte_options(options: FteOptions | KfteOptions) -> FteOptions:

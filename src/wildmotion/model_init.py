@@ -40,6 +40,7 @@ from wildmotion.io.skeleton import skeleton_from_dict
 from wildmotion.io.trial import read_trial
 from wildmotion.model.skeleton import SegmentParameters, Skeleton
 from wildmotion.model.template import KeypointMatch, match_keypoints, template_segment_of
+from wildmotion.model.trial import Trial
 
 #: Likelihood above which a detection is used for the triangulation (DeepLabCut's default).
 LIKELIHOOD_THRESHOLD = 0.5
@@ -315,13 +316,7 @@ def init_model(
     base = working.parameters("default")
     info = working.template
     names = working.link_names
-    segs = [template_segment_of(info.segments, n) if info else None for n in names]
-    if all(s is not None for s in segs):
-        mass_share = np.array([s.mass_fraction for s in segs])  # type: ignore[union-attr]
-        radius_fraction = np.array([s.radius_fraction for s in segs])  # type: ignore[union-attr]
-    else:
-        mass_share = base.mass / base.total_mass
-        radius_fraction = base.radius / base.length
+    mass_share, radius_fraction = _fractions(working)
     fit, scale = _measure(working, base, radius_fraction, fit_trials, likelihood_threshold)
     total_mass, mass_source = _total_mass(mass, loaded, info, base, scale)
     subject = subject or _subject_name(loaded)
@@ -371,6 +366,45 @@ def init_model(
         fit,
         [str(p) for p in paths_fit],
     )
+
+
+def _fractions(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """Each link's mass over the total and radius over its length (template, else default)."""
+    base = skeleton.parameters("default")
+    info = skeleton.template
+    segs = [template_segment_of(info.segments, n) if info else None for n in skeleton.link_names]
+    if all(s is not None for s in segs):
+        mass_share = np.array([s.mass_fraction for s in segs])  # type: ignore[union-attr]
+        radius_fraction = np.array([s.radius_fraction for s in segs])  # type: ignore[union-attr]
+        return mass_share, radius_fraction
+    return base.mass / base.total_mass, base.radius / base.length
+
+
+def measure_lengths(trial: Trial, likelihood_threshold: float = 0.5) -> LengthFit:
+    """The links' lengths fitted to one trial's detections, with the trial's own body model.
+
+    As :func:`init_model` measures them (the model's default subject scaled as a whole to the
+    triangulated keypoints, the FTE with those lengths, then the lengths and every frame's
+    pose together), for a trial already read: for example one with a camera left out
+    (:func:`wildmotion.left_out.without_cameras`), so that the lengths owe nothing to it.
+
+    Parameters
+    ----------
+    trial : Trial
+        A trial read by :func:`wildmotion.load_trial`; its model's markers are its keypoints.
+    likelihood_threshold : float
+        Detections above it are used.
+
+    Returns
+    -------
+    LengthFit
+        ``.length`` ``(n_links,)`` in m, in the model's link order, and how well each is
+        determined.
+    """
+    skeleton = trial.body_model()
+    _, radius_fraction = _fractions(skeleton)
+    base = skeleton.parameters("default")
+    return _measure(skeleton, base, radius_fraction, [trial], likelihood_threshold)[0]
 
 
 def _measure(

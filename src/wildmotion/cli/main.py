@@ -504,6 +504,12 @@ def check_cameras(
     json_out: Annotated[
         Path | None, typer.Option("--json", help="Also write the table as JSON.")
     ] = None,
+    measure_lengths: Annotated[
+        bool,
+        typer.Option(
+            help="Fit the other cameras with link lengths measured on them, not the subject's."
+        ),
+    ] = False,
 ) -> None:
     """How well the fit predicts a camera it was not given: each camera left out in turn.
 
@@ -511,6 +517,8 @@ def check_cameras(
     projected into the camera left out and compared with its detections (likelihood above the
     threshold). Prints per camera the detections compared and the median, mean and 90th
     percentile error (px), the median over the cameras, and the camera predicted worst.
+    With --measure-lengths each fit uses the lengths measured on its own cameras (as 'model
+    init' measures them): whether this trial's own lengths predict its cameras better.
     """
     import wildmotion as wm
 
@@ -520,7 +528,9 @@ def check_cameras(
             options = wm.KfteOptions(fte=options)
         loaded = wm.load_trial(trial, model)
         with _CameraProgress() as shown:
-            table = wm.left_out_camera(loaded, method, options, camera, subject, progress=shown)
+            table = wm.left_out_camera(
+                loaded, method, options, camera, subject, shown, measure_lengths
+            )
     except (WildmotionError, ValueError) as err:
         fail(err)
     shown_table = Table(title=f"{loaded.name}: {method}, each camera left out")
