@@ -14,7 +14,9 @@ method fails (median above ``--fail-px``, 50 px).
 wildmotion: ``wildmotion.left_out_camera`` (the FTE with its defaults, or ``--model``;
 ``--length-scale LINK=FACTOR`` multiplies a link's length in every subject of the model;
 ``--measure-lengths`` fits each trial with lengths measured on its own detections, all cameras
-included: an oracle floor).
+included: an oracle floor; ``--fit-lengths`` measures them for each fit on the cameras it is
+given, the left-out one not seen: ``wildmotion check-cameras --measure-lengths``, what a
+per-trial length fit in the estimator would give).
 Anipose: aniposelib 0.8 ``CameraGroup.triangulate_optim`` (soft_l1 loss at 15 px, smoothing 4,
 length constraints 2 on the model's stick-figure segments, first-derivative smoothing, plain
 triangulation to start) on the same detections, those at or below the threshold set to NaN;
@@ -229,6 +231,12 @@ def main() -> None:
         "wildmotion.init_model, as 'wildmotion model init'); an oracle floor",
     )
     parser.add_argument(
+        "--fit-lengths",
+        action="store_true",
+        help="measure the lengths for each fit on the cameras it is given (the left-out one "
+        "not seen: left_out_camera(measure_lengths=True))",
+    )
+    parser.add_argument(
         "--anipose-cache", type=Path, help="keep Anipose's triangulations here and reuse them"
     )
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
@@ -273,7 +281,7 @@ def main() -> None:
             t0 = time.perf_counter()
             with console.status(f"{name}: {method}"):
                 if method == "wildmotion":
-                    tables[method] = left_out_camera(trial, "fte")
+                    tables[method] = left_out_camera(trial, "fte", measure_lengths=args.fit_lengths)
                 else:
                     errors, per_keypoint = anipose_left_out(
                         trial, python, threshold, args.anipose_cache
