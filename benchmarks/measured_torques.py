@@ -137,13 +137,7 @@ def synthetic_row(console: Console) -> dict[str, float]:
         truth = make_kinetic_synthetic_trial()
     with tempfile.TemporaryDirectory() as tmp:
         folder = write_kinetic_synthetic_trial(truth, Path(tmp) / "trial")
-        frames = truth.start_frame + np.arange(truth.grf_true.shape[0])
-        plates = xr.DataArray(
-            truth.grf_true,
-            dims=("frame", "foot", "space"),
-            coords={"frame": frames, "foot": list(truth.foot_names), "space": ["x", "y", "z"]},
-        )
-        table = write_force_plates(plates, Path(tmp) / "grf.csv")
+        table = write_force_plates(truth.true_plates(), Path(tmp) / "grf.csv")
         trial = load_trial(folder)
         with console.status("synthetic: kfte-measured"):
             estimate = fit(trial, "kfte-measured", KfteOptions(force_plates=str(table)))

@@ -34,7 +34,6 @@ import argparse
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import xarray as xr
 from rich.console import Console
 from rich.table import Table
@@ -67,13 +66,7 @@ def _true_stances(
     truth: KineticSyntheticTrial, skeleton: Skeleton, source: str
 ) -> list[StanceSample]:
     """The complete stances of a truth's GRF, as if they were force plates."""
-    frames = truth.start_frame + np.arange(truth.grf_true.shape[0])
-    plates = xr.DataArray(
-        truth.grf_true,
-        dims=("frame", "foot", "space"),
-        coords={"frame": frames, "foot": list(truth.foot_names), "space": ["x", "y", "z"]},
-    )
-    return plate_stance_samples(plates, truth.body_weight_N, skeleton, source)
+    return plate_stance_samples(truth.true_plates(), truth.body_weight_N, skeleton, source)
 
 
 def main() -> None:

@@ -89,15 +89,20 @@ def _z_scores(estimate: xr.Dataset, truth, joint_idx: list[int]) -> dict[str, np
     return out
 
 
+def in_prior_band(force: np.ndarray, profile: np.ndarray) -> np.ndarray:
+    """Where ``force`` lies inside the sinusoidal prior's own band around its ``profile``."""
+    band = KfteOptions().sinusoidal_band
+    return (force >= (1 - band) * profile) & (force <= (1 + band) * profile)
+
+
 def _true_fz_in_band(estimate: xr.Dataset, truth) -> np.ndarray:
     """Stance frames whose true vertical GRF lies inside the sinusoidal prior's own band."""
     index = np.asarray(estimate["frame"].values) - truth.start_frame
     contact = estimate["contact"].transpose("frame", "foot").to_numpy().astype(bool)
     prior = estimate["grf_prior"].sel(space="z").transpose("frame", "foot").to_numpy()
     true = truth.grf_true[index][..., 2]
-    band = KfteOptions().sinusoidal_band
     ok = contact & np.isfinite(prior)
-    return (true[ok] >= (1 - band) * prior[ok]) & (true[ok] <= (1 + band) * prior[ok])
+    return in_prior_band(true[ok], prior[ok])
 
 
 def _synthetic(seeds: int, noise_px: float, console: Console) -> tuple[Table, list[float]]:
@@ -205,7 +210,6 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
             fz = estimate["grf"].sel(space="z").transpose("frame", "foot")
             sd = estimate["grf_sd"].sel(space="z").transpose("frame", "foot")
             inside, widths, errors, in_band, n = [], [], [], [], 0
-            band = KfteOptions().sinusoidal_band
             prior = None
             if method == "kfte-sinusoidal":
                 prior = estimate["grf_prior"].sel(space="z").transpose("frame", "foot")
@@ -222,7 +226,7 @@ def _plates(data: Path, console: Console) -> tuple[Table | None, list[float]]:
                 errors.append(np.abs(e[ok] - m[ok]) / peak)
                 if prior is not None:
                     p = prior.sel(foot=foot).to_numpy()[ok]
-                    in_band.append((m[ok] >= (1 - band) * p) & (m[ok] <= (1 + band) * p))
+                    in_band.append(in_prior_band(m[ok], p))
                 n += int(ok.sum())
             if not inside:
                 continue

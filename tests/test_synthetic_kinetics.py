@@ -319,20 +319,12 @@ def test_kfte_does_not_depend_on_the_direction_of_the_world_axes(
 @pytest.mark.slow
 def test_kfte_measured_given_the_true_grf_recovers_the_torques(skeleton, fine, tmp_path: Path):
     """The true GRF as force plates: torques within 5 % of each group's peak (2.2-2.8 %)."""
-    import xarray as xr
-
     from wildmotion.api import fit
     from wildmotion.estimation.kfte import KfteOptions
     from wildmotion.io.forceplates import write_force_plates
 
     folder = write_kinetic_synthetic_trial(fine, tmp_path / fine.name)
-    frames = fine.start_frame + np.arange(fine.grf_true.shape[0])
-    plates = xr.DataArray(
-        fine.grf_true,
-        dims=("frame", "foot", "space"),
-        coords={"frame": frames, "foot": list(fine.foot_names), "space": ["x", "y", "z"]},
-    )
-    table = write_force_plates(plates, tmp_path / "grf.csv")
+    table = write_force_plates(fine.true_plates(), tmp_path / "grf.csv")
     estimate = fit(
         load_trial(folder, skeleton), "kfte-measured", KfteOptions(force_plates=str(table))
     )

@@ -295,16 +295,14 @@ def with_measured_lengths(
     from wildmotion.model_init import measure_lengths
 
     model = trial.body_model()
-    key = subject or trial.subject or model.default_subject
-    key = model.default_subject if key == "default" else key
-    params = model.parameters(key)
+    params = model.parameters(subject or trial.subject)  # as the fit resolves the subject
     length = measure_lengths(trial, likelihood_threshold).length
     radius = params.radius * length / params.length
     table = {
         link: (float(length[i]), float(params.mass[i]), float(radius[i]))
         for i, link in enumerate(model.link_names)
     }
-    model = dataclasses.replace(model, subjects={**model.subjects, key: table})
+    model = dataclasses.replace(model, subjects={**model.subjects, params.subject: table})
     return dataclasses.replace(trial, model=model)
 
 

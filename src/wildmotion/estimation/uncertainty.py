@@ -694,8 +694,11 @@ def _solve(
     positions: np.ndarray,
     detections: np.ndarray,
     thresholds: tuple[float, float, float],
-) -> tuple[BandedCovariance, np.ndarray, float, int]:
-    """Calibrated, truncated covariance: returns it, the noise scale, ``p`` and the count."""
+) -> tuple[BandedCovariance, np.ndarray, dict[str, float], float, int]:
+    """Calibrated, truncated covariance.
+
+    Returns it, the noise scale, the prior scales, ``p`` and the constraints that cut it.
+    """
     n_mk = len(skeleton.markers)
     weights = values["detection_weights"].reshape(q.shape[0], len(rig), n_mk)
     e2 = _residuals(rig, positions, detections, weights)
@@ -715,16 +718,17 @@ def _solve(
     return cov, scale, prior_scale, cov.trace_product(data), count
 
 
-def _point_sd(
-    jac_fn: ca.Function, cov: BandedCovariance, q: np.ndarray, q_index: np.ndarray, params
-) -> np.ndarray:
-    """``(N, n_points, 3)`` sd of the points of ``jac_fn`` (delta method)."""
+def _point_jacobians(jac_fn: ca.Function, q: np.ndarray, params: SegmentParameters) -> np.ndarray:
+    """``(N, 3 n_points, n_dof)`` Jacobians of the points of ``jac_fn`` at every frame."""
     n_frames, n_dof = q.shape
     jac = np.asarray(jac_fn.map(n_frames)(q.T, params.length, params.radius))
-    rows = jac.shape[0]
-    jac = jac.reshape(rows, n_dof, n_frames, order="F").transpose(2, 0, 1)
+    return jac.reshape(jac.shape[0], n_dof, n_frames, order="F").transpose(2, 0, 1)
+
+
+def _point_sd(jac: np.ndarray, cov: BandedCovariance, q_index: np.ndarray) -> np.ndarray:
+    """``(N, n_points, 3)`` sd of points with Jacobians ``jac`` (delta method)."""
     out = np.sum((jac @ cov.blocks(q_index)) * jac, axis=-1)
-    return np.sqrt(np.maximum(out, 0.0)).reshape(n_frames, -1, 3)
+    return np.sqrt(np.maximum(out, 0.0)).reshape(jac.shape[0], -1, 3)
 
 
 def fte_uncertainty(
@@ -796,8 +800,8 @@ def _fte_uncertainty(
     q_sd = np.sqrt(cov.variance()[q_index.T])
     return Uncertainty(
         q_sd=q_sd,
-        position_sd=_point_sd(markers, cov, q, q_index, params),
-        foot_position_sd=_point_sd(feet, cov, q, q_index, params),
+        position_sd=_point_sd(_point_jacobians(markers, q, params), cov, q_index),
+        foot_position_sd=_point_sd(_point_jacobians(feet, q, params), cov, q_index),
         torque_sd=None,
         grf_sd=None,
         grf_total_sd=None,
@@ -910,6 +914,7 @@ def _contact_constraint_terms(
     q: np.ndarray,
     grf_bw: np.ndarray,
     params: SegmentParameters,
+    feet_jacobian: np.ndarray,
     fps: float,
     friction: float,
 ) -> list[Constraints]:
@@ -919,7 +924,8 @@ def _contact_constraint_terms(
     bounds; the friction pyramid as a two-sided bound on each horizontal GRF component of a
     foot (``|f_x| <= mu f_z``, track axes; its two faces' multipliers combined), so that a
     force the pyramid alone bounds (feet pushing against each other) is cut on both sides.
-    ``grf_bw`` ``(N, n_feet, 3)`` in body weights and track axes.
+    ``grf_bw`` ``(N, n_feet, 3)`` in body weights and track axes; ``feet_jacobian`` ``(N, 3
+    n_feet, n_dof)`` (:func:`_point_jacobians`).
     """
     if optimum.lbg is None or optimum.ubg is None:
         return []
@@ -931,10 +937,8 @@ def _contact_constraint_terms(
     q_index, f_index = layout.variables.indices("q"), layout.variables.indices("grf")
     feet = foot_positions(skeleton, q, params)  # (N, n_feet, 3)
     n_feet = feet.shape[1]
-    jac = np.asarray(
-        _jacobian_functions(skeleton)[1].map(n_frames)(q.T, params.length, params.radius)
-    )
-    jac = jac.reshape(3, n_feet, n_dof, n_frames, order="F")  # (axis, foot, dof, frame)
+    jac = feet_jacobian.reshape(n_frames, n_feet, 3, n_dof).transpose(2, 1, 3, 0)
+    # (axis, foot, dof, frame)
     out = [
         Constraints.from_bounds(
             np.tile(q_index, n_feet),
@@ -1081,16 +1085,25 @@ def _kfte_uncertainty(
     if optimum is not None:
         free, optimum = _physical_grf_bounds(optimum, free, f_index, contact)
     constraints = _bound_constraints(optimum, free, x)
+    markers, feet = _jacobian_functions(skeleton)
+    feet_jacobian = _point_jacobians(feet, q, params)
     if optimum is not None:
         constraints += _contact_constraint_terms(
-            skeleton, layout, optimum, q, grf_bw, params, fps, float(options.friction)
+            skeleton,
+            layout,
+            optimum,
+            q,
+            grf_bw,
+            params,
+            feet_jacobian,
+            fps,
+            float(options.friction),
         )
     group = frame_of // FRAMES_PER_GROUP
     problem = _Problem(n, q_index, group, free, rest, constraints, priors)
     cov, scale, prior_scale, effective, count = _solve(
         problem, skeleton, rig, fixed, q, positions, detections, options.fte.loss_thresholds
     )
-    markers, feet = _jacobian_functions(skeleton)
     variance = cov.variance()
     torque_sd = np.full((n_frames, n_dof - 6), np.nan)
     grf_sd = np.full((n_frames, n_feet, 3), np.nan)
@@ -1108,8 +1121,8 @@ def _kfte_uncertainty(
     total_sd[1:-1] = np.sqrt(np.maximum(total_var, 0))
     return Uncertainty(
         q_sd=np.sqrt(variance[q_index.T]),
-        position_sd=_point_sd(markers, cov, q, q_index, params),
-        foot_position_sd=_point_sd(feet, cov, q, q_index, params),
+        position_sd=_point_sd(_point_jacobians(markers, q, params), cov, q_index),
+        foot_position_sd=_point_sd(feet_jacobian, cov, q_index),
         torque_sd=torque_sd * body_weight,
         grf_sd=grf_sd * body_weight,
         grf_total_sd=total_sd * body_weight,

@@ -47,6 +47,7 @@ from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
+import xarray as xr
 from scipy import sparse
 
 from wildmotion.estimation.contact import stances_from_mask
@@ -218,6 +219,15 @@ class KineticSyntheticTrial(SyntheticTrial):
     sim_fps: float = 0.0
     sim_offset: int = 0
     sim_stats: dict[str, float] = field(default_factory=dict)
+
+    def true_plates(self) -> xr.DataArray:
+        """The true GRF as force plates would record them: ``(frame, foot, space)`` in N."""
+        frames = self.start_frame + np.arange(self.grf_true.shape[0])
+        return xr.DataArray(
+            self.grf_true,
+            dims=("frame", "foot", "space"),
+            coords={"frame": frames, "foot": list(self.foot_names), "space": ["x", "y", "z"]},
+        )
 
 
 def _leg_dofs(skeleton: Skeleton) -> list[list[int]]:
